@@ -1,0 +1,95 @@
+"""Discrete-time models of the structure (eq. 3, 4) and of the UAVs (eq. 13).
+
+Batch-first: states are ``(..., 7)`` for the structure
+``(x_c, y_c, v_c, alpha_c, theta, a, b)`` and ``(..., 4)`` for a UAV
+``(x, y, v, alpha)``; inputs ``(..., 5)`` ``(u_v, u_alpha, u_theta, u_a, u_b)``
+and ``(..., 2)`` ``(u1, u2)``.  Units: m, m/s, rad, m/s^2, rad/s, m/s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .config import FormationConfig
+
+FloatArray = NDArray[np.float64]
+
+# Index names for readability.
+XC, YC, VC, ALPHA_C, THETA, A, B = range(7)
+X, Y, V, ALPHA = range(4)
+
+
+def wrap_angle(x: ArrayLike) -> FloatArray:
+    """Wrap angles [rad] to (-pi, pi]."""
+    x = np.asarray(x, float)
+    return np.pi - np.mod(np.pi - x, 2 * np.pi)
+
+
+def hold_inputs(U: FloatArray, horizon: int) -> FloatArray:
+    """Extend ``(..., HC, m)`` inputs to ``(..., horizon, m)`` by holding the last one
+    (move blocking, SPEC 2 and 3)."""
+    hc = U.shape[-2]
+    if hc >= horizon:
+        return U[..., :horizon, :]
+    tail = np.repeat(U[..., -1:, :], horizon - hc, axis=-2)
+    return np.concatenate([U, tail], axis=-2)
+
+
+def clip_structure_input(u: ArrayLike, cfg: FormationConfig) -> FloatArray:
+    """Clip structure inputs to the bounds of eq. (4)."""
+    m = np.asarray(cfg.structure_u_max)
+    return np.clip(np.asarray(u, float), -m, m)
+
+
+def clip_uav_input(u: ArrayLike, cfg: FormationConfig) -> FloatArray:
+    """Clip UAV inputs to ``|u1| <= u1_max``, ``|u2| <= dalpha_max``."""
+    m = np.asarray(cfg.uav_u_max)
+    return np.clip(np.asarray(u, float), -m, m)
+
+
+def structure_step(s: FloatArray, u: FloatArray, cfg: FormationConfig) -> FloatArray:
+    """One step of eq. (3); ``v_c`` stays in ``[v_c_min, v_c_max]``, ``a, b >= axis_min``."""
+    dt = cfg.dt
+    out = np.empty(np.broadcast_shapes(s.shape, u.shape[:-1] + (7,)))
+    out[..., XC] = s[..., XC] + dt * s[..., VC] * np.cos(s[..., ALPHA_C])
+    out[..., YC] = s[..., YC] + dt * s[..., VC] * np.sin(s[..., ALPHA_C])
+    out[..., VC] = np.clip(s[..., VC] + dt * u[..., 0], cfg.v_c_min, cfg.v_c_max)
+    out[..., ALPHA_C] = s[..., ALPHA_C] + dt * u[..., 1]
+    out[..., THETA] = s[..., THETA] + dt * u[..., 2]
+    out[..., A] = np.maximum(s[..., A] + dt * u[..., 3], cfg.axis_min)
+    out[..., B] = np.maximum(s[..., B] + dt * u[..., 4], cfg.axis_min)
+    return out
+
+
+def structure_rollout(s0: FloatArray, U: FloatArray, cfg: FormationConfig) -> FloatArray:
+    """Predicted states ``(..., H, 7)`` at t+1..t+H for inputs ``(..., H, 5)``."""
+    H = U.shape[-2]
+    traj = np.empty(np.broadcast_shapes(s0.shape[:-1], U.shape[:-2]) + (H, 7))
+    s = s0
+    for k in range(H):
+        s = structure_step(s, U[..., k, :], cfg)
+        traj[..., k, :] = s
+    return traj
+
+
+def uav_step(x: FloatArray, u: FloatArray, cfg: FormationConfig) -> FloatArray:
+    """One step of eq. (13); ``v`` stays in ``[v_min, v_max]``, heading wrapped."""
+    dt = cfg.dt
+    out = np.empty(np.broadcast_shapes(x.shape, u.shape[:-1] + (4,)))
+    out[..., X] = x[..., X] + dt * x[..., V] * np.cos(x[..., ALPHA])
+    out[..., Y] = x[..., Y] + dt * x[..., V] * np.sin(x[..., ALPHA])
+    out[..., V] = np.clip(x[..., V] + dt * u[..., 0], cfg.v_min, cfg.v_max)
+    out[..., ALPHA] = wrap_angle(x[..., ALPHA] + dt * u[..., 1])
+    return out
+
+
+def uav_rollout(x0: FloatArray, U: FloatArray, cfg: FormationConfig) -> FloatArray:
+    """Predicted UAV states ``(..., H, 4)`` at t+1..t+H for inputs ``(..., H, 2)``."""
+    H = U.shape[-2]
+    traj = np.empty(np.broadcast_shapes(x0.shape[:-1], U.shape[:-2]) + (H, 4))
+    x = x0
+    for k in range(H):
+        x = uav_step(x, U[..., k, :], cfg)
+        traj[..., k, :] = x
+    return traj

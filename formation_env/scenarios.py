@@ -1,0 +1,259 @@
+"""Scenarios (SPEC 5): where the structure starts, where it goes, the obstacles,
+and how the UAVs start.
+
+``paper_passage`` (Fig. 7), ``paper_gathering`` (Fig. 6), ``random`` (a seeded
+pool of layouts for domain randomization), and custom scenarios built in
+Python (:class:`Scenario`) or loaded from JSON (:func:`load_scenario`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .config import FormationConfig, check_known_keys
+from .geometry import as_convex_polygon, pack_polygons
+
+FloatArray = NDArray[np.float64]
+UAV_START_MODES = ("line", "scattered")
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """One mission.  Positions in m, angles in rad, speeds in m/s.
+
+    ``start`` is the structure's initial centre; ``heading`` its initial
+    ``alpha_c`` (default: towards the target); ``theta0`` the first axis
+    (default: heading + pi/2, long axis across the path, SPEC 5).
+    ``uav_start`` is ``"line"`` (a line across the path inside the ellipse,
+    heading along the path at v0), ``"scattered"`` (seeded random positions and
+    headings in a box of half-size ``scatter`` around the start, partly outside
+    the ellipse), or an explicit ``(N, 2)`` / ``(N, 4)`` array of
+    ``(x, y[, v, alpha])``.
+    """
+
+    name: str = "custom"
+    target: tuple[float, float] = (2000.0, 0.0)
+    start: tuple[float, float] = (100.0, 0.0)
+    obstacles: tuple[Any, ...] = ()
+    num_uavs: int = 8
+    uav_start: Any = "line"
+    heading: float | None = None
+    theta0: float | None = None
+    v_c0: float = 4.0
+    scatter: float = 300.0
+    goal_radius: float = 30.0
+    max_cycles: int = 600
+    random_pool: tuple[int, ...] = field(default=(), repr=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.num_uavs, (int, np.integer)) or self.num_uavs < 1:
+            raise ValueError(f"num_uavs must be an integer >= 1, got {self.num_uavs!r}")
+        for key in ("target", "start"):
+            v = np.asarray(getattr(self, key), float)
+            if v.shape != (2,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"{key} must be two finite numbers (x, y) in m, got {getattr(self, key)!r}")
+            object.__setattr__(self, key, (float(v[0]), float(v[1])))
+        polys = tuple(as_convex_polygon(o, f"obstacle {i}") for i, o in enumerate(self.obstacles))
+        object.__setattr__(self, "obstacles", polys)
+        object.__setattr__(self, "uav_start", _check_uav_start(self.uav_start, self.num_uavs))
+        if self.goal_radius <= 0 or self.max_cycles < 1:
+            raise ValueError("goal_radius must be > 0 and max_cycles >= 1")
+
+    # --- derived ---------------------------------------------------------
+    @property
+    def alpha_c0(self) -> float:
+        if self.heading is not None:
+            return float(self.heading)
+        d = np.subtract(self.target, self.start)
+        return float(math.atan2(d[1], d[0]))
+
+    @property
+    def packed_obstacles(self) -> FloatArray:
+        return pack_polygons(self.obstacles)
+
+    def structure_state0(self, cfg: FormationConfig) -> FloatArray:
+        """Initial structure state (x_c, y_c, v_c, alpha_c, theta, a, b)."""
+        theta = self.alpha_c0 + math.pi / 2 if self.theta0 is None else float(self.theta0)
+        return np.array([*self.start, self.v_c0, self.alpha_c0, theta, cfg.a0, cfg.b0])
+
+    def structure_key(self) -> tuple:
+        """What the structure layer depends on (the cache key, with the config)."""
+        obs = tuple(tuple(map(tuple, np.round(o, 9))) for o in self.obstacles)
+        return (self.target, self.start, obs, self.alpha_c0, self.theta0, self.v_c0, self.goal_radius, self.max_cycles)
+
+    def with_(self, **changes: Any) -> Scenario:
+        check_known_keys(changes, SCENARIO_FIELDS, "Scenario")
+        return dataclasses.replace(self, **changes)
+
+    def uav_states0(self, rng: np.random.Generator, cfg: FormationConfig) -> FloatArray:
+        """Initial UAV states ``(N, 4)``; random modes draw from ``rng`` only."""
+        n, s0 = self.num_uavs, self.structure_state0(cfg)
+        if isinstance(self.uav_start, np.ndarray):
+            x = self.uav_start
+            if x.shape[1] == 4:
+                return x.copy()
+            return np.column_stack([x, np.full(n, cfg.v0), np.full(n, s0[3])])
+        if self.uav_start == "line":
+            across = np.array([math.cos(s0[4]), math.sin(s0[4])])
+            offs = np.linspace(-0.75, 0.75, n) * cfg.a0 if n > 1 else np.zeros(1)
+            pos = np.asarray(self.start) + offs[:, None] * across
+            return np.column_stack([pos, np.full(n, cfg.v0), np.full(n, s0[3])])
+        return _scattered(rng, n, np.asarray(self.start), self.scatter, cfg)
+
+
+SCENARIO_FIELDS = tuple(f.name for f in dataclasses.fields(Scenario) if f.name != "random_pool")
+
+
+def _check_uav_start(value: Any, n: int) -> Any:
+    if isinstance(value, str):
+        if value not in UAV_START_MODES:
+            raise ValueError(f"uav_start must be one of {UAV_START_MODES} or an array, got {value!r}")
+        return value
+    arr = np.asarray(value, float)
+    if arr.ndim != 2 or arr.shape[1] not in (2, 4) or len(arr) != n:
+        raise ValueError(f"uav_start array must have shape ({n}, 2) or ({n}, 4), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("uav_start must be finite")
+    return arr
+
+
+def _scattered(rng: np.random.Generator, n: int, centre: FloatArray, half: float, cfg: FormationConfig) -> FloatArray:
+    """Random starts at least d1 + d2 apart (rejection sampling, relaxed if crowded)."""
+    sep = cfg.d1 + cfg.d2
+    pos: list[FloatArray] = []
+    attempt = 0
+    while len(pos) < n:
+        p = centre + rng.uniform(-half, half, 2)
+        if all(np.hypot(*(p - q)) >= sep for q in pos):
+            pos.append(p)
+        attempt += 1
+        if attempt % (50 * n) == 0:
+            sep *= 0.9
+    heading = rng.uniform(-math.pi, math.pi, n)
+    return np.column_stack([np.array(pos), np.full(n, cfg.v0), heading])
+
+
+# --------------------------------------------------------------------------
+# Named scenarios
+# --------------------------------------------------------------------------
+
+PASSAGE_OBSTACLES = (
+    ((900.0, 120.0), (1100.0, 120.0), (1100.0, 520.0), (900.0, 520.0)),
+    ((900.0, -520.0), (1100.0, -520.0), (1100.0, -120.0), (900.0, -120.0)),
+)
+
+
+def paper_passage(**overrides: Any) -> Scenario:
+    """Fig. 7: UAVs in a line inside the ellipse; a 240 m gap between two rectangles."""
+    return Scenario(name="paper_passage", obstacles=PASSAGE_OBSTACLES, uav_start="line").with_(**overrides)
+
+
+def paper_gathering(**overrides: Any) -> Scenario:
+    """Fig. 6: scattered UAVs gather inside the ellipse; no obstacles."""
+    return Scenario(name="paper_gathering", obstacles=(), uav_start="scattered").with_(**overrides)
+
+
+def random_layout(seed: int, num_uavs: int = 8) -> Scenario:
+    """One random layout: 1 to 3 gates of two random convex blocks along the route."""
+    rng = np.random.default_rng(seed)
+    obstacles = []
+    xs = np.sort(rng.uniform(600.0, 1700.0, rng.integers(1, 4)))
+    for x in xs:
+        if obstacles and x - obstacles[-1][0][0] < 350:
+            continue
+        gap = rng.uniform(240.0, 360.0)
+        yc = rng.uniform(-80.0, 80.0)
+        depth = rng.uniform(80.0, 200.0)
+        for side in (1, -1):
+            inner = yc + side * gap / 2
+            box = np.array([[x, inner], [x + depth, inner + side * 350.0]])
+            obstacles.append(_random_convex_in(rng, box))
+    return Scenario(name=f"random[{seed}]", obstacles=tuple(obstacles), num_uavs=num_uavs, uav_start="scattered",
+                    scatter=200.0)
+
+
+def _random_convex_in(rng: np.random.Generator, box: FloatArray) -> FloatArray:
+    """A random convex polygon touching the inner edge of the box (the gap side)."""
+    lo, hi = box.min(0), box.max(0)
+    n = int(rng.integers(4, 8))
+    t = np.sort(rng.uniform(0, 2 * np.pi, n))
+    r = rng.uniform(0.8, 1.0, n)
+    pts = 0.5 * (lo + hi) + 0.5 * (hi - lo) * np.column_stack([r * np.cos(t), r * np.sin(t)])
+    import shapely
+
+    return np.asarray(shapely.MultiPoint(pts).convex_hull.exterior.coords)[:-1]
+
+
+def random_family(num_uavs: int = 8, pool: Sequence[int] = tuple(range(16))) -> Scenario:
+    """The ``random`` family: each reset draws one layout of ``pool`` (by seed)."""
+    return dataclasses.replace(random_layout(pool[0], num_uavs), name="random", random_pool=tuple(pool))
+
+
+NAMED_SCENARIOS = {
+    "paper_passage": paper_passage,
+    "paper_gathering": paper_gathering,
+    "random": random_family,
+}
+
+
+def make_scenario(spec: str | Scenario | Path | dict[str, Any] | None = None, **overrides: Any) -> Scenario:
+    """A scenario from a name, a :class:`Scenario`, a JSON path or a dict of fields."""
+    if spec is None:
+        spec = "paper_passage"
+    if isinstance(spec, Scenario):
+        scen = spec
+    elif isinstance(spec, dict):
+        return scenario_from_dict({**spec, **overrides})
+    elif isinstance(spec, Path) or (isinstance(spec, str) and spec.endswith(".json")):
+        return load_scenario(spec, **overrides)
+    elif isinstance(spec, str):
+        if spec not in NAMED_SCENARIOS:
+            raise ValueError(f"unknown scenario {spec!r}; choose one of {sorted(NAMED_SCENARIOS)} or a .json path")
+        if spec == "random":
+            n = overrides.pop("num_uavs", 8)
+            scen = random_family(num_uavs=n)
+        else:
+            scen = NAMED_SCENARIOS[spec]()
+    else:
+        raise TypeError(f"scenario must be a name, Scenario, dict or JSON path, got {type(spec).__name__}")
+    return scen.with_(**overrides) if overrides else scen
+
+
+def scenario_from_dict(d: dict[str, Any]) -> Scenario:
+    check_known_keys(d, SCENARIO_FIELDS, "scenario")
+    d = dict(d)
+    d["obstacles"] = tuple(d.get("obstacles", ()))
+    return Scenario(**d)
+
+
+def load_scenario(path: str | Path, **overrides: Any) -> Scenario:
+    """Load a scenario from a JSON object whose keys are :class:`Scenario` fields."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"scenario file not found: {path}") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"scenario file {path} is not valid JSON: {e}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"scenario file {path} must hold a JSON object, got {type(data).__name__}")
+    data.setdefault("name", path.stem)
+    return scenario_from_dict({**data, **overrides})
+
+
+def scenario_to_dict(s: Scenario) -> dict[str, Any]:
+    """JSON-ready dict of a scenario (round-trips through :func:`scenario_from_dict`)."""
+    d = {k: getattr(s, k) for k in SCENARIO_FIELDS}
+    d["obstacles"] = [o.tolist() for o in s.obstacles]
+    if isinstance(s.uav_start, np.ndarray):
+        d["uav_start"] = s.uav_start.tolist()
+    return d

@@ -45,7 +45,7 @@ class UAVWeights:
 WEIGHT_PRESETS: dict[str, tuple[StructureWeights, UAVWeights]] = {
     "paper": (StructureWeights(), UAVWeights()),
     "default": (
-        StructureWeights(w_target=1e-2, w_v=2e-4, w_ab=1.0, w_abmin=0.1, w_c=0.05),
+        StructureWeights(w_target=1e-2, w_v=2e-4, w_ab=1.0, w_abmin=1.0, w_c=300.0),
         UAVWeights(),
     ),
 }

@@ -93,3 +93,29 @@ def uav_rollout(x0: FloatArray, U: FloatArray, cfg: FormationConfig) -> FloatArr
         x = uav_step(x, U[..., k, :], cfg)
         traj[..., k, :] = x
     return traj
+
+
+def structure_rollout_blocked(s0: FloatArray, U: FloatArray, horizon: int, cfg: FormationConfig) -> FloatArray:
+    """Same as ``structure_rollout(s0, hold_inputs(U, horizon))`` for blocked inputs
+    ``(..., HC, 5)``, but the held tail is computed in closed form (vectorized over
+    time): with a constant input, clipping the linear extrapolation of v_c and the
+    floor on a, b equal the step-by-step clipping, so the result is identical."""
+    hc = min(U.shape[-2], horizon)
+    head = structure_rollout(s0, U[..., :hc, :], cfg)
+    if hc == horizon:
+        return head
+    last, u = head[..., -1, :], U[..., hc - 1, :]
+    j = np.arange(1, horizon - hc + 1) * cfg.dt  # time since the end of the control horizon
+    tail = np.empty(head.shape[:-2] + (horizon - hc, 7))
+    v = np.clip(last[..., VC, None] + j * u[..., 0, None], cfg.v_c_min, cfg.v_c_max)
+    alpha = last[..., ALPHA_C, None] + j * u[..., 1, None]
+    v_prev = np.concatenate([last[..., VC, None], v[..., :-1]], -1)
+    alpha_prev = np.concatenate([last[..., ALPHA_C, None], alpha[..., :-1]], -1)
+    tail[..., XC] = last[..., XC, None] + cfg.dt * np.cumsum(v_prev * np.cos(alpha_prev), -1)
+    tail[..., YC] = last[..., YC, None] + cfg.dt * np.cumsum(v_prev * np.sin(alpha_prev), -1)
+    tail[..., VC] = v
+    tail[..., ALPHA_C] = alpha
+    tail[..., THETA] = last[..., THETA, None] + j * u[..., 2, None]
+    tail[..., A] = np.maximum(last[..., A, None] + j * u[..., 3, None], cfg.axis_min)
+    tail[..., B] = np.maximum(last[..., B, None] + j * u[..., 4, None], cfg.axis_min)
+    return np.concatenate([head, tail], -2)

@@ -34,7 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .config import FormationConfig
 from .costs import structure_cost_terms
-from .dynamics import XC, YC, hold_inputs, structure_rollout, structure_step
+from .dynamics import XC, YC, structure_rollout_blocked, structure_step
 from .scenarios import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -50,6 +50,8 @@ class StructureMPCSettings:
     std0: float = 0.4  #: initial sampling std, as a fraction of each bound
     std_decay: float = 0.5  #: std multiplier per iteration
     primitives: bool = True  #: include the constant corner inputs
+    n_polish: int = 3  #: compass-search iterations after the sampling stage
+    polish_step: float = 0.25  #: initial compass step, as a fraction of each bound
     seed: int = 0  #: the sampler's own seed: the plan is a pure function of the scenario
 
 
@@ -95,7 +97,7 @@ class StructureMPC:
     # --- cost -------------------------------------------------------------
     def evaluate(self, s0: FloatArray, U: FloatArray) -> tuple[FloatArray, dict[str, FloatArray], FloatArray]:
         """J_z ``(S,)``, its terms and the predictions ``(S, HP, 7)`` for inputs ``(S, HC, 5)``."""
-        traj = structure_rollout(s0, hold_inputs(U, self.cfg.HP_ell), self.cfg)
+        traj = structure_rollout_blocked(s0, U, self.cfg.HP_ell, self.cfg)
         terms = structure_cost_terms(traj, self.obstacles, self.target, self.cfg)
         return sum(terms.values()), terms, traj
 
@@ -126,12 +128,33 @@ class StructureMPC:
             mean = 0.5 * (elite.mean(0) + best_U)
             # Smoothed refit; the decay makes the last iterations a local refinement.
             std = (0.5 * elite.std(0) + 0.5 * std) * st.std_decay
+        best_U, best_J = self._polish(s0, best_U, best_J)
         self.U_prev = best_U
         J, terms, traj = self.evaluate(s0, best_U[None])
         return StructureSolution(
             u=best_U[0].copy(), U=best_U.copy(), prediction=traj[0],
             cost=float(J[0]), terms={k: float(v[0]) for k, v in terms.items()},
         )
+
+
+    def _polish(self, s0: FloatArray, U: FloatArray, J: float) -> tuple[FloatArray, float]:
+        """Compass search: try +-step on every active input, all in one batch;
+        move to the best, or halve the step when nothing improves."""
+        n = len(self.active) * self.cfg.HC_ell
+        step = self.settings.polish_step
+        for _ in range(self.settings.n_polish):
+            moves = np.zeros((2 * n, self.cfg.HC_ell, 5))
+            k, j = np.divmod(np.arange(n), len(self.active))
+            moves[np.arange(n), k, self.active[j]] = step * self.u_max[self.active[j]]
+            moves[n:] = -moves[:n]
+            cands = self._clip(U + moves)
+            Jc, _, _ = self.evaluate(s0, cands)
+            i = int(np.argmin(Jc))
+            if Jc[i] < J:
+                U, J = cands[i], float(Jc[i])
+            else:
+                step *= 0.5
+        return U, J
 
 
 # --------------------------------------------------------------------------

@@ -45,8 +45,8 @@ class UAVWeights:
 WEIGHT_PRESETS: dict[str, tuple[StructureWeights, UAVWeights]] = {
     "paper": (StructureWeights(), UAVWeights()),
     "default": (
-        StructureWeights(w_target=1e-2, w_v=2e-4, w_ab=1.0, w_abmin=1.0, w_c=300.0),
-        UAVWeights(),
+        StructureWeights(w_target=3e-2, w_v=2e-4, w_ab=1.0, w_abmin=1.0, w_c=300.0),
+        UAVWeights(w_t=100.0, w_col=50.0, w_n1=0.3, w_n2=10.0),
     ),
 }
 

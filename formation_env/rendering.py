@@ -120,7 +120,7 @@ class Renderer:
         self._draw(pygame, self._surface, frame, center, scale)
         if self.render_mode == "rgb_array":
             # surfarray is (W, H, 3); images are (H, W, 3).
-            return np.transpose(np.array(pygame.surfarray.pixels3d(self._surface)), (1, 0, 2)).astype(np.uint8)
+            return np.ascontiguousarray(np.transpose(pygame.surfarray.array3d(self._surface), (1, 0, 2)), np.uint8)
         self._window.blit(self._surface, (0, 0))
         pygame.display.flip()
         self._clock.tick(self.fps)

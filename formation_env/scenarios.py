@@ -159,7 +159,7 @@ def paper_passage(**overrides: Any) -> Scenario:
 
 def paper_gathering(**overrides: Any) -> Scenario:
     """Fig. 6: scattered UAVs gather inside the ellipse; no obstacles."""
-    return Scenario(name="paper_gathering", obstacles=(), uav_start="scattered").with_(**overrides)
+    return Scenario(name="paper_gathering", obstacles=(), uav_start="scattered", scatter=250.0).with_(**overrides)
 
 
 def random_layout(seed: int, num_uavs: int = 8) -> Scenario:

@@ -134,6 +134,18 @@ def test_human_mode_headless_and_close_twice() -> None:
     r.close()
 
 
+def test_human_quit_event_closes_window() -> None:
+    import pygame
+
+    r = Renderer("human", width=W, height=H, fps=1000)
+    r.render(make_frame())
+    pygame.event.post(pygame.event.Event(pygame.QUIT))
+    assert r.render(make_frame()) is None
+    assert r._window is None
+    assert r.render(make_frame()) is None  # stays closed after the user quit
+    r.close()
+
+
 def test_close_without_render() -> None:
     Renderer("rgb_array").close()
     Renderer("human").close()

@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from formation_env.config import FormationConfig
 from formation_env.costs import uav_cost_terms
 from formation_env.dynamics import hold_inputs, uav_rollout
+from formation_env.observation import decode_observation
 
 FloatArray = NDArray[np.float64]
 
@@ -124,3 +125,31 @@ class UAVMPC:
             step = np.where(J_new < J, step, 0.5 * step)
             U, J = U_new, J_new
         return U, J
+
+
+class MPCPolicy:
+    """The UAV MPC as a :class:`formation_env.policy.Policy`: acts from the
+    egocentric observations alone (decoded by
+    :func:`formation_env.observation.decode_observation`), all agents in one batch."""
+
+    def __init__(self, cfg: FormationConfig, num_uavs: int, settings: UAVMPCSettings = UAVMPCSettings()) -> None:
+        self.cfg, self.num_uavs = cfg, num_uavs
+        self.mpc = UAVMPC(cfg, settings)
+        self._keys: list[str] = []
+
+    def reset(self, seed: int | None = None) -> None:
+        self.mpc.reset(seed)
+        self._keys = []
+
+    def act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        keys = list(observations)
+        if keys != self._keys:  # a different set of agents: warm starts no longer match
+            self.mpc.U_prev, self._keys = None, keys
+        U = self.act_batch(np.stack([observations[k] for k in keys]))
+        return {k: U[i] for i, k in enumerate(keys)}
+
+    def act_batch(self, obs: np.ndarray) -> np.ndarray:
+        """Actions ``(B, 2)`` float32 for observations ``(B, D)``."""
+        dec = decode_observation(obs, self.cfg, self.num_uavs)
+        U = self.mpc.solve(dec["own"], dec["structure"][:, 1:], dec["others"])
+        return U[:, 0].astype(np.float32)

@@ -1,0 +1,262 @@
+"""Evaluation: roll any policy through the env and measure it on one yardstick.
+
+:func:`run_episode` returns the per-episode metrics (keys documented in
+:data:`EPISODE_METRICS`) and the recorded trajectory; :func:`evaluate` runs
+several episodes, writes ``metrics.json`` and, optionally, plots and a video.
+``scripts/evaluate.py`` is a thin CLI over :func:`evaluate`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .costs import UAV_TERMS, structure_obstacle_areas
+from .dynamics import A, B
+from .env import FormationEnv
+from .policy import Policy
+from .scenarios import scenario_to_dict
+
+FloatArray = NDArray[np.float64]
+
+#: Meaning of every per-episode metric (units in brackets).
+EPISODE_METRICS = {
+    "seed": "reset seed",
+    "reached_target": "the structure reached the target (episode terminated, not truncated)",
+    "steps": "steps taken",
+    "min_separation": "[m] smallest distance between any two UAVs over the episode",
+    "separation_violations": "pair-steps closer than d1",
+    "uav_obstacle_hits": "UAV-steps inside an obstacle",
+    "structure_overlap_max": "largest total structure/obstacle intersection area, fraction of the ellipse area",
+    "gather_steps": "first step at which every UAV is inside the ellipse (null if never)",
+    "inside_fraction": "UAV-steps inside / all UAV-steps, counted from gather_steps on (0 if never gathered)",
+    "area_deviation_max": "max |pi a b - pi a0 b0| / (pi a0 b0)",
+    "cost_terms": "each J_d term summed over steps and agents",
+    "return_mean": "mean over agents of the episode return",
+    "policy_ms_per_step": "[ms] wall-clock time of the policy for all agents, per step",
+    "env_ms_per_step": "[ms] (reset + all env.step) time / steps; reset plans the structure (uncached on first use)",
+}
+
+
+@dataclass
+class EpisodeRecord:
+    """What an episode did, for plots: world states per step (t = 0..T)."""
+
+    structure: FloatArray  # (T+1, 7)
+    uavs: FloatArray  # (T+1, N, 4)
+    actions: FloatArray  # (T, N, 2)
+    structure_inputs: FloatArray  # (T, 5) the structure MPC's applied inputs
+    min_separation: FloatArray  # (T,)
+    inside: NDArray[np.bool_]  # (T, N)
+    obstacles: list[FloatArray] = field(default_factory=list)
+    target: tuple[float, float] = (0.0, 0.0)
+    frames: list[NDArray[np.uint8]] = field(default_factory=list)
+
+
+def _split_state(env: FormationEnv) -> tuple[FloatArray, FloatArray]:
+    s = np.asarray(env.state(), float)
+    return s[:7], s[7 : 7 + 4 * env.num_uavs].reshape(env.num_uavs, 4)
+
+
+def run_episode(env: FormationEnv, policy: Policy, seed: int | None = None,
+                video_every: int = 0) -> tuple[dict[str, Any], EpisodeRecord]:
+    """Run one episode; ``video_every > 0`` keeps every k-th rgb_array frame."""
+    t0 = time.perf_counter()
+    obs, _ = env.reset(seed=seed)
+    env_s, pol_s = time.perf_counter() - t0, 0.0
+    policy.reset(seed)
+    cfg, N = env.cfg, env.num_uavs
+    s, x = _split_state(env)
+    structures, uavs, actions, seps, inside = [s], [x], [], [], []
+    terms = dict.fromkeys(UAV_TERMS, 0.0)
+    returns = np.zeros(N)
+    hits = viol = 0
+    frames = [env.render()] if video_every else []
+    reached = False
+    while env.agents:
+        t1 = time.perf_counter()
+        act = policy.act(obs)
+        t2 = time.perf_counter()
+        obs, rew, term, _, info = env.step(act)
+        env_s, pol_s = env_s + time.perf_counter() - t2, pol_s + t2 - t1
+        s, x = _split_state(env)
+        structures.append(s)
+        uavs.append(x)
+        actions.append(np.stack([np.asarray(act[a], float) for a in env.possible_agents]))
+        for i, a in enumerate(env.possible_agents):
+            returns[i] += rew[a]
+            for k, v in info[a]["cost_terms"].items():
+                terms[k] += v
+        inside.append([info[a]["inside"] for a in env.possible_agents])
+        hits += sum(info[a]["in_obstacle"] for a in env.possible_agents)
+        d = np.hypot(*(x[:, None, :2] - x[None, :, :2]).transpose(2, 0, 1))[np.triu_indices(N, 1)]
+        viol += int(np.sum(d < cfg.d1))
+        seps.append(d.min() if d.size else np.inf)
+        reached = reached or any(term.values())
+        if video_every and len(structures) % video_every == 0:
+            frames.append(env.render())
+    steps = len(actions)
+    rec = EpisodeRecord(
+        structure=np.array(structures), uavs=np.array(uavs), actions=np.array(actions),
+        structure_inputs=np.asarray(env.plan.inputs[:steps]), min_separation=np.array(seps),
+        inside=np.array(inside, bool), obstacles=list(env.layout.obstacles),
+        target=env.layout.target, frames=[f for f in frames if f is not None],
+    )
+    metrics = _episode_metrics(env, rec, terms, returns, hits, viol, reached, seed)
+    metrics["policy_ms_per_step"] = 1e3 * pol_s / max(steps, 1)
+    metrics["env_ms_per_step"] = 1e3 * env_s / max(steps, 1)
+    return metrics, rec
+
+
+def _episode_metrics(env: FormationEnv, rec: EpisodeRecord, terms: dict[str, float], returns: FloatArray,
+                     hits: int, viol: int, reached: bool, seed: int | None) -> dict[str, Any]:
+    cfg = env.cfg
+    S = rec.structure
+    area = np.pi * S[:, A] * S[:, B]
+    overlap = 0.0
+    if rec.obstacles:
+        inter = structure_obstacle_areas(S[:, None, :], env.layout.packed_obstacles)[:, 0].sum(-1)
+        overlap = float(np.max(inter / area))
+    all_in = rec.inside.all(axis=1)
+    gather = int(np.argmax(all_in)) + 1 if all_in.any() else None
+    return {
+        "seed": seed,
+        "reached_target": bool(reached),
+        "steps": len(rec.actions),
+        "min_separation": float(rec.min_separation.min()) if len(rec.min_separation) else float("inf"),
+        "separation_violations": viol,
+        "uav_obstacle_hits": int(hits),
+        "structure_overlap_max": overlap,
+        "gather_steps": gather,
+        "inside_fraction": float(rec.inside[gather - 1 :].mean()) if gather else 0.0,
+        "area_deviation_max": float(np.max(np.abs(area - cfg.A0)) / cfg.A0),
+        "cost_terms": {k: float(v) for k, v in terms.items()},
+        "return_mean": float(returns.mean()),
+    }
+
+
+def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    """Means over episodes (booleans as rates; gather_steps over gathered episodes)."""
+    out: dict[str, Any] = {"episodes": len(episodes)}
+    for k, v in episodes[0].items():
+        if k == "seed":
+            continue
+        if k == "cost_terms":
+            out[k] = {t: float(np.mean([e[k][t] for e in episodes])) for t in v}
+        elif k == "gather_steps":
+            g = [e[k] for e in episodes if e[k] is not None]
+            out[k] = float(np.mean(g)) if g else None
+            out["gathered_rate"] = len(g) / len(episodes)
+        elif k == "min_separation":
+            out[k] = float(np.min([e[k] for e in episodes]))
+        else:
+            out[k] = float(np.mean([float(e[k]) for e in episodes]))
+    return out
+
+
+def evaluate(policy_spec: str, scenario: Any = "paper_passage", episodes: int = 1, seed: int = 0,
+             out: str | Path | None = None, video: bool = False, plots: bool = True,
+             progress: bool = False, **env_kwargs: Any) -> dict[str, Any]:
+    """Evaluate ``policy_spec`` (``mpc``, ``random``, ``pursuit``, ``sb3:PATH``) on a scenario.
+
+    Seeds are ``seed, seed+1, ...``.  Writes ``out/metrics.json``; with ``video``
+    a GIF (or MP4 if imageio-ffmpeg is installed) of the first episode; with
+    ``plots`` PNG figures (see :mod:`formation_env.plots`).  Returns the metrics dict.
+    """
+    from baselines.policies import make_policy
+
+    render_mode = "rgb_array" if video else None
+    env = FormationEnv(scenario, render_mode=render_mode, render_camera="overview" if video else "follow",
+                       **env_kwargs)
+    policy = make_policy(policy_spec, env)
+    eps, first = [], None
+    for e in _progress(range(episodes), progress, f"{policy_spec} on {env.scenario.name}"):
+        m, rec = run_episode(env, policy, seed + e, video_every=2 if (video and e == 0) else 0)
+        eps.append(m)
+        first = first or rec
+    env.close()
+    result = {
+        "scenario": env.scenario.name,
+        "scenario_spec": _jsonable(scenario_to_dict(env.scenario)),
+        "policy": policy_spec,
+        "config": _jsonable(dataclasses.asdict(env.cfg)),
+        "metric_definitions": EPISODE_METRICS,
+        "episodes": eps,
+        "summary": summarize(eps),
+    }
+    if out is not None:
+        _write_outputs(Path(out), result, first, env, video, plots)
+    return result
+
+
+def _write_outputs(out: Path, result: dict[str, Any], rec: EpisodeRecord | None, env: FormationEnv,
+                   video: bool, plots: bool) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(result, indent=2))
+    if rec is None:
+        return
+    if video and rec.frames:
+        write_video(rec.frames, out / "episode", fps=env.metadata["render_fps"])
+    if plots:
+        from .plots import plot_episode
+
+        plot_episode(rec, env.cfg, out, title=f"{result['policy']} on {result['scenario']}")
+
+
+def write_video(frames: list[NDArray[np.uint8]], stem: Path, fps: int = 20) -> Path:
+    """Write frames as MP4 when an ffmpeg backend is available, else as GIF."""
+    import imageio.v2 as imageio
+
+    try:
+        import imageio_ffmpeg  # noqa: F401
+
+        path = stem.with_suffix(".mp4")
+        imageio.mimsave(path, frames, fps=fps, macro_block_size=1)
+    except ImportError:
+        path = stem.with_suffix(".gif")
+        imageio.mimsave(path, frames, duration=1000 / fps, loop=0)
+    return path
+
+
+def comparison_table(results: list[dict[str, Any]]) -> str:
+    """A markdown table comparing several policies' summaries."""
+    cols = ["reached_target", "steps", "separation_violations", "min_separation", "uav_obstacle_hits",
+            "inside_fraction", "gather_steps", "return_mean", "policy_ms_per_step"]
+    terms = list(UAV_TERMS)
+    head = "| policy | " + " | ".join(cols + terms) + " |"
+    rows = [head, "|" + "---|" * (len(cols) + len(terms) + 1)]
+    for r in results:
+        s = r["summary"]
+        vals = [_fmt(s.get(c)) for c in cols] + [_fmt(s["cost_terms"][t]) for t in terms]
+        rows.append(f"| {r['policy']} | " + " | ".join(vals) + " |")
+    return "\n".join(rows)
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def _jsonable(x: Any) -> Any:
+    return json.loads(json.dumps(x, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
+
+
+def _progress(it: Any, enabled: bool, desc: str) -> Any:
+    if not enabled:
+        return it
+    try:
+        from tqdm.auto import tqdm
+
+        return tqdm(it, desc=desc)
+    except ImportError:
+        return it

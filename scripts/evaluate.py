@@ -1,0 +1,59 @@
+#!/usr/bin/env python
+"""Evaluate policies on a scenario: metrics.json, plots, and optionally a video.
+
+    python scripts/evaluate.py --policy mpc --scenario paper_passage --episodes 1 --seed 0 --out runs/demo --video
+
+Several policies (``--policy mpc,random``) write one sub-folder each and a
+``comparison.md`` table in ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from formation_env.evaluation import comparison_table, evaluate
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policy", default="mpc", help="mpc | random | pursuit | sb3:PATH (comma-separated for several)")
+    p.add_argument("--scenario", default="paper_passage", help="scenario name or JSON path")
+    p.add_argument("--episodes", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="runs/eval", help="output folder")
+    p.add_argument("--weights", default="default", help="weight preset: default | paper")
+    p.add_argument("--max-cycles", type=int, default=None)
+    p.add_argument("--video", action="store_true", help="write a GIF/MP4 of the first episode")
+    p.add_argument("--no-plots", action="store_true")
+    args = p.parse_args(argv)
+    if args.episodes < 1:
+        p.error("--episodes must be >= 1")
+    policies = [s for s in args.policy.split(",") if s]
+    out = Path(args.out)
+    env_kw = {"weights": args.weights}
+    if args.max_cycles:
+        env_kw["max_cycles"] = args.max_cycles
+    results = []
+    for spec in policies:
+        sub = out if len(policies) == 1 else out / spec.replace(":", "_").replace("/", "_")
+        try:
+            r = evaluate(spec, args.scenario, args.episodes, args.seed, sub, video=args.video,
+                         plots=not args.no_plots, progress=True, **env_kw)
+        except (ValueError, FileNotFoundError, TypeError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        results.append(r)
+        print(f"{spec}: {json.dumps(r['summary'], indent=1)}")
+    if len(results) > 1:
+        table = comparison_table(results)
+        (out / "comparison.md").write_text(table + "\n")
+        print(table)
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

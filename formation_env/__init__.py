@@ -14,3 +14,29 @@ __all__ = [
     "load_scenario",
     "make_scenario",
 ]
+
+# --- the environment, policies and registration (appended) -------------------
+from . import registration
+from .env import FormationEnv, env, parallel_env, raw_env
+from .gym_views import JointControlEnv, OneLearnerEnv
+from .observation import decode_observation, encode_observations
+from .policy import Policy, PursuitPolicy, RandomPolicy, as_policy
+from .registration import make_parallel
+
+__all__ += [
+    "FormationEnv",
+    "JointControlEnv",
+    "OneLearnerEnv",
+    "Policy",
+    "PursuitPolicy",
+    "RandomPolicy",
+    "as_policy",
+    "decode_observation",
+    "encode_observations",
+    "env",
+    "make_parallel",
+    "parallel_env",
+    "raw_env",
+]
+
+registration.register_all()

@@ -148,7 +148,7 @@ class FormationConfig:
         sw, uw = WEIGHT_PRESETS[preset]
         sw_over = {k: kwargs.pop(k) for k in list(kwargs) if k in _names(StructureWeights)}
         uw_over = {k: kwargs.pop(k) for k in list(kwargs) if k in _names(UAVWeights)}
-        check_known_keys(kwargs, cls.field_names(), "FormationConfig")
+        check_known_keys(kwargs, CONFIG_KEYS, "FormationConfig")
         sw = kwargs.pop("structure_weights", dataclasses.replace(sw, **sw_over))
         uw = kwargs.pop("uav_weights", dataclasses.replace(uw, **uw_over))
         return cls(structure_weights=sw, uav_weights=uw, **kwargs)

@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from formation_env.config import FormationConfig
 from formation_env.costs import uav_cost_terms
-from formation_env.dynamics import hold_inputs, uav_rollout
+from formation_env.dynamics import uav_rollout_blocked
 from formation_env.observation import decode_observation
 
 FloatArray = NDArray[np.float64]
@@ -62,7 +62,7 @@ class UAVMPC:
     def cost(self, x0: FloatArray, structure: FloatArray, others: FloatArray, U: FloatArray) -> FloatArray:
         """J_d ``(B, S)`` for candidates ``U`` ``(B, S, HC, 2)``; x0 ``(B, 4)``,
         structure ``(B, HP, 7)`` at t+1..t+HP, others ``(B, M, 2)``."""
-        traj = uav_rollout(x0[:, None], hold_inputs(U, self.cfg.HP_uav), self.cfg)
+        traj = uav_rollout_blocked(x0[:, None], U, self.cfg.HP_uav, self.cfg)
         terms = uav_cost_terms(traj, structure[:, None], others[:, None], U, self.cfg)
         return sum(terms.values())
 

@@ -105,6 +105,8 @@ class FormationConfig:
             "a0": self.a0 >= self.axis_min,
             "b0": self.b0 >= self.axis_min,
             "d1": self.d1 >= 0 and self.d2 > 0,
+            "l2": self.l2 > 0,
+            "l4": self.l4 > 0,
         }
         for key in ("dalpha_max", "u1_max", "u_v_max", "u_alpha_max", "u_theta_max", "u_a_max", "u_b_max"):
             checks[key] = getattr(self, key) >= 0

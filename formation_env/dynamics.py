@@ -119,3 +119,26 @@ def structure_rollout_blocked(s0: FloatArray, U: FloatArray, horizon: int, cfg: 
     tail[..., A] = np.maximum(last[..., A, None] + j * u[..., 3, None], cfg.axis_min)
     tail[..., B] = np.maximum(last[..., B, None] + j * u[..., 4, None], cfg.axis_min)
     return np.concatenate([head, tail], -2)
+
+
+def uav_rollout_blocked(x0: FloatArray, U: FloatArray, horizon: int, cfg: FormationConfig) -> FloatArray:
+    """Same as ``uav_rollout(x0, hold_inputs(U, horizon))`` for blocked inputs
+    ``(..., HC, 2)``, with the held tail in closed form (see
+    :func:`structure_rollout_blocked`; the heading is wrapped at the end, which
+    changes nothing since it only enters through cos and sin)."""
+    hc = min(U.shape[-2], horizon)
+    head = uav_rollout(x0, U[..., :hc, :], cfg)
+    if hc == horizon:
+        return head
+    last, u = head[..., -1, :], U[..., hc - 1, :]
+    j = np.arange(1, horizon - hc + 1) * cfg.dt
+    v = np.clip(last[..., V, None] + j * u[..., 0, None], cfg.v_min, cfg.v_max)
+    alpha = last[..., ALPHA, None] + j * u[..., 1, None]
+    v_prev = np.concatenate([last[..., V, None], v[..., :-1]], -1)
+    alpha_prev = np.concatenate([last[..., ALPHA, None], alpha[..., :-1]], -1)
+    tail = np.empty(head.shape[:-2] + (horizon - hc, 4))
+    tail[..., X] = last[..., X, None] + cfg.dt * np.cumsum(v_prev * np.cos(alpha_prev), -1)
+    tail[..., Y] = last[..., Y, None] + cfg.dt * np.cumsum(v_prev * np.sin(alpha_prev), -1)
+    tail[..., V] = v
+    tail[..., ALPHA] = wrap_angle(alpha)
+    return np.concatenate([head, tail], -2)

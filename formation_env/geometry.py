@@ -77,7 +77,7 @@ def as_convex_polygon(obstacle: Any, name: str = "obstacle") -> FloatArray:
         raise ValueError(f"{name}: expected at least 3 vertices of shape (V, 2), got shape {v.shape}")
     if not np.all(np.isfinite(v)):
         raise ValueError(f"{name}: vertices must be finite")
-    if len(v) > 3 and np.allclose(v[0], v[-1]):
+    if len(v) > 3 and np.array_equal(v[0], v[-1]):
         v = v[:-1]  # explicitly closed ring
     e = np.roll(v, -1, axis=0) - v
     if np.any(np.hypot(e[:, 0], e[:, 1]) == 0):
@@ -146,9 +146,14 @@ def _unit_disc_area_xy(ax: FloatArray, ay: FloatArray) -> FloatArray:
     inv = np.where(hit, 1.0, 0.0) / np.where(dd > 0, dd, 1.0)
     t1 = np.clip((-ad - sq) * inv, 0.0, 1.0)
     t2 = np.clip((-ad + sq) * inv, 0.0, 1.0)
-    p1x, p1y = ax + t1 * dx, ay + t1 * dy
-    p2x, p2y = ax + t2 * dx, ay + t2 * dy
-    area = _sector(ax, ay, p1x, p1y) + 0.5 * (p1x * p2y - p1y * p2x) + _sector(p2x, p2y, bx, by)
+    # Use the endpoints themselves where the crossing is clipped: a recomputed point is
+    # off by rounding, which matters for _sector when the endpoint is near the centre.
+    p1x, p1y = np.where(t1 <= 0, ax, ax + t1 * dx), np.where(t1 <= 0, ay, ay + t1 * dy)
+    p2x, p2y = np.where(t2 >= 1, bx, ax + t2 * dx), np.where(t2 >= 1, by, ay + t2 * dy)
+    # Sectors only for non-empty outside pieces: atan2 of two (near-)zero vectors is arbitrary.
+    s1 = np.where(t1 > 0, _sector(ax, ay, p1x, p1y), 0.0)
+    s2 = np.where((t2 < 1) & (dd > 0), _sector(p2x, p2y, bx, by), 0.0)
+    area = s1 + 0.5 * (p1x * p2y - p1y * p2x) + s2
     return np.sum(area, -1)
 
 

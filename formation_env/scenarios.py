@@ -110,7 +110,7 @@ class Scenario:
         return _scattered(rng, n, np.asarray(self.start), self.scatter, cfg)
 
 
-SCENARIO_FIELDS = tuple(f.name for f in dataclasses.fields(Scenario) if f.name != "random_pool")
+SCENARIO_FIELDS = tuple(f.name for f in dataclasses.fields(Scenario))
 
 
 def _check_uav_start(value: Any, n: int) -> Any:
@@ -232,6 +232,7 @@ def scenario_from_dict(d: dict[str, Any]) -> Scenario:
     check_known_keys(d, SCENARIO_FIELDS, "scenario")
     d = dict(d)
     d["obstacles"] = tuple(d.get("obstacles", ()))
+    d["random_pool"] = tuple(d.get("random_pool", ()))
     return Scenario(**d)
 
 
@@ -254,6 +255,7 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
     """JSON-ready dict of a scenario (round-trips through :func:`scenario_from_dict`)."""
     d = {k: getattr(s, k) for k in SCENARIO_FIELDS}
     d["obstacles"] = [o.tolist() for o in s.obstacles]
+    d["random_pool"] = list(s.random_pool)
     if isinstance(s.uav_start, np.ndarray):
         d["uav_start"] = s.uav_start.tolist()
     return d

@@ -40,7 +40,7 @@ class UAVMPCSettings:
     n_iters: int = 2  #: cross-entropy iterations
     n_elite: int = 6
     std0: float = 0.4  #: initial std as a fraction of the bounds
-    n_polish: int = 2  #: compass-search iterations
+    n_polish: int = 1  #: compass-search iterations
     polish_step: float = 0.2
     seed: int = 0
 

@@ -228,7 +228,8 @@ def write_video(frames: list[NDArray[np.uint8]], stem: Path, fps: int = 20) -> P
 def comparison_table(results: list[dict[str, Any]]) -> str:
     """A markdown table comparing several policies' summaries."""
     cols = ["reached_target", "steps", "separation_violations", "min_separation", "uav_obstacle_hits",
-            "inside_fraction", "gather_steps", "return_mean", "policy_ms_per_step"]
+            "inside_fraction", "gather_steps", "structure_overlap_max", "area_deviation_max", "return_mean",
+            "policy_ms_per_step"]
     terms = list(UAV_TERMS)
     head = "| policy | " + " | ".join(cols + terms) + " |"
     rows = [head, "|" + "---|" * (len(cols) + len(terms) + 1)]

@@ -22,15 +22,15 @@ from numpy.typing import NDArray
 
 from .config import FormationConfig
 from .env import FormationEnv
-from .policy import Policy, PursuitPolicy, as_policy
+from .policy import Policy, as_policy
 
 
 def _default_others_policy(cfg: FormationConfig, num_uavs: int) -> Policy:
-    """The policy that flies the non-learning UAVs of :class:`OneLearnerEnv` by default.
+    """The policy that flies the non-learning UAVs of :class:`OneLearnerEnv` by default:
+    the paper's UAV MPC (imported here because ``baselines`` builds on this package)."""
+    from baselines.uav_mpc import MPCPolicy
 
-    The one place to change it (the lead will switch it to the MPC baseline).
-    """
-    return PursuitPolicy(cfg, num_uavs)
+    return MPCPolicy(cfg, num_uavs)
 
 
 class JointControlEnv(gymnasium.Env, EzPickle):

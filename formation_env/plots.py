@@ -28,21 +28,23 @@ def _plt() -> Any:
     return plt
 
 
-def _draw_world(ax: Any, rec: Any, t_end: int, snapshots: list[int], paths: bool = True) -> None:
+def _draw_world(ax: Any, rec: Any, t_end: int, snapshots: list[int], whole: bool = True) -> None:
+    """Obstacles, ellipse snapshots and UAV paths; ``whole=False`` frames only the paths
+    and ellipses up to ``t_end`` (obstacles and target outside are not drawn)."""
     from matplotlib.patches import Polygon as MplPolygon
 
-    for o in rec.obstacles:
-        ax.add_patch(MplPolygon(o, closed=True, fc="0.6", ec="0.25", zorder=1))
-    ax.plot(*rec.target, marker="x", color="green", ms=10, mew=2, zorder=3)
+    if whole:
+        for o in rec.obstacles:
+            ax.add_patch(MplPolygon(o, closed=True, fc="0.6", ec="0.25", zorder=1))
+        ax.plot(*rec.target, marker="x", color="green", ms=10, mew=2, zorder=3)
     cmap = _plt().get_cmap("viridis")
     for j, t in enumerate(snapshots):
         s = rec.structure[t]
         ring = ellipse_boundary(s[[XC, YC]], s[A], s[B], s[THETA], 128)
         ax.plot(*np.vstack([ring, ring[:1]]).T, color=cmap(j / max(len(snapshots) - 1, 1)), lw=1.2, zorder=2)
         ax.plot(*rec.uavs[t, :, :2].T, ".", color=cmap(j / max(len(snapshots) - 1, 1)), ms=4, zorder=4)
-    if paths:
-        for i in range(rec.uavs.shape[1]):
-            ax.plot(*rec.uavs[: t_end + 1, i, :2].T, lw=0.6, color="tab:red", alpha=0.6, zorder=3)
+    for i in range(rec.uavs.shape[1]):
+        ax.plot(*rec.uavs[: t_end + 1, i, :2].T, lw=0.6, color="tab:red", alpha=0.6, zorder=3)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -64,7 +66,7 @@ def plot_episode(rec: Any, cfg: FormationConfig, out: str | Path, title: str = "
     t_g = int(np.argmax(all_in)) + 1 if all_in.any() else min(T, 200)
     t_g = max(min(t_g + 20, T), 1)
     fig, ax = plt.subplots(figsize=(7, 6))
-    _draw_world(ax, rec, t_g, list(np.linspace(0, t_g, 4).astype(int)))
+    _draw_world(ax, rec, t_g, list(np.linspace(0, t_g, 4).astype(int)), whole=False)
     ax.set_title(f"Gathering, steps 0 to {t_g} (Fig. 6 style)")
     paths.append(_save(fig, out / "gathering.png"))
 

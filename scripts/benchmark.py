@@ -25,9 +25,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from formation_env.config import FormationConfig  # noqa: E402
-from formation_env.scenarios import make_scenario  # noqa: E402
-from formation_env.structure_mpc import StructureMPC, StructureMPCSettings, plan_structure  # noqa: E402
+from formation_env.config import FormationConfig
+from formation_env.scenarios import make_scenario
+from formation_env.structure_mpc import StructureMPC, StructureMPCSettings, plan_structure
 
 HIGH_EFFORT_STRUCTURE = StructureMPCSettings(n_samples=1500, n_iters=12, n_elite=40, n_polish=8)
 

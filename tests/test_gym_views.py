@@ -15,7 +15,6 @@ import formation_env
 from formation_env import registration
 from formation_env.env import FormationEnv
 from formation_env.gym_views import JointControlEnv, OneLearnerEnv
-from formation_env.policy import PursuitPolicy
 
 SHORT = 30
 GYM_IDS = ["formation_env/FormationJoint-v0", "formation_env/FormationOneLearner-v0"]
@@ -63,7 +62,9 @@ def test_joint_env_matches_parallel_env() -> None:
 
 def test_one_learner_env_default_and_custom_others() -> None:
     e = OneLearnerEnv(learner=1, scenario="paper_gathering", num_uavs=3, max_cycles=SHORT)
-    assert isinstance(e.others_policy, PursuitPolicy)
+    from baselines.uav_mpc import MPCPolicy
+
+    assert isinstance(e.others_policy, MPCPolicy)
     assert e.learner == "uav_1" and e.others == ["uav_0", "uav_2"]
     obs, info = e.reset(seed=0)
     assert e.observation_space.contains(obs) and "inside" in info

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from baselines.policies import make_policy
-from baselines.uav_mpc import MPCPolicy, UAVMPC
+from baselines.uav_mpc import UAVMPC, MPCPolicy
 from formation_env import FormationConfig
 from formation_env.env import parallel_env
 from formation_env.evaluation import EPISODE_METRICS, evaluate, run_episode
@@ -23,7 +23,10 @@ GATE = {
     "name": "short_gate",
     "start": [0.0, 0.0],
     "target": [700.0, 0.0],
-    "obstacles": [[[350, 150], [450, 150], [450, 450], [350, 450]], [[350, -450], [450, -450], [450, -150], [350, -150]]],
+    "obstacles": [
+        [[350, 150], [450, 150], [450, 450], [350, 450]],
+        [[350, -450], [450, -450], [450, -150], [350, -150]],
+    ],
     "num_uavs": 5,
     "uav_start": "line",
     "max_cycles": 250,

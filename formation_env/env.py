@@ -21,10 +21,10 @@ from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from .config import CONFIG_KEYS, FormationConfig, check_known_keys
 from .costs import UAV_TERMS
-from .dynamics import A, B
-from .observation import OBS_LIMIT, encode_observations, observation_size
+from .dynamics import XC, YC, A, B
+from .observation import OBS_LIMIT, BlockCache, FastEncoder, block_caches, observation_size
 from .scenarios import Scenario, make_scenario, random_layout
-from .simulation import UAVFacts, step_uavs, uav_facts
+from .simulation import StepKernel, StructureStepCache, UAVFacts, structure_step_caches
 from .structure_mpc import StructurePlan, plan_structure
 
 FloatArray = NDArray[np.float64]
@@ -34,6 +34,8 @@ STATE_LIMIT = 1e7
 #: Positions kept per UAV for the rendered trails.
 TRAIL_LENGTH = 30
 RENDER_CAMERAS = ("follow", "overview")
+#: Dtypes of stacked actions that take the fast validation path (anything else is checked one by one).
+_FAST_ACTION_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 
 
 class FormationEnv(ParallelEnv, EzPickle):
@@ -187,6 +189,13 @@ class FormationEnv(ParallelEnv, EzPickle):
         self._rng: np.random.Generator | None = None
         self._uavs: FloatArray | None = None
         self._renderer: Any = None
+        self._encoder = FastEncoder(self.cfg, n)
+        self._kernel: StepKernel | None = None
+        self._obstacles: FloatArray | None = None
+        # Per-step structure constants for the whole plan, built when the plan or the obstacles
+        # change (plans are cached and shared by resets: later episodes of a layout reuse them).
+        self._step_cache_plan: StructurePlan | None = None
+        self._step_cache: list[tuple[StructureStepCache, BlockCache]] = []
 
     # ------------------------------------------------------------------ spaces
     def _build_spaces(self, n: int) -> None:
@@ -221,14 +230,20 @@ class FormationEnv(ParallelEnv, EzPickle):
             self._rng = np.random.default_rng(seed)
         self.layout = self._draw_layout(self._rng)
         self.plan: StructurePlan = plan_structure(self.layout, self.cfg)
-        self._obstacles = self.layout.packed_obstacles
+        obstacles = self.layout.packed_obstacles
+        same_obstacles = self._obstacles is not None and np.array_equal(obstacles, self._obstacles)
+        if not same_obstacles:
+            self._kernel, self._obstacles = StepKernel(self.cfg, self.num_uavs, obstacles), obstacles
+        if self.plan is not self._step_cache_plan or not same_obstacles:
+            self._step_cache_plan, self._step_cache = self.plan, self._build_step_cache()
         self._t = 0
         self._structure = self.plan.states[0]
-        self._uavs = np.asarray(self.layout.uav_states0(self._rng, self.cfg), float)
-        self._facts = uav_facts(self._uavs[None], self._structure[None], self._obstacles)
+        self._kstep = self._kernel.facts(self.layout.uav_states0(self._rng, self.cfg), self._step_cache[0][0])
+        self._uavs = self._kstep.states
         self._trails: deque[FloatArray] = deque([self._uavs[:, :2].copy()], maxlen=TRAIL_LENGTH)
         self._extent = _world_extent(self.layout, self._uavs, self.cfg.a0)
         self.agents = list(self.possible_agents)
+        self._agent_set = frozenset(self.agents)
         obs = self._observe()
         infos = {a: self._facts_info(i) for i, a in enumerate(self.agents)}
         if self.render_mode == "human":
@@ -250,20 +265,28 @@ class FormationEnv(ParallelEnv, EzPickle):
     def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         u = self._validate_actions(actions)
         t = self._t + 1
-        structure = self.plan.states[t]
-        res = step_uavs(self._uavs[None], u[None], structure[None], self.cfg, self._obstacles)
-        self._t, self._structure, self._uavs, self._facts = t, structure, res.states[0], res.facts
-        self._trails.append(self._uavs[:, :2].copy())
+        # The structure is replayed from the plan.  The UAV step is simulation.step_uavs and
+        # uav_facts (B = 1) done by the step kernel, which shares its intermediates with the
+        # observation encoder; both give the reference functions' values bit for bit.
+        consts = self._step_cache[t]
+        k = self._kernel.step(self._kstep, u, consts[0])  # type: ignore[union-attr]
+        self._t, self._structure, self._uavs, self._kstep = t, self.plan.states[t], k.states, k
+        self._trails.append(k.states[:, :2].copy())
         reached = self.plan.reached_step is not None and t >= self.plan.reached_step
         # The plan ends at max_cycles unless max_cycles grew after reset; never step past it.
         truncated = not reached and t >= min(int(self.max_cycles), self.plan.T)
         agents = self.agents
-        obs = self._observe()
-        rewards, infos = {}, {}
-        for i, a in enumerate(agents):
-            terms = {k: float(res.cost_terms[k][0, i]) for k in UAV_TERMS}
-            rewards[a] = -sum(terms.values())
-            infos[a] = {"cost_terms": terms, **self._facts_info(i)}
+        obs = self._observe(consts[1])
+        rows = list(zip(*[k.terms[name][0].tolist() for name in UAV_TERMS], strict=True))  # type: ignore[index]
+        rewards = {a: -sum(row) for a, row in zip(agents, rows, strict=True)}  # -sum(terms.values())
+        infos = {
+            a: {"cost_terms": _terms_dict(row), "inside": inside, "d_M": d_M, "nearest_distance": near,
+                "in_obstacle": in_obs}
+            for a, row, inside, d_M, near, in_obs in zip(
+                agents, rows, k.inside.tolist(), k.d_M.tolist(), k.nearest_distance.tolist(),
+                k.in_obstacle.tolist(), strict=True,
+            )
+        }
         terminations = dict.fromkeys(agents, reached)
         truncations = dict.fromkeys(agents, truncated)
         if reached or truncated:
@@ -278,6 +301,18 @@ class FormationEnv(ParallelEnv, EzPickle):
             raise RuntimeError("the episode is over (or reset() was never called): call reset() before step()")
         if not isinstance(actions, Mapping):
             raise TypeError(f"actions must be a dict {{agent: action}}, got {type(actions).__name__}")
+        if actions.keys() == self._agent_set:
+            # Fast path: the actions stack into a finite (N, 2) float array.  Anything else (or a
+            # failed check) goes through the per-agent checks below, which accept the same actions
+            # with the same values and raise the precise error otherwise.
+            try:
+                u = np.array([actions[a] for a in self.agents])
+            except Exception:  # ragged or unconvertible: the per-agent checks name the agent
+                u = None
+            if u is not None and u.shape == (len(self.agents), 2) and u.dtype in _FAST_ACTION_DTYPES:
+                u = u.astype(np.float64)
+                if np.logical_and.reduce(np.isfinite(u), axis=None):
+                    return u
         unknown = [a for a in actions if a not in self._index]
         if unknown:
             raise ValueError(f"unknown agent(s) {unknown}; agents are {self.agents}")
@@ -290,16 +325,32 @@ class FormationEnv(ParallelEnv, EzPickle):
         return u
 
     # ------------------------------------------------------------ observations
-    def _structure_blocks(self) -> FloatArray:
-        """Current structure state and its HP_uav predicted states ``(HP_uav + 1, 7)``."""
-        H, t, plan = self.cfg.HP_uav, self._t, self.plan
+    def _structure_blocks(self, t: int | None = None) -> FloatArray:
+        """Structure state at step t (default: now) and its HP_uav predicted states ``(HP_uav + 1, 7)``."""
+        H, plan = self.cfg.HP_uav, self.plan
+        t = self._t if t is None else t
         # At the plan's last state there is no prediction made at t: shift the one made at t-1.
         pred = plan.predicted(t, H) if t < plan.T else plan.predicted(plan.T - 1, H + 1)[1:]
-        return np.concatenate([self._structure[None], pred], 0)
+        return np.concatenate([plan.states[t][None], pred], 0)
 
-    def _observe(self) -> dict[str, NDArray[np.float32]]:
-        obs = encode_observations(self._uavs[None], self._structure_blocks()[None], self.cfg)[0]
+    def _build_step_cache(self) -> list[tuple[StructureStepCache, BlockCache]]:
+        """The kernel's and the encoder's constants for the structure at every step of the plan."""
+        blocks = np.stack([self._structure_blocks(t) for t in range(self.plan.T + 1)])
+        encoder = block_caches(blocks, self.cfg)
+        kernel = structure_step_caches(self.plan.states[: self.plan.T + 1], blocks[:, :, [XC, YC]], self._obstacles)
+        return list(zip(kernel, encoder, strict=True))
+
+    def _observe(self, blocks: BlockCache | None = None) -> dict[str, NDArray[np.float32]]:
+        """``encode_observations`` of the current state (B = 1), one array per agent."""
+        k = self._kstep
+        blocks = self._step_cache[self._t][1] if blocks is None else blocks
+        obs = self._encoder.encode(k.states, k.rot, k.vec, k.dist, blocks)
         return {a: obs[i].copy() for i, a in enumerate(self.possible_agents)}
+
+    @property
+    def _facts(self) -> UAVFacts:
+        """The current :class:`~formation_env.simulation.UAVFacts` (B = 1)."""
+        return self._kstep.uav_facts()
 
     def _facts_info(self, i: int) -> dict[str, Any]:
         f: UAVFacts = self._facts
@@ -360,6 +411,15 @@ class FormationEnv(ParallelEnv, EzPickle):
 # ---------------------------------------------------------------------------
 # Helpers
 # ---------------------------------------------------------------------------
+
+def _make_terms_dict() -> Any:
+    """``row -> dict(zip(UAV_TERMS, row))`` as a dict display (twice as fast for the per-step infos)."""
+    body = ", ".join(f"{k!r}: row[{i}]" for i, k in enumerate(UAV_TERMS))
+    return eval(f"lambda row: {{{body}}}")  # built from the constant UAV_TERMS only
+
+
+_terms_dict = _make_terms_dict()
+
 
 def _check_choice(name: str, value: Any, choices: tuple) -> None:
     if value not in choices:

@@ -22,6 +22,9 @@ structure's predicted states (what the UAV MPC of the paper needs, SPEC 6).
 Values are clipped to ``[-OBS_LIMIT, OBS_LIMIT]``.  :func:`decode_observation`
 inverts the encoding; the J_d terms computed from decoded quantities equal the
 world-frame ones, because J_d is invariant under rigid motions.
+
+:class:`FastEncoder` is what the env runs: :func:`encode_observations` for one
+env from the step kernel's shared intermediates, equal to it bit for bit.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from numpy.typing import NDArray
 
 from .config import FormationConfig
 from .dynamics import ALPHA, ALPHA_C, THETA, VC, XC, YC, A, B, V, X, Y
+from .simulation import clip_ufunc, others_index
 
 FloatArray = NDArray[np.float64]
 
@@ -92,7 +96,7 @@ def _others_features(uavs: FloatArray, cfg: FormationConfig) -> FloatArray:
     Bn, n = uavs.shape[:2]
     if n < 2:
         return np.zeros((Bn, n, 0))
-    idx = np.array([np.delete(np.arange(n), i) for i in range(n)])  # (N, N-1)
+    idx = others_index(n)  # (N, N-1)
     vel = uavs[..., V, None] * np.stack([np.cos(uavs[..., ALPHA]), np.sin(uavs[..., ALPHA])], -1)
     dp = uavs[:, idx, :2] - uavs[:, :, None, :2]  # (B, N, N-1, 2)
     dv = vel[:, idx] - vel[:, :, None]
@@ -161,3 +165,80 @@ def decode_observation(obs: NDArray, cfg: FormationConfig, num_uavs: int) -> dic
         "others": oth[..., :2] * L,
         "others_vel": oth[..., 2:] * cfg.v_max,
     }
+
+
+# --------------------------------------------------------------------------
+# Fast path for one env (no batch axis)
+# --------------------------------------------------------------------------
+
+class BlockCache:
+    """The pieces of the structure blocks ``(K, 7)`` that :meth:`FastEncoder.encode` needs at one step."""
+
+    __slots__ = ("angles", "axes", "centres")
+
+    def __init__(self, centres: FloatArray, angles: FloatArray, axes: FloatArray) -> None:
+        self.centres = centres  #: (K, 2) ``x_c, y_c``, the step kernel's first anchors
+        self.angles = angles  #: (K, 2) ``theta, alpha_c``
+        self.axes = axes  #: (K, 2) the encoded ``a / L, b / L``
+
+
+def block_caches(blocks: FloatArray, cfg: FormationConfig) -> list[BlockCache]:
+    """:class:`BlockCache` of each step's structure blocks ``(T, K, 7)`` (the same values as one by one)."""
+    blocks = np.asarray(blocks, float)
+    if blocks.ndim != 3 or blocks.shape[1] != num_structure_blocks(cfg) or blocks.shape[2] != 7:
+        raise ValueError(f"expected structure blocks (T, {num_structure_blocks(cfg)}, 7), got {blocks.shape}")
+    centres, angles = blocks[:, :, [XC, YC]], blocks[:, :, [THETA, ALPHA_C]]
+    axes = blocks[:, :, [A, B]] / cfg.a0
+    return [BlockCache(*piece) for piece in zip(centres, angles, axes, strict=True)]
+
+
+class FastEncoder:
+    """:func:`encode_observations` for one env (B = 1) from the step kernel's intermediates.
+
+    Same values bit for bit: the same operations on the same operands, written
+    into one preallocated row per agent instead of concatenated.  Not reentrant
+    (it owns its work buffer); each call returns a fresh array.
+    """
+
+    def __init__(self, cfg: FormationConfig, n: int) -> None:
+        self.cfg, self.n = cfg, n
+        self.K = K = num_structure_blocks(cfg)
+        self.D = observation_size(cfg, n)
+        M = max(n - 1, 0)
+        self._scale = np.array([[cfg.a0], [cfg.v_max]])  # (2, 1): positions / L, velocities / v_max
+        # Work buffer, every entry rewritten on each call.
+        self._out = out = np.empty((n, self.D))
+        S = self._S = out[:, 1 : 1 + STRUCTURE_BLOCK * K].reshape(n, K, STRUCTURE_BLOCK)
+        self._S_xy = S[..., 0:2].transpose(2, 0, 1)  # (2, N, K)
+        self._O = out[:, 1 + STRUCTURE_BLOCK * K :].reshape(n, M, 2, 2)
+        # The kernel's vectors (2 k, N, W): pairs [k, i, p N + j] (p = 0 velocity, 1 position),
+        # then the K structure centres minus own position; rotated (2 r, N, W).  Flat index in
+        # the rotated vectors of others' [i, m, p, r] (p = 0 position, 1 velocity), before adding
+        # the agent index j of the m-th nearest: r W N + i W + (1 - p) N.
+        self._W = W = 2 * n + K
+        i, p, r = np.arange(n)[:, None, None, None], np.arange(2)[:, None], np.arange(2)
+        self._gather_base = np.broadcast_to(r * W * n + i * W + (1 - p) * n, (n, M, 2, 2)).copy()
+
+    def encode(
+        self, x: FloatArray, rot: FloatArray, vec: FloatArray, dist: FloatArray, blocks: BlockCache
+    ) -> NDArray[np.float32]:
+        """Observations ``(N, D)`` float32 for UAV states ``x`` (N, 4), from the step kernel's
+        intermediates (:class:`formation_env.simulation.KernelStep`): ``rot`` (2, 2, N) the
+        per-agent rotations ``[[c, s], [-s, c]]``, ``vec`` its world vectors (pairs, then the
+        structure centres of ``blocks`` minus own position) and ``dist`` (N, N) the distances,
+        NaN on the diagonal."""
+        cfg, n, out, S = self.cfg, self.n, self._out, self._S
+        np.divide(x[:, V], cfg.v_max, out=out[:, 0])
+        # _to_frame for every vector: c * v0 + s * v1, -s * v0 + c * v1.
+        prod = vec[None, :, :, : self._W] * rot[:, :, :, None]  # (2 r, 2 k, N, W)
+        rotated = np.add(prod[:, 0], prod[:, 1])  # (2 r, N, W)
+        np.divide(rotated[:, :, 2 * n :], cfg.a0, out=self._S_xy)
+        # Others nearest first (stable: ties keep agent order; the NaN self-distance sorts last).
+        order = np.argsort(dist, axis=-1, kind="stable")[:, : n - 1, None, None]
+        np.divide(rotated.take(self._gather_base + order), self._scale, out=self._O)
+        # theta - alpha and alpha_c - alpha: cos at 2 and 6, sin at 3 and 7.
+        rel = blocks.angles - x[:, None, ALPHA, None]  # (N, K, 2)
+        np.cos(rel, out=S[..., 2::4])
+        np.sin(rel, out=S[..., 3::4])
+        S[..., 4:6] = blocks.axes
+        return clip_ufunc(out, -OBS_LIMIT, OBS_LIMIT, out=out).astype(np.float32)

@@ -24,14 +24,25 @@ from pettingzoo.test import (
 from formation_env.config import FormationConfig
 from formation_env.costs import UAV_TERMS, uav_cost_terms
 from formation_env.env import FormationEnv, env, parallel_env, raw_env
+from formation_env.geometry import pack_polygons
 from formation_env.observation import (
+    FastEncoder,
+    block_caches,
     decode_observation,
     encode_observations,
+    num_structure_blocks,
     observation_labels,
     observation_size,
 )
 from formation_env.policy import CallablePolicy, Policy, PursuitPolicy, RandomPolicy, as_policy
-from formation_env.simulation import nearest_distances, points_in_convex_polygons, step_uavs
+from formation_env.simulation import (
+    StepKernel,
+    nearest_distances,
+    points_in_convex_polygons,
+    step_uavs,
+    structure_step_cache,
+    uav_facts,
+)
 
 SHORT = 40  # max_cycles in the checkers: keeps plans and episodes short
 
@@ -482,3 +493,171 @@ def test_policy_adapters() -> None:
     assert np.array_equal(a1["uav_0"], a2["uav_0"])
     assert np.all(np.abs(a1["uav_0"]) <= np.asarray(cfg.uav_u_max, np.float32))
     assert pursuit.act({}) == {}
+
+
+# --------------------------------------------------------------------------
+# The env's fast step path (StepKernel, FastEncoder) is the reference, bit for bit
+# --------------------------------------------------------------------------
+
+def _facts_dict(f: Any, i: int) -> dict[str, Any]:
+    return {"inside": bool(f.inside[0, i]), "d_M": float(f.d_M[0, i]),
+            "nearest_distance": float(f.nearest_distance[0, i]), "in_obstacle": bool(f.in_obstacle[0, i])}
+
+
+def _reference_blocks(e: FormationEnv, t: int) -> np.ndarray:
+    H, plan = e.cfg.HP_uav, e.plan
+    pred = plan.predicted(t, H) if t < plan.T else plan.predicted(plan.T - 1, H + 1)[1:]
+    return np.concatenate([plan.states[t][None], pred], 0)
+
+
+def _reference_step(e: FormationEnv, actions: dict[str, Any]) -> tuple[dict, dict, dict, np.ndarray]:
+    """FormationEnv.step written with the batch-first reference functions (step_uavs,
+    encode_observations): observations, rewards, infos and the new UAV states."""
+    u = np.stack([np.asarray(actions[a], np.float64) for a in e.agents])
+    t = e._t + 1
+    structure = e.plan.states[t]
+    res = step_uavs(e._uavs[None], u[None], structure[None], e.cfg, e.layout.packed_obstacles)
+    obs = encode_observations(res.states, _reference_blocks(e, t)[None], e.cfg)[0]
+    rewards, infos = {}, {}
+    for i, a in enumerate(e.agents):
+        terms = {k: float(res.cost_terms[k][0, i]) for k in UAV_TERMS}
+        rewards[a] = -sum(terms.values())
+        infos[a] = {"cost_terms": terms, **_facts_dict(res.facts, i)}
+    return {a: obs[i] for i, a in enumerate(e.agents)}, rewards, infos, res.states[0]
+
+
+def _assert_same_obs(got: dict, want: dict) -> None:
+    assert list(got) == list(want)
+    for a in want:
+        assert got[a].dtype == np.float32 and got[a].shape == want[a].shape
+        assert np.array_equal(got[a], want[a]), a
+
+
+def _assert_same_infos(got: dict, want: dict) -> None:
+    assert list(got) == list(want)
+    for a in want:
+        assert list(got[a]) == list(want[a]) and got[a] == want[a], a
+        assert [type(v) for v in got[a].values()] == [type(v) for v in want[a].values()]
+
+
+@pytest.mark.parametrize(
+    ("scenario", "kwargs"),
+    [
+        ("paper_passage", {}),
+        ("paper_gathering", {"num_uavs": 3, "dt": 0.5}),
+        ("random", {"num_uavs": 2, "weights": "paper"}),
+        ("paper_passage", {"num_uavs": 1}),
+        ("paper_passage", {"num_uavs": 4, "HP_uav": 12, "obstacles": []}),
+    ],
+    ids=["passage", "gathering-n3-dt", "random-n2", "passage-n1", "no-obstacles-H12"],
+)
+def test_env_step_equals_reference_functions(scenario: str, kwargs: dict[str, Any]) -> None:
+    e = parallel_env(scenario, max_cycles=SHORT, **kwargs)
+    rng = np.random.default_rng(7)
+    for episode in range(2):
+        obs, infos = e.reset(seed=episode)
+        ref_obs = encode_observations(e._uavs[None], _reference_blocks(e, 0)[None], e.cfg)[0]
+        ref_facts = uav_facts(e._uavs[None], e.plan.states[0][None], e.layout.packed_obstacles)
+        _assert_same_obs(obs, {a: ref_obs[i] for i, a in enumerate(e.agents)})
+        _assert_same_infos(infos, {a: _facts_dict(ref_facts, i) for i, a in enumerate(e.agents)})
+        while e.agents:  # to truncation: the last step observes the plan's final state
+            kinds = [np.float32, np.float64, list]
+            actions = {a: kinds[i % 3](random_actions(e, rng, scale=2.0)[a]) for i, a in enumerate(e.agents)}
+            want_obs, want_rew, want_infos, want_states = _reference_step(e, actions)
+            got_obs, got_rew, _, _, got_infos = e.step(actions)
+            _assert_same_obs(got_obs, want_obs)
+            assert got_rew == want_rew
+            _assert_same_infos(got_infos, want_infos)
+            assert np.array_equal(e._uavs, want_states)
+
+
+def _random_uavs(rng: np.random.Generator, n: int, obstacles: np.ndarray) -> np.ndarray:
+    x = np.concatenate([rng.uniform(-300, 300, (n, 2)), rng.uniform(2, 6, (n, 1)), rng.uniform(-4, 4, (n, 1))], 1)
+    if n >= 3:
+        x[1, :2] = x[0, :2]  # a tie in the distances (the encoding keeps agent order)
+        x[2, :2] = x[0, :2] + [3.0, -4.0]
+    if n >= 4:
+        x[3, :2] = 1e6  # far away: observation entries are clipped
+    if n >= 5 and len(obstacles):
+        x[4, :2] = obstacles[0, 0]  # on an obstacle vertex (inside, on the edge)
+    return x
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 8])
+@pytest.mark.parametrize("dt", [1.0, 0.4])
+@pytest.mark.parametrize("with_obstacles", [True, False])
+def test_step_kernel_and_fast_encoder_equal_the_reference(n: int, dt: float, with_obstacles: bool) -> None:
+    cfg = FormationConfig(dt=dt)
+    rng = np.random.default_rng(n)
+    polys = [np.array(SQUARE, float) * 60 + [20, -30], [(-200, -10), (-120, -40), (-150, 60)]]
+    obstacles = pack_polygons(polys if with_obstacles else [])
+    kernel, encoder = StepKernel(cfg, n, obstacles), FastEncoder(cfg, n)
+    K = num_structure_blocks(cfg)
+    for _ in range(20):
+        x = _random_uavs(rng, n, obstacles)
+        blocks = np.concatenate([rng.uniform(-150, 150, (K, 2)), rng.uniform(2, 5, (K, 1)),
+                                 rng.uniform(-4, 4, (K, 2)), rng.uniform(20, 200, (K, 2))], 1)
+        s = blocks[0]
+        consts = structure_step_cache(s, blocks[:, :2], obstacles)
+        k0 = kernel.facts(x, consts)
+        ref_f = uav_facts(x[None], s[None], obstacles)
+        for name in ("d_M", "inside", "nearest_distance", "in_obstacle"):
+            assert np.array_equal(getattr(k0.uav_facts(), name), getattr(ref_f, name)), name
+        obs = encoder.encode(k0.states, k0.rot, k0.vec, k0.dist, block_caches(blocks[None], cfg)[0])
+        ref_obs = encode_observations(x[None], blocks[None], cfg)[0]
+        assert obs.dtype == np.float32 and np.array_equal(obs, ref_obs)
+        u = rng.uniform(-3, 3, (n, 2))  # out of bounds too: clipped
+        k1 = kernel.step(k0, u, consts)
+        ref = step_uavs(x[None], u[None], s[None], cfg, obstacles)
+        assert np.array_equal(k1.states, ref.states[0])
+        for name in UAV_TERMS:
+            assert np.array_equal(k1.terms[name], ref.cost_terms[name]), name
+        for name in ("d_M", "inside", "nearest_distance", "in_obstacle"):
+            assert np.array_equal(getattr(k1.uav_facts(), name), getattr(ref.facts, name)), name
+    if with_obstacles and n >= 5:
+        assert k0.in_obstacle[4]
+
+
+@pytest.mark.parametrize("kind", ["float32", "float64", "list", "tuple", "int", "bool", "float16", "mixed", "order"])
+def test_fast_and_per_agent_action_checks_agree(kind: str) -> None:
+    """Actions the fast validation path takes and those it hands to the per-agent checks give
+    the same step as the same actions as float64 arrays."""
+    e, ref = (parallel_env(max_cycles=SHORT, num_uavs=4) for _ in range(2))
+    e.reset(seed=2)
+    ref.reset(seed=2)
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        base = {a: rng.uniform(-2, 2, 2).round(1) for a in e.agents}
+        conv = {
+            "float32": lambda v: v.astype(np.float32), "float64": lambda v: v, "list": lambda v: v.tolist(),
+            "tuple": lambda v: tuple(v.tolist()), "int": lambda v: v.round().astype(int),
+            "bool": lambda v: v > 0, "float16": lambda v: v.astype(np.float16), "order": lambda v: v,
+        }
+        if kind == "mixed":
+            fns = [conv["float32"], conv["list"], conv["int"], conv["float16"]]
+            actions = {a: fns[i](v) for i, (a, v) in enumerate(base.items())}
+        else:
+            actions = {a: conv[kind](v) for a, v in base.items()}
+        if kind == "order":
+            actions = dict(reversed(list(actions.items())))
+        as_f64 = {a: np.asarray(actions[a], np.float64) for a in ref.agents}
+        o1, r1, *_, i1 = e.step(actions)
+        o2, r2, *_, i2 = ref.step(as_f64)
+        assert r1 == r2 and i1 == i2 and all(np.array_equal(o1[a], o2[a]) for a in o1)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_fast_path_non_finite_action_names_the_agent(dtype: type, bad: float) -> None:
+    e = parallel_env(max_cycles=SHORT, num_uavs=3)
+    e.reset(seed=0)
+    before = e.state()
+    actions = {a: np.zeros(2, dtype) for a in e.agents}
+    actions["uav_1"] = np.array([0.5, bad], dtype)
+    with pytest.raises(ValueError, match="'uav_1' must be finite"):
+        e.step(actions)
+    assert np.array_equal(e.state(), before)
+    # Huge finite actions are valid (clipped).
+    big = np.finfo(np.float64).max
+    e.step({a: np.array([big, big]) for a in e.agents})
+    assert np.all(np.isfinite(e.state()))

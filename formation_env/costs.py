@@ -17,6 +17,8 @@ from .dynamics import ALPHA, ALPHA_C, THETA, XC, YC, A, B, V, wrap_angle
 from .geometry import ellipse_polygon_intersection_areas, f_blend, mahalanobis
 
 FloatArray = NDArray[np.float64]
+# np.add.reduce is what np.sum calls, without its Python-level overhead (these run in hot loops).
+_sum = np.add.reduce
 
 STRUCTURE_TERMS = ("J_target", "J_v", "J_ab", "J_abmin", "J_c")
 UAV_TERMS = ("J_t", "J_col", "J_n1", "J_n2", "J_u")
@@ -34,37 +36,37 @@ def horizon_weights(HP: int) -> FloatArray:
 
 def J_target(traj: FloatArray, p_target: ArrayLike, w_target: float) -> FloatArray:
     """Eq. (7): w_target * sum_k ||p_c(t+k) - p_target|| (p in m)."""
-    d = traj[..., [XC, YC]] - np.asarray(p_target, float)
-    return w_target * np.sum(np.hypot(d[..., 0], d[..., 1]), -1)
+    d = traj[..., XC : YC + 1] - np.asarray(p_target, float)
+    return w_target * _sum(np.hypot(d[..., 0], d[..., 1]), -1)
 
 
 def J_v(traj: FloatArray, A0: float, w_v: float) -> FloatArray:
     """Eq. (8), unsigned (SPEC 2): w_v * sum_k |pi a b - A0| (areas in m^2)."""
-    return w_v * np.sum(np.abs(np.pi * traj[..., A] * traj[..., B] - A0), -1)
+    return w_v * _sum(np.abs(np.pi * traj[..., A] * traj[..., B] - A0), -1)
 
 
 def J_ab(traj: FloatArray, a0: float, b0: float, w_ab: float) -> FloatArray:
     """Eq. (9), relative (SPEC 2): w_ab * sum_k |a - a0|/a0 + |b - b0|/b0."""
-    return w_ab * np.sum(np.abs(traj[..., A] - a0) / a0 + np.abs(traj[..., B] - b0) / b0, -1)
+    return w_ab * _sum(np.abs(traj[..., A] - a0) / a0 + np.abs(traj[..., B] - b0) / b0, -1)
 
 
 def J_abmin(traj: FloatArray, l1: float, l2: float, w_abmin: float) -> FloatArray:
     """Eq. (10): w_abmin * sum_k f(a, l1, l2) + f(b, l1, l2)."""
-    return w_abmin * np.sum(f_blend(traj[..., A], l1, l2) + f_blend(traj[..., B], l1, l2), -1)
+    return w_abmin * _sum(f_blend(traj[..., A], l1, l2) + f_blend(traj[..., B], l1, l2), -1)
 
 
 def structure_obstacle_areas(traj: FloatArray, obstacles: FloatArray) -> FloatArray:
     """Exact intersection areas ``(..., H, L)`` [m^2] of each predicted ellipse with
     each packed obstacle ``(L, V, 2)``."""
     return ellipse_polygon_intersection_areas(
-        traj[..., [XC, YC]], traj[..., A], traj[..., B], traj[..., THETA], obstacles
+        traj[..., XC : YC + 1], traj[..., A], traj[..., B], traj[..., THETA], obstacles
     )
 
 
 def J_c(areas: FloatArray, w_c: float) -> FloatArray:
     """Eq. (11): w_c * sum_k sum_l (HP - k)/HP * area_{l, t+k}; ``areas`` is ``(..., HP, L)``."""
     HP = areas.shape[-2]
-    return w_c * np.sum(horizon_weights(HP) * np.sum(areas, -1), -1)
+    return w_c * _sum(horizon_weights(HP) * _sum(areas, -1), -1)
 
 
 def structure_cost_terms(
@@ -93,34 +95,34 @@ def g(d_M: ArrayLike) -> FloatArray:
 
 def J_t(d_M: FloatArray, w_t: float, time_weights: ArrayLike) -> FloatArray:
     """Eq. (17): w_t * sum_k time_weight_k * g(d_M,k); ``d_M`` is ``(..., H)``."""
-    return w_t * np.sum(np.asarray(time_weights) * g(d_M), -1)
+    return w_t * _sum(np.asarray(time_weights) * g(d_M), -1)
 
 
 def J_col(d_ij: FloatArray, w_col: float, d1: float, d2: float) -> FloatArray:
     """Eq. (20): w_col * sum_j sum_k f(d_ijk, d1, d2); ``d_ij`` is ``(..., H, M)`` [m]."""
-    return w_col * np.sum(f_blend(d_ij, d1, d2), (-1, -2))
+    return w_col * _sum(f_blend(d_ij, d1, d2), axis=(-1, -2))
 
 
 def J_n1(v: FloatArray, w_n1: float, v0: float) -> FloatArray:
     """Eq. (22): w_n1 * sum_k (v_k - v0)^2; ``v`` is ``(..., H)`` [m/s]."""
-    return w_n1 * np.sum((v - v0) ** 2, -1)
+    return w_n1 * _sum((v - v0) ** 2, -1)
 
 
 def J_n2(d_M: FloatArray, heading_err: FloatArray, w_n2: float, HP: int, l3: float, l4: float) -> FloatArray:
     """Eq. (23, 24): (w_n2^0 / HP) * sum_k f(d_M,k, l3, l4) * wrap(alpha_k - alpha_c,k)^2."""
-    return (w_n2 / HP) * np.sum(f_blend(d_M, l3, l4) * wrap_angle(heading_err) ** 2, -1)
+    return (w_n2 / HP) * _sum(f_blend(d_M, l3, l4) * wrap_angle(heading_err) ** 2, -1)
 
 
 def J_u(U: FloatArray, HC: int) -> FloatArray:
     """Eq. (21): (1 / HC) * sum_k u1_k^2 + u2_k^2; ``U`` is ``(..., K, 2)``."""
-    return np.sum(U**2, (-1, -2)) / HC
+    return _sum(U**2, axis=(-1, -2)) / HC
 
 
 def uav_geometry(traj: FloatArray, structure: FloatArray) -> FloatArray:
     """Mahalanobis distance ``(..., H)`` of UAV positions ``(..., H, 4)`` to the
     structure states ``(..., H, 7)`` at the same times."""
     return mahalanobis(
-        traj[..., :2], structure[..., [XC, YC]], structure[..., A], structure[..., B], structure[..., THETA]
+        traj[..., :2], structure[..., XC : YC + 1], structure[..., A], structure[..., B], structure[..., THETA]
     )
 
 
@@ -131,6 +133,7 @@ def uav_cost_terms(
     U: FloatArray,
     cfg: FormationConfig,
     time_weights: ArrayLike | None = None,
+    d_M: FloatArray | None = None,
 ) -> dict[str, FloatArray]:
     """Every weighted J_d term by name.
 
@@ -138,12 +141,14 @@ def uav_cost_terms(
     the same times ``(..., H, 7)``; others: the other UAVs' positions ``(..., M, 2)``
     (the current ones, eq. 19; pad absent agents with ``inf``); U: own inputs
     ``(..., K, 2)``.  ``time_weights`` defaults to (HP - k)/HP (eq. 17); the
-    per-step reward passes ones with H = 1 (SPEC 4).
+    per-step reward passes ones with H = 1 (SPEC 4).  ``d_M`` may be passed when
+    the caller already has :func:`uav_geometry` of these arguments.
     """
     w = cfg.uav_weights
     H = traj.shape[-2]
     tw = horizon_weights(H) if time_weights is None else time_weights
-    d_M = uav_geometry(traj, structure)
+    if d_M is None:
+        d_M = uav_geometry(traj, structure)
     diff = traj[..., :, None, :2] - others[..., None, :, :]
     d_ij = np.hypot(diff[..., 0], diff[..., 1])
     return {

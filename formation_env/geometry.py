@@ -44,16 +44,21 @@ def to_ellipse_frame(p: ArrayLike, center: ArrayLike, a: ArrayLike, b: ArrayLike
 def mahalanobis(p: ArrayLike, center: ArrayLike, a: ArrayLike, b: ArrayLike, theta: ArrayLike) -> FloatArray:
     """d_M(p) = sqrt((p - p_c)^T M^-1 (p - p_c)), eq. (16) with M^-1 (SPEC 3).
 
-    Dimensionless: 1 on the ellipse boundary, < 1 inside.
+    Dimensionless: 1 on the ellipse boundary, < 1 inside.  (Written out rather
+    than through :func:`to_ellipse_frame`: it runs in the MPC's inner loop.)
     """
-    q = to_ellipse_frame(p, center, a, b, theta)
-    return np.sqrt(q[..., 0] ** 2 + q[..., 1] ** 2)
+    p, center = np.asarray(p, float), np.asarray(center, float)
+    dx, dy = p[..., 0] - center[..., 0], p[..., 1] - center[..., 1]
+    c, s = np.cos(theta), np.sin(theta)
+    u = (c * dx + s * dy) / a
+    v = (-s * dx + c * dy) / b
+    return np.sqrt(u * u + v * v)
 
 
 def f_blend(x: ArrayLike, l_start: ArrayLike, l_width: ArrayLike) -> FloatArray:
     """The weighting function f of Fig. 2: 1 for x <= l_start, 0 for x >= l_start + l_width,
     a cosine blend in between (C1-continuous)."""
-    s = np.clip((np.asarray(x, float) - l_start) / l_width, 0.0, 1.0)
+    s = np.minimum(np.maximum((np.asarray(x, float) - l_start) / l_width, 0.0), 1.0)
     return 0.5 * (1.0 + np.cos(np.pi * s))
 
 

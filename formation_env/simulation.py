@@ -275,7 +275,7 @@ class StepKernel:
         np.subtract(np.pi, np.mod(np.pi - vu[1], 2 * np.pi), out=buf[5])  # wrap_angle
         out = self._facts(buf, s)
         terms = uav_cost_terms(out.states[None, :, None, :], s.state, out.others[None], applied[None, :, None, :],
-                               cfg, time_weights=self._ones)
+                               cfg, time_weights=self._ones, d_M=out.d_M[None, :, None])
         out.terms = terms
         return out
 

@@ -146,19 +146,18 @@ def _unit_disc_area_xy(ax: FloatArray, ay: FloatArray) -> FloatArray:
     dd = dx * dx + dy * dy
     ad = ax * dx + ay * dy
     disc = ad * ad - dd * (ax * ax + ay * ay - 1.0)
-    hit = (disc > 0) & (dd > 0)
-    sq = np.sqrt(np.where(hit, disc, 0.0))
-    inv = np.where(hit, 1.0, 0.0) / np.where(dd > 0, dd, 1.0)
+    # inv = 0 where the line misses the circle: then t1 = t2 = 0 and the edge is one sector.
+    sq = np.sqrt(np.maximum(disc, 0.0))
+    inv = np.divide(1.0, dd, out=np.zeros_like(dd), where=(disc > 0) & (dd > 0))
     t1 = np.clip((-ad - sq) * inv, 0.0, 1.0)
     t2 = np.clip((-ad + sq) * inv, 0.0, 1.0)
-    # Use the endpoints themselves where the crossing is clipped: a recomputed point is
-    # off by rounding, which matters for _sector when the endpoint is near the centre.
-    p1x, p1y = np.where(t1 <= 0, ax, ax + t1 * dx), np.where(t1 <= 0, ay, ay + t1 * dy)
+    # t1 = 0 gives p1 = a exactly (so the first sector is exactly 0), but t2 = 1 does not give
+    # b exactly: use b itself, which matters for the sector when b is near the centre.
+    p1x, p1y = ax + t1 * dx, ay + t1 * dy
     p2x, p2y = np.where(t2 >= 1, bx, ax + t2 * dx), np.where(t2 >= 1, by, ay + t2 * dy)
-    # Sectors only for non-empty outside pieces: atan2 of two (near-)zero vectors is arbitrary.
-    s1 = np.where(t1 > 0, _sector(ax, ay, p1x, p1y), 0.0)
+    # The last sector only for non-empty pieces: atan2 of two (near-)zero vectors is arbitrary.
     s2 = np.where((t2 < 1) & (dd > 0), _sector(p2x, p2y, bx, by), 0.0)
-    area = s1 + 0.5 * (p1x * p2y - p1y * p2x) + s2
+    area = _sector(ax, ay, p1x, p1y) + 0.5 * (p1x * p2y - p1y * p2x) + s2
     return np.sum(area, -1)
 
 
@@ -191,13 +190,20 @@ def ellipse_polygon_intersection_areas(
     hi = np.broadcast_to(polys.max(axis=-2), shape + (2,)).reshape(-1, 2)
     near = (cx + hx > lo[:, 0]) & (cx - hx < hi[:, 0]) & (cy + hy > lo[:, 1]) & (cy - hy < hi[:, 1])
     idx = np.flatnonzero(near)
-    if idx.size:
-        verts = polys[idx % L] if polys.ndim == 3 else np.broadcast_to(polys, shape + (V, 2)).reshape(-1, V, 2)[idx]
-        ci, si, ai, bi = c[idx, None], s[idx, None], aa[idx, None], bb[idx, None]
-        px, py = verts[..., 0] - cx[idx, None], verts[..., 1] - cy[idx, None]
-        u = (ci * px + si * py) / ai
-        v = (-si * px + ci * py) / bi
-        out.reshape(-1)[idx] = aa[idx] * bb[idx] * np.abs(_unit_disc_area_xy(u, v))
+    if idx.size == 0:
+        return out
+    # Every pair near (typical in a batch of overlapping candidates): slices, no gathers.
+    sel: slice | NDArray[np.intp] = slice(None) if idx.size == near.size else idx
+    if polys.ndim == 3:
+        vx, vy = polys[..., 0][idx % L], polys[..., 1][idx % L]
+    else:
+        flat = np.broadcast_to(polys, shape + (V, 2)).reshape(-1, V, 2)
+        vx, vy = flat[sel, :, 0], flat[sel, :, 1]
+    ci, si, ai, bi = c[sel, None], s[sel, None], aa[sel, None], bb[sel, None]
+    px, py = vx - cx[sel, None], vy - cy[sel, None]
+    u = (ci * px + si * py) / ai
+    v = (ci * py - si * px) / bi
+    out.reshape(-1)[sel] = aa[sel] * bb[sel] * np.abs(_unit_disc_area_xy(u, v))
     return out
 
 

@@ -1,0 +1,76 @@
+"""The structure MPC: optimality guarantees, caching, rotation, calibration facts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from formation_env import FormationConfig, Scenario, make_scenario
+from formation_env.costs import structure_obstacle_areas
+from formation_env.dynamics import THETA, A, B
+from formation_env.structure_mpc import StructureMPC, StructureMPCSettings, clear_plan_cache, plan_structure
+
+
+@pytest.fixture(scope="module")
+def passage_plan():
+    cfg = FormationConfig()
+    return make_scenario("paper_passage"), cfg, plan_structure(make_scenario("paper_passage"), cfg)
+
+
+@pytest.mark.parametrize("t", [0, 120, 150, 200])
+def test_solution_never_worse_than_warm_start_or_zero(passage_plan, t: int) -> None:
+    scen, cfg, plan = passage_plan
+    mpc = StructureMPC(cfg, scen.packed_obstacles, scen.target)
+    rng = np.random.default_rng(t)
+    warm = rng.uniform(-1, 1, (cfg.HC_ell, 5)) * np.asarray(cfg.structure_u_max)
+    mpc.U_prev = warm.copy()
+    sol = mpc.solve(plan.states[t])
+    shifted = np.concatenate([warm[1:], warm[-1:]])
+    J, _, _ = mpc.evaluate(plan.states[t], np.stack([sol.U, shifted, np.zeros_like(warm)]))
+    assert J[0] <= J[1] + 1e-9 and J[0] <= J[2] + 1e-9
+    assert sol.cost == pytest.approx(J[0])
+    assert sol.prediction.shape == (cfg.HP_ell, 7)
+    assert np.all(np.abs(sol.U) <= np.asarray(cfg.structure_u_max) + 1e-12)
+
+
+def test_default_preset_passes_the_gap_as_calibrated(passage_plan) -> None:
+    scen, cfg, plan = passage_plan
+    S = plan.states
+    area = np.pi * S[:, A] * S[:, B]
+    overlap = structure_obstacle_areas(S[:, None], scen.packed_obstacles)[:, 0].sum(-1) / area
+    assert plan.reached_step is not None and plan.reached_step <= 600
+    assert overlap.max() <= 0.005
+    assert np.max(np.abs(area - cfg.A0)) / cfg.A0 <= 0.15
+    assert S[:, A].min() < 120.0 < S[:, B].max()  # both axes change (Fig. 8)
+
+
+def test_plan_is_cached_and_deterministic() -> None:
+    scen, cfg = make_scenario("paper_gathering", max_cycles=40), FormationConfig()
+    clear_plan_cache()
+    p1 = plan_structure(scen, cfg)
+    assert plan_structure(scen, cfg) is p1
+    p2 = plan_structure(scen, cfg, use_cache=False)
+    np.testing.assert_array_equal(p1.states, p2.states)
+    other = plan_structure(scen, FormationConfig.from_kwargs(w_target=0.05))
+    assert other is not p1
+
+
+def test_rotation_is_searched_when_enabled() -> None:
+    """A gate tilted across a diagonal route: with u_theta enabled the ellipse rotates."""
+    gate = [[[600, 120], [760, 220], [560, 540], [400, 440]], [[760, -340], [920, -240], [720, 80], [560, -20]]]
+    scen = Scenario(start=(0, 0), target=(1400, 200), obstacles=gate, max_cycles=150)
+    cfg = FormationConfig(u_theta_max=0.02)
+    mpc = StructureMPC(cfg, scen.packed_obstacles, scen.target)
+    assert 2 in mpc.active
+    plan = plan_structure(scen, cfg, StructureMPCSettings(), use_cache=False)
+    assert np.ptp(plan.states[:, THETA]) > 0.05
+    fixed = plan_structure(scen, FormationConfig(), use_cache=False)
+    assert np.ptp(fixed.states[:, THETA]) == 0.0
+
+
+def test_plan_prediction_helper(passage_plan) -> None:
+    _, cfg, plan = passage_plan
+    p = plan.predicted(10, cfg.HP_uav)
+    np.testing.assert_array_equal(p, plan.predictions[10][: cfg.HP_uav])
+    longer = plan.predicted(10, cfg.HP_ell + 5)
+    np.testing.assert_array_equal(longer[-5:], np.repeat(plan.predictions[10][-1:], 5, 0))

@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from formation_env.config import FormationConfig
-from formation_env.costs import uav_cost_terms
+from formation_env.costs import total, uav_cost_terms
 from formation_env.dynamics import uav_rollout_blocked
 from formation_env.observation import decode_observation
 
@@ -40,6 +40,7 @@ class UAVMPCSettings:
     n_iters: int = 2  #: cross-entropy iterations
     n_elite: int = 6
     std0: float = 0.4  #: initial std as a fraction of the bounds
+    std_decay: float = 0.6  #: std multiplier per iteration
     n_polish: int = 1  #: compass-search iterations
     polish_step: float = 0.2
     seed: int = 0
@@ -64,7 +65,7 @@ class UAVMPC:
         structure ``(B, HP, 7)`` at t+1..t+HP, others ``(B, M, 2)``."""
         traj = uav_rollout_blocked(x0[:, None], U, self.cfg.HP_uav, self.cfg)
         terms = uav_cost_terms(traj, structure[:, None], others[:, None], U, self.cfg)
-        return sum(terms.values())
+        return total(terms)
 
     def solve(self, x0: FloatArray, structure: FloatArray, others: FloatArray) -> FloatArray:
         """Optimal blocked inputs ``(B, HC, 2)``; apply ``[:, 0]``."""
@@ -96,7 +97,7 @@ class UAVMPC:
             elite = np.take_along_axis(S, np.argsort(J, 1)[:, : st.n_elite, None, None], 1)
             best_U, best_J = self._merge(S, J, best_U, best_J)
             mean = 0.5 * (elite.mean(1) + best_U)
-            std = 0.5 * (elite.std(1) + std) * 0.6
+            std = 0.5 * (elite.std(1) + std) * st.std_decay
         return best_U, best_J
 
     @staticmethod

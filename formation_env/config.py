@@ -134,10 +134,6 @@ class FormationConfig:
 
     # --- construction ------------------------------------------------------
     @classmethod
-    def field_names(cls) -> tuple[str, ...]:
-        return tuple(f.name for f in dataclasses.fields(cls))
-
-    @classmethod
     def from_kwargs(cls, weights: str | None = None, **kwargs: Any) -> FormationConfig:
         """Build a config from keyword overrides; unknown keys raise TypeError.
 
@@ -151,8 +147,8 @@ class FormationConfig:
         sw_over = {k: kwargs.pop(k) for k in list(kwargs) if k in _names(StructureWeights)}
         uw_over = {k: kwargs.pop(k) for k in list(kwargs) if k in _names(UAVWeights)}
         check_known_keys(kwargs, CONFIG_KEYS, "FormationConfig")
-        sw = kwargs.pop("structure_weights", dataclasses.replace(sw, **sw_over))
-        uw = kwargs.pop("uav_weights", dataclasses.replace(uw, **uw_over))
+        sw = dataclasses.replace(kwargs.pop("structure_weights", sw), **sw_over)
+        uw = dataclasses.replace(kwargs.pop("uav_weights", uw), **uw_over)
         return cls(structure_weights=sw, uav_weights=uw, **kwargs)
 
 
@@ -161,7 +157,7 @@ def _names(cls: type) -> tuple[str, ...]:
 
 
 CONFIG_KEYS: frozenset[str] = frozenset(
-    FormationConfig.field_names() + _names(StructureWeights) + _names(UAVWeights)
+    _names(FormationConfig) + _names(StructureWeights) + _names(UAVWeights)
 )
 
 

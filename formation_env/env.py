@@ -7,6 +7,7 @@ wrapper (SPEC 6).
 
 from __future__ import annotations
 
+import dataclasses
 from collections import deque
 from collections.abc import Mapping
 from typing import Any, ClassVar
@@ -256,7 +257,10 @@ class FormationEnv(ParallelEnv, EzPickle):
         scen = self.scenario
         if scen.random_pool:
             seed = int(rng.choice(np.asarray(scen.random_pool)))
-            scen = random_layout(seed, scen.num_uavs).with_(**self._layout_overrides)
+            drawn = random_layout(seed, scen.num_uavs)
+            # Only the layout is drawn: every other field (start, goal_radius, uav_start, ...) stays.
+            scen = dataclasses.replace(scen, name=drawn.name, obstacles=drawn.obstacles, random_pool=())
+            scen = scen.with_(**self._layout_overrides)
         if scen.max_cycles != self.max_cycles:
             scen = scen.with_(max_cycles=int(self.max_cycles))
         return scen
@@ -360,6 +364,13 @@ class FormationEnv(ParallelEnv, EzPickle):
             "nearest_distance": float(f.nearest_distance[0, i]),
             "in_obstacle": bool(f.in_obstacle[0, i]),
         }
+
+    def world_state(self) -> tuple[FloatArray, FloatArray]:
+        """The structure state ``(7,)`` and the UAV states ``(N, 4)``, float64 copies (what
+        :meth:`state` holds, unclipped and at full precision)."""
+        if self._uavs is None:
+            raise RuntimeError("call reset() before world_state()")
+        return np.array(self._structure, float), np.array(self._uavs, float)
 
     def state(self) -> NDArray[np.float32]:
         """Global state, layout in the class docstring."""

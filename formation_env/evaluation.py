@@ -61,8 +61,7 @@ class EpisodeRecord:
 
 
 def _split_state(env: FormationEnv) -> tuple[FloatArray, FloatArray]:
-    s = np.asarray(env.state(), float)
-    return s[:7], s[7 : 7 + 4 * env.num_uavs].reshape(env.num_uavs, 4)
+    return env.world_state()
 
 
 def run_episode(env: FormationEnv, policy: Policy, seed: int | None = None,

@@ -31,21 +31,11 @@ def characteristic_matrix(a: ArrayLike, b: ArrayLike, theta: ArrayLike) -> Float
     return (r * d[..., None, :]) @ np.swapaxes(r, -1, -2)
 
 
-def to_ellipse_frame(p: ArrayLike, center: ArrayLike, a: ArrayLike, b: ArrayLike, theta: ArrayLike) -> FloatArray:
-    """Map points to the frame where the ellipse is the unit circle (dimensionless)."""
-    d = np.asarray(p, float) - np.asarray(center, float)
-    t = np.asarray(theta, float)
-    c, s = np.cos(t), np.sin(t)
-    u = (c * d[..., 0] + s * d[..., 1]) / a
-    v = (-s * d[..., 0] + c * d[..., 1]) / b
-    return np.stack([u, v], -1)
-
-
 def mahalanobis(p: ArrayLike, center: ArrayLike, a: ArrayLike, b: ArrayLike, theta: ArrayLike) -> FloatArray:
     """d_M(p) = sqrt((p - p_c)^T M^-1 (p - p_c)), eq. (16) with M^-1 (SPEC 3).
 
-    Dimensionless: 1 on the ellipse boundary, < 1 inside.  (Written out rather
-    than through :func:`to_ellipse_frame`: it runs in the MPC's inner loop.)
+    Dimensionless: 1 on the ellipse boundary, < 1 inside.  Computed in the
+    ellipse frame (rotate by -theta, scale by 1/a, 1/b), where the ellipse is the unit circle.
     """
     p, center = np.asarray(p, float), np.asarray(center, float)
     dx, dy = p[..., 0] - center[..., 0], p[..., 1] - center[..., 1]

@@ -58,7 +58,8 @@ def as_policy(policy: Policy | Callable[[np.ndarray], ArrayLike]) -> Policy:
 
 
 class RandomPolicy:
-    """Uniform random actions within the bounds, from its own seeded generator."""
+    """Uniform random actions within the bounds, from its own generator (pass ``seed``, or call
+    ``reset(seed)``, for reproducible draws; the evaluation does)."""
 
     def __init__(self, cfg: FormationConfig, seed: int | None = None) -> None:
         self.u_max = np.asarray(cfg.uav_u_max, float)

@@ -140,14 +140,6 @@ def step_uavs(
     return UAVStepResult(new, applied, terms, uav_facts(new, structure_after, obstacles))
 
 
-def rewards_from_terms(terms: dict[str, FloatArray]) -> FloatArray:
-    """Per-agent reward ``-(J_t + J_col + J_n1 + J_n2 + J_u)``, summed in :data:`UAV_TERMS` order."""
-    cost = np.zeros_like(terms[UAV_TERMS[0]])
-    for k in UAV_TERMS:
-        cost = cost + terms[k]
-    return -cost
-
-
 # --------------------------------------------------------------------------
 # The env's per-step kernel (B = 1, no batch axis)
 # --------------------------------------------------------------------------
@@ -184,7 +176,7 @@ def structure_step_caches(states: FloatArray, centres: FloatArray, obstacles: Fl
     (``e`` its edge) is ``-cross(e, p - v)`` of :func:`points_in_convex_polygons`;
     for the two copies of the structure centre the factors ``(cos, sin)`` and
     ``(-sin, cos)`` of theta give ``-(p - c)`` in the ellipse frame before the
-    scaling of :func:`formation_env.geometry.to_ellipse_frame`.  Negating the
+    scaling of :func:`formation_env.geometry.mahalanobis`.  Negating the
     operands of a product or a sum negates the rounded result exactly, so both
     tests are the reference's bit for bit (d_M squares the sign away;
     ``cross >= 0`` becomes ``<= 0``).

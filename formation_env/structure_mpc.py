@@ -33,8 +33,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .config import FormationConfig
-from .costs import structure_cost_terms
-from .dynamics import XC, YC, structure_rollout_blocked, structure_step
+from .costs import structure_cost_terms, total
+from .dynamics import XC, YC, clip_structure_input, structure_rollout_blocked, structure_step
 from .scenarios import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -99,10 +99,10 @@ class StructureMPC:
         """J_z ``(S,)``, its terms and the predictions ``(S, HP, 7)`` for inputs ``(S, HC, 5)``."""
         traj = structure_rollout_blocked(s0, U, self.cfg.HP_ell, self.cfg)
         terms = structure_cost_terms(traj, self.obstacles, self.target, self.cfg)
-        return sum(terms.values()), terms, traj
+        return total(terms), terms, traj
 
     def _clip(self, U: FloatArray) -> FloatArray:
-        return np.clip(U, -self.u_max, self.u_max)
+        return clip_structure_input(U, self.cfg)
 
     # --- solve ----------------------------------------------------------------
     def solve(self, s0: ArrayLike) -> StructureSolution:
@@ -167,8 +167,8 @@ class StructurePlan:
 
     ``states[t]`` is the state at step t (``T + 1`` rows); ``inputs[t]`` the
     input applied at t; ``predictions[t]`` the MPC's prediction made at t
-    (``(HP_ell, 7)``, states t+1..t+HP_ell); ``reached[t]`` whether the centre is
-    within the goal radius at step t.
+    (``(HP_ell, 7)``, states t+1..t+HP_ell); ``reached_step`` the first step at which
+    the centre is within the goal radius (None if never).
     """
 
     states: FloatArray
@@ -212,7 +212,7 @@ def plan_structure(
     s = scenario.structure_state0(cfg)
     T = scenario.max_cycles
     states, inputs, preds, costs, ms = [s], [], [], [], []
-    reached = None
+    reached = None  # checked after each step: a start inside goal_radius still flies one step
     for t in range(T):
         t0 = time.perf_counter()
         sol = mpc.solve(s)
@@ -222,7 +222,7 @@ def plan_structure(
         inputs.append(sol.u)
         preds.append(sol.prediction)
         costs.append(sol.cost)
-        if np.hypot(s[XC] - scenario.target[0], s[YC] - scenario.target[1]) <= scenario.goal_radius:
+        if _within(s, scenario):
             reached = t + 1
             break
     plan = StructurePlan(np.array(states), np.array(inputs), np.array(preds), np.array(costs), reached, np.array(ms))
@@ -231,6 +231,10 @@ def plan_structure(
         if len(_CACHE) > _CACHE_SIZE:
             _CACHE.popitem(last=False)
     return plan
+
+
+def _within(s: FloatArray, scenario: Scenario) -> bool:
+    return bool(np.hypot(s[XC] - scenario.target[0], s[YC] - scenario.target[1]) <= scenario.goal_radius)
 
 
 def _structure_cfg_key(cfg: FormationConfig) -> tuple:

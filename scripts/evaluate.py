@@ -45,6 +45,10 @@ def main(argv: list[str] | None = None) -> int:
         except (ValueError, FileNotFoundError, TypeError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
+        except ImportError as e:
+            print(f"error: {e}; plots and videos need the viz extra (pip install -e '.[viz]'), "
+                  "SB3 models the rl extra, or pass --no-plots", file=sys.stderr)
+            return 2
         results.append(r)
         print(f"{spec}: {json.dumps(r['summary'], indent=1)}")
     if len(results) > 1:

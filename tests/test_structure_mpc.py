@@ -74,3 +74,19 @@ def test_plan_prediction_helper(passage_plan) -> None:
     np.testing.assert_array_equal(p, plan.predictions[10][: cfg.HP_uav])
     longer = plan.predicted(10, cfg.HP_ell + 5)
     np.testing.assert_array_equal(longer[-5:], np.repeat(plan.predictions[10][-1:], 5, 0))
+
+
+def test_random_pool_keeps_the_scenarios_other_fields() -> None:
+    from formation_env.env import parallel_env
+
+    env = parallel_env({"random_pool": [1, 2], "goal_radius": 100.0, "max_cycles": 20, "uav_start": "line"})
+    env.reset(seed=0)
+    assert env.layout.goal_radius == 100.0 and env.layout.uav_start == "line"
+    assert env.layout.name.startswith("random[") and env.layout.obstacles
+
+
+def test_individual_weights_apply_over_given_weight_dataclasses() -> None:
+    from formation_env import StructureWeights
+
+    cfg = FormationConfig.from_kwargs(structure_weights=StructureWeights(w_ab=2.0), w_c=5.0)
+    assert cfg.structure_weights.w_c == 5.0 and cfg.structure_weights.w_ab == 2.0

@@ -149,8 +149,7 @@ def uav_cost_terms(
     tw = horizon_weights(H) if time_weights is None else time_weights
     if d_M is None:
         d_M = uav_geometry(traj, structure)
-    diff = traj[..., :, None, :2] - others[..., None, :, :]
-    d_ij = np.hypot(diff[..., 0], diff[..., 1])
+    d_ij = np.hypot(traj[..., :, None, 0] - others[..., None, :, 0], traj[..., :, None, 1] - others[..., None, :, 1])
     return {
         "J_t": J_t(d_M, w.w_t, tw),
         "J_col": J_col(d_ij, w.w_col, cfg.d1, cfg.d2),

@@ -105,56 +105,53 @@ class StructureMPC:
         return clip_structure_input(U, self.cfg)
 
     # --- solve ----------------------------------------------------------------
+    def _best_of(self, s0: FloatArray, cands: FloatArray,
+                 best: StructureSolution | None = None) -> tuple[StructureSolution, FloatArray]:
+        """Evaluate candidates; return the better of their best and ``best``, and all costs."""
+        J, terms, traj = self.evaluate(s0, cands)
+        i = int(np.argmin(J))
+        if best is None or J[i] < best.cost:
+            best = StructureSolution(u=cands[i, 0].copy(), U=cands[i].copy(), prediction=traj[i],
+                                     cost=float(J[i]), terms={k: float(v[i]) for k, v in terms.items()})
+        return best, J
+
     def solve(self, s0: ArrayLike) -> StructureSolution:
         s0 = np.asarray(s0, float)
         st = self.settings
         warm = np.concatenate([self.U_prev[1:], self.U_prev[-1:]], 0)
         cands = np.concatenate([warm[None], np.zeros((1,) + warm.shape), self.primitives], 0)
-        J, _, _ = self.evaluate(s0, cands)
-        best_i = int(np.argmin(J))
-        best_U, best_J = cands[best_i], float(J[best_i])
-        mean = best_U.copy()
+        best, _ = self._best_of(s0, cands)
+        mean = best.U.copy()
         std = np.zeros_like(mean)
         std[:, self.active] = st.std0 * self.u_max[self.active]
         for _ in range(st.n_iters):
             noise = self.rng.standard_normal((st.n_samples,) + mean.shape) * std
             S = self._clip(mean + noise)
-            S[0] = best_U
-            J, _, _ = self.evaluate(s0, S)
+            S[0] = best.U
+            best, J = self._best_of(s0, S, best)
             elite = S[np.argsort(J)[: st.n_elite]]
-            i = int(np.argmin(J))
-            if J[i] < best_J:
-                best_U, best_J = S[i].copy(), float(J[i])
-            mean = 0.5 * (elite.mean(0) + best_U)
+            mean = 0.5 * (elite.mean(0) + best.U)
             # Smoothed refit; the decay makes the last iterations a local refinement.
             std = (0.5 * elite.std(0) + 0.5 * std) * st.std_decay
-        best_U, best_J = self._polish(s0, best_U, best_J)
-        self.U_prev = best_U
-        J, terms, traj = self.evaluate(s0, best_U[None])
-        return StructureSolution(
-            u=best_U[0].copy(), U=best_U.copy(), prediction=traj[0],
-            cost=float(J[0]), terms={k: float(v[0]) for k, v in terms.items()},
-        )
+        best = self._polish(s0, best)
+        self.U_prev = best.U
+        return best
 
-
-    def _polish(self, s0: FloatArray, U: FloatArray, J: float) -> tuple[FloatArray, float]:
+    def _polish(self, s0: FloatArray, best: StructureSolution) -> StructureSolution:
         """Compass search: try +-step on every active input, all in one batch;
         move to the best, or halve the step when nothing improves."""
         n = len(self.active) * self.cfg.HC_ell
         step = self.settings.polish_step
+        k, j = np.divmod(np.arange(n), len(self.active))
         for _ in range(self.settings.n_polish):
             moves = np.zeros((2 * n, self.cfg.HC_ell, 5))
-            k, j = np.divmod(np.arange(n), len(self.active))
             moves[np.arange(n), k, self.active[j]] = step * self.u_max[self.active[j]]
             moves[n:] = -moves[:n]
-            cands = self._clip(U + moves)
-            Jc, _, _ = self.evaluate(s0, cands)
-            i = int(np.argmin(Jc))
-            if Jc[i] < J:
-                U, J = cands[i], float(Jc[i])
-            else:
+            new, _ = self._best_of(s0, self._clip(best.U + moves), best)
+            if new is best:
                 step *= 0.5
-        return U, J
+            best = new
+        return best
 
 
 # --------------------------------------------------------------------------

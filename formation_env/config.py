@@ -84,6 +84,13 @@ class FormationConfig:
     u_theta_max: float = _f(0.0, "rad/s", "bound on u_theta; 0 = deformation only, as in the paper")
     u_a_max: float = _f(3.0, "m/s", "bound on u_a (our choice)")
     u_b_max: float = _f(3.0, "m/s", "bound on u_b (our choice)")
+    guidance: str = _f("path", "-", "J_target towards: 'path' (look-ahead point on a free-space reference path, "
+                       "our choice) or 'literal' (the target itself, eq. 7 as written)")
+    lookahead: float = _f(200.0, "m", "guidance='path': distance of the look-ahead point along the path")
+    # --- observation and reward (env only) -----------------------------------
+    neighbours: int = _f(7, "count", "nearest other UAVs in each observation (padded with a mask)")
+    obstacle_slots: int = _f(4, "count", "nearest obstacles in each observation (closest points, padded with a mask)")
+    reward_scale: float = _f(1.0, "1", "reward = -reward_scale * J_d per step (infos keep the unscaled terms)")
     # --- weights -------------------------------------------------------------
     structure_weights: StructureWeights = field(
         default_factory=lambda: WEIGHT_PRESETS["default"][0], metadata={"unit": "-", "doc": "J_z weights"}

@@ -41,12 +41,12 @@ def J_target(traj: FloatArray, p_target: ArrayLike, w_target: float) -> FloatArr
 
 
 def J_v(traj: FloatArray, A0: float, w_v: float) -> FloatArray:
-    """Eq. (8), unsigned (SPEC 2): w_v * sum_k |pi a b - A0| (areas in m^2)."""
+    """Eq. (8), unsigned (docs/model.md §Structure layer): w_v * sum_k |pi a b - A0| (areas in m^2)."""
     return w_v * _sum(np.abs(np.pi * traj[..., A] * traj[..., B] - A0), -1)
 
 
 def J_ab(traj: FloatArray, a0: float, b0: float, w_ab: float) -> FloatArray:
-    """Eq. (9), relative (SPEC 2): w_ab * sum_k |a - a0|/a0 + |b - b0|/b0."""
+    """Eq. (9), relative (docs/model.md §Structure layer): w_ab * sum_k |a - a0|/a0 + |b - b0|/b0."""
     return w_ab * _sum(np.abs(traj[..., A] - a0) / a0 + np.abs(traj[..., B] - b0) / b0, -1)
 
 
@@ -141,7 +141,7 @@ def uav_cost_terms(
     the same times ``(..., H, 7)``; others: the other UAVs' positions ``(..., M, 2)``
     (the current ones, eq. 19; pad absent agents with ``inf``); U: own inputs
     ``(..., K, 2)``.  ``time_weights`` defaults to (HP - k)/HP (eq. 17); the
-    per-step reward passes ones with H = 1 (SPEC 4).  ``d_M`` may be passed when
+    per-step reward passes ones with H = 1 (docs/model.md §Reward and cost).  ``d_M`` may be passed when
     the caller already has :func:`uav_geometry` of these arguments.
     """
     w = cfg.uav_weights

@@ -28,7 +28,7 @@ def wrap_angle(x: ArrayLike) -> FloatArray:
 
 def hold_inputs(U: FloatArray, horizon: int) -> FloatArray:
     """Extend ``(..., HC, m)`` inputs to ``(..., horizon, m)`` by holding the last one
-    (move blocking, SPEC 2 and 3)."""
+    (move blocking, docs/model.md §Structure layer)."""
     hc = U.shape[-2]
     if hc >= horizon:
         return U[..., :horizon, :]

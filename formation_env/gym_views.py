@@ -1,6 +1,6 @@
 """Single-agent Gymnasium views of :class:`~formation_env.env.FormationEnv`.
 
-``gymnasium.make`` cannot return a ParallelEnv (SPEC 7), so two views are
+``gymnasium.make`` cannot return a ParallelEnv (docs/model.md §Environment), so two views are
 registered (see :mod:`formation_env.registration`):
 
 - :class:`JointControlEnv`: one controller flies every UAV with one action

@@ -1,4 +1,4 @@
-"""Scenarios (SPEC 5): where the structure starts, where it goes, the obstacles,
+"""Scenarios (docs/model.md §Scenarios): where the structure starts, where it goes, the obstacles,
 and how the UAVs start.
 
 ``paper_passage`` (Fig. 7), ``paper_gathering`` (Fig. 6), ``random`` (a seeded
@@ -32,7 +32,7 @@ class Scenario:
 
     ``start`` is the structure's initial centre; ``heading`` its initial
     ``alpha_c`` (default: towards the target); ``theta0`` the first axis
-    (default: heading + pi/2, long axis across the path, SPEC 5).
+    (default: heading + pi/2, long axis across the path, docs/model.md §Scenarios).
     ``uav_start`` is ``"line"`` (a line across the path inside the ellipse,
     heading along the path at v0), ``"scattered"`` (seeded random positions and
     headings in a box of half-size ``scatter`` around the start, partly outside

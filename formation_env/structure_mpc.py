@@ -4,7 +4,7 @@ Decision variables: HC_ell input vectors ``(u_v, u_alpha, u_theta, u_a, u_b)``,
 the last held to HP_ell (move blocking).  Inputs whose bound is 0 (``u_theta``
 in the paper's scenario) are not searched.
 
-Optimizer: a warm-started, batched sampling search.  J_z is piecewise smooth
+Optimizer: the warm-started, batched sampling search of :mod:`formation_env.optim`.  J_z is piecewise smooth
 (|.| in J_v and J_ab) and J_c has kinks where the predicted ellipse starts or
 stops touching an obstacle, and is flat (zero gradient) while no overlap is
 predicted, so a gradient method gets no signal to start deforming.  A sampling
@@ -25,7 +25,6 @@ and caches the result.
 
 from __future__ import annotations
 
-import itertools
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
@@ -33,26 +32,16 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .config import FormationConfig
-from .costs import structure_cost_terms, total
-from .dynamics import XC, YC, clip_structure_input, structure_rollout_blocked, structure_step
+from .costs import STRUCTURE_TERMS, structure_cost_terms, total
+from .dynamics import XC, YC, structure_rollout_blocked, structure_step
+from .optim import SamplingOptimizer, SamplingSettings, constant_primitives, shift_warm_start
 from .scenarios import Scenario
 
 FloatArray = NDArray[np.float64]
 
 
-@dataclass(frozen=True)
-class StructureMPCSettings:
-    """Optimizer settings (not part of the paper)."""
-
-    n_samples: int = 48  #: Gaussian samples per cross-entropy iteration
-    n_iters: int = 3  #: cross-entropy iterations per solve
-    n_elite: int = 8  #: elites refit per iteration
-    std0: float = 0.4  #: initial sampling std, as a fraction of each bound
-    std_decay: float = 0.5  #: std multiplier per iteration
-    primitives: bool = True  #: include the constant corner inputs
-    n_polish: int = 3  #: compass-search iterations after the sampling stage
-    polish_step: float = 0.25  #: initial compass step, as a fraction of each bound
-    seed: int = 0  #: the sampler's own seed: the plan is a pure function of the scenario
+#: Optimizer settings of the structure layer (the defaults of :class:`SamplingSettings`).
+StructureMPCSettings = SamplingSettings
 
 
 @dataclass
@@ -74,25 +63,19 @@ class StructureMPC:
         cfg: FormationConfig,
         obstacles: FloatArray,
         target: ArrayLike,
-        settings: StructureMPCSettings = StructureMPCSettings(),
+        settings: SamplingSettings = SamplingSettings(),
     ) -> None:
         self.cfg, self.obstacles, self.settings = cfg, np.asarray(obstacles, float), settings
         self.target = np.asarray(target, float)
         self.u_max = np.asarray(cfg.structure_u_max, float)
         self.active = np.flatnonzero(self.u_max > 0)
-        self.primitives = self._make_primitives() if settings.primitives else np.zeros((0, cfg.HC_ell, 5))
+        self.optimizer = SamplingOptimizer(self.u_max, cfg.HC_ell, settings,
+                                           constant_primitives(self.u_max, cfg.HC_ell))
         self.reset()
 
     def reset(self) -> None:
         self.rng = np.random.default_rng(self.settings.seed)
         self.U_prev = np.zeros((self.cfg.HC_ell, 5))
-
-    def _make_primitives(self) -> FloatArray:
-        levels = itertools.product((-1.0, 0.0, 1.0), repeat=len(self.active))
-        P = np.zeros((3 ** len(self.active), self.cfg.HC_ell, 5))
-        for i, lv in enumerate(levels):
-            P[i, :, self.active] = (np.asarray(lv) * self.u_max[self.active])[:, None]
-        return P
 
     # --- cost -------------------------------------------------------------
     def evaluate(self, s0: FloatArray, U: FloatArray) -> tuple[FloatArray, dict[str, FloatArray], FloatArray]:
@@ -101,57 +84,19 @@ class StructureMPC:
         terms = structure_cost_terms(traj, self.obstacles, self.target, self.cfg)
         return total(terms), terms, traj
 
-    def _clip(self, U: FloatArray) -> FloatArray:
-        return clip_structure_input(U, self.cfg)
-
     # --- solve ----------------------------------------------------------------
-    def _best_of(self, s0: FloatArray, cands: FloatArray,
-                 best: StructureSolution | None = None) -> tuple[StructureSolution, FloatArray]:
-        """Evaluate candidates; return the better of their best and ``best``, and all costs."""
-        J, terms, traj = self.evaluate(s0, cands)
-        i = int(np.argmin(J))
-        if best is None or J[i] < best.cost:
-            best = StructureSolution(u=cands[i, 0].copy(), U=cands[i].copy(), prediction=traj[i],
-                                     cost=float(J[i]), terms={k: float(v[i]) for k, v in terms.items()})
-        return best, J
-
     def solve(self, s0: ArrayLike) -> StructureSolution:
         s0 = np.asarray(s0, float)
-        st = self.settings
-        warm = np.concatenate([self.U_prev[1:], self.U_prev[-1:]], 0)
-        cands = np.concatenate([warm[None], np.zeros((1,) + warm.shape), self.primitives], 0)
-        best, _ = self._best_of(s0, cands)
-        mean = best.U.copy()
-        std = np.zeros_like(mean)
-        std[:, self.active] = st.std0 * self.u_max[self.active]
-        for _ in range(st.n_iters):
-            noise = self.rng.standard_normal((st.n_samples,) + mean.shape) * std
-            S = self._clip(mean + noise)
-            S[0] = best.U
-            best, J = self._best_of(s0, S, best)
-            elite = S[np.argsort(J)[: st.n_elite]]
-            mean = 0.5 * (elite.mean(0) + best.U)
-            # Smoothed refit; the decay makes the last iterations a local refinement.
-            std = (0.5 * elite.std(0) + 0.5 * std) * st.std_decay
-        best = self._polish(s0, best)
-        self.U_prev = best.U
-        return best
 
-    def _polish(self, s0: FloatArray, best: StructureSolution) -> StructureSolution:
-        """Compass search: try +-step on every active input, all in one batch;
-        move to the best, or halve the step when nothing improves."""
-        n = len(self.active) * self.cfg.HC_ell
-        step = self.settings.polish_step
-        k, j = np.divmod(np.arange(n), len(self.active))
-        for _ in range(self.settings.n_polish):
-            moves = np.zeros((2 * n, self.cfg.HC_ell, 5))
-            moves[np.arange(n), k, self.active[j]] = step * self.u_max[self.active[j]]
-            moves[n:] = -moves[:n]
-            new, _ = self._best_of(s0, self._clip(best.U + moves), best)
-            if new is best:
-                step *= 0.5
-            best = new
-        return best
+        def cost(U: FloatArray) -> tuple[FloatArray, dict[str, FloatArray]]:
+            J, terms, traj = self.evaluate(s0, U[0])
+            return J[None], {"prediction": traj[None], **{k: v[None] for k, v in terms.items()}}
+
+        res = self.optimizer.solve(cost, shift_warm_start(self.U_prev)[None], self.rng)
+        U, aux = res.U[0], {k: v[0] for k, v in res.aux.items()}
+        self.U_prev = U
+        terms = {k: float(aux[k]) for k in STRUCTURE_TERMS}
+        return StructureSolution(u=U[0].copy(), U=U, prediction=aux["prediction"], cost=float(res.J[0]), terms=terms)
 
 
 # --------------------------------------------------------------------------

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
+import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -16,6 +18,77 @@ from typing import Any
 
 def _f(default: Any, unit: str, doc: str) -> Any:
     return field(default=default, metadata={"unit": unit, "doc": doc})
+
+
+# --------------------------------------------------------------------------
+# Validation helpers (docs/model.md §Validation): every value that enters the
+# package goes through one of these, which raise ValueError/TypeError naming the
+# key, the value and the allowed range.
+# --------------------------------------------------------------------------
+
+#: Largest magnitude of a world coordinate [m] (start, target, obstacle vertices, UAV starts):
+#: keeps squared distances and areas (~1e13 m^2) far from float64 overflow and precision loss.
+COORD_LIMIT = 1e6
+#: Largest speed [m/s] anywhere in the input (config speeds, v_c0, explicit UAV starts).
+SPEED_LIMIT = 1e3
+#: Largest positive length scale [m] of the config (a0, b0, d2, l1, l2, lookahead, ...).
+LENGTH_LIMIT = 1e5
+#: Largest magnitude of an angle given in rad (heading, theta0, explicit UAV headings).
+ANGLE_LIMIT = 1e3
+#: Largest cost weight and reward scale: J_d and J_z terms stay far from float overflow.
+WEIGHT_LIMIT = 1e9
+#: Largest horizon (HP_uav, HP_ell): the observation holds HP_uav + 1 blocks and each structure
+#: solve rolls HP_ell steps out for every candidate.
+HORIZON_LIMIT = 200
+#: Largest observation slot count (neighbours, obstacle_slots).
+SLOT_LIMIT = 1024
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def _unit(unit: str) -> str:
+    return "" if unit in ("", "-", "1", "count") else f" {unit}"
+
+
+def _interval(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
+    return f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+
+
+def check_real(key: str, value: Any, lo: float = -math.inf, hi: float = math.inf, *,
+               lo_open: bool = False, hi_open: bool = False, unit: str = "") -> float:
+    """``value`` as a finite float in the interval, or an error naming ``key``."""
+    rng = _interval(lo, hi, lo_open, hi_open) + _unit(unit)
+    if not _is_real(value):
+        raise TypeError(f"{key} must be a finite number in {rng}, got {value!r} ({type(value).__name__})")
+    v = float(value)
+    ok = math.isfinite(v) and (lo < v if lo_open else lo <= v) and (v < hi if hi_open else v <= hi)
+    if not ok:
+        raise ValueError(f"{key} must be a finite number in {rng}, got {value!r}")
+    return v
+
+
+def check_int(key: str, value: Any, lo: int, hi: int, unit: str = "") -> int:
+    """``value`` as an int in ``[lo, hi]`` (bool and floats such as 10.0 are rejected)."""
+    rng = f"[{lo}, {hi}]" + _unit(unit)
+    if not isinstance(value, numbers.Integral) or isinstance(value, bool):
+        raise TypeError(f"{key} must be an integer in {rng}, got {value!r} ({type(value).__name__})")
+    if not lo <= int(value) <= hi:
+        raise ValueError(f"{key} must be an integer in {rng}, got {value!r}")
+    return int(value)
+
+
+def check_choice(key: str, value: Any, choices: tuple[str, ...]) -> str:
+    """``value`` as one of the string ``choices``."""
+    if not isinstance(value, str) or value not in choices:
+        raise ValueError(f"{key} must be one of {list(choices)}, got {value!r}")
+    return value
+
+
+def _require(ok: bool, message: str) -> None:
+    if not ok:
+        raise ValueError(message)
 
 
 @dataclass(frozen=True)
@@ -28,6 +101,9 @@ class StructureWeights:
     w_abmin: float = _f(1e-3, "1", "J_abmin (10): f(a,l1,l2) + f(b,l1,l2)")
     w_c: float = _f(100.0, "1/m^2", "J_c (11): ellipse/obstacle intersection area")
 
+    def __post_init__(self) -> None:
+        _check_weights(self)
+
 
 @dataclass(frozen=True)
 class UAVWeights:
@@ -37,6 +113,16 @@ class UAVWeights:
     w_col: float = _f(100.0, "1", "J_col (20): f(d_ij, d1, d2)")
     w_n1: float = _f(1.0, "s^2/m^2", "J_n1 (22): (v - v0)^2")
     w_n2: float = _f(10.0, "1/rad^2", "J_n2 (23): w_n2^0, heading error to alpha_c")
+
+    def __post_init__(self) -> None:
+        _check_weights(self)
+
+
+def _check_weights(w: Any) -> None:
+    """Every weight a finite float in [0, WEIGHT_LIMIT] (normalized to float)."""
+    for f in dataclasses.fields(w):
+        v = check_real(f.name, getattr(w, f.name), 0.0, WEIGHT_LIMIT, unit=f.metadata["unit"])
+        object.__setattr__(w, f.name, v)
 
 
 #: Weight presets.  ``"paper"`` is Section IV.B verbatim; ``"default"`` is
@@ -100,33 +186,38 @@ class FormationConfig:
     )
 
     def __post_init__(self) -> None:
-        checks = {
-            "dt": self.dt > 0,
-            "HP_uav": self.HP_uav >= 1,
-            "HC_uav": 1 <= self.HC_uav <= self.HP_uav,
-            "HP_ell": self.HP_ell >= 1,
-            "HC_ell": 1 <= self.HC_ell <= self.HP_ell,
-            "v_min": 0 < self.v_min <= self.v_max,
-            "v_c_min": 0 < self.v_c_min <= self.v_c_max,
-            "axis_min": self.axis_min > 0,
-            "a0": self.a0 >= self.axis_min,
-            "b0": self.b0 >= self.axis_min,
-            "d1": self.d1 >= 0 and self.d2 > 0,
-            "l2": self.l2 > 0,
-            "l4": self.l4 > 0,
-        }
-        for key in ("dalpha_max", "u1_max", "u_v_max", "u_alpha_max", "u_theta_max", "u_a_max", "u_b_max"):
-            checks[key] = getattr(self, key) >= 0
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            raise ValueError(f"invalid FormationConfig value(s) for: {', '.join(bad)}")
+        for f in dataclasses.fields(self):
+            if f.name in ("structure_weights", "uav_weights"):
+                continue
+            object.__setattr__(self, f.name, _check_field(f, getattr(self, f.name)))
+        for key, cls in (("structure_weights", StructureWeights), ("uav_weights", UAVWeights)):
+            if not isinstance(getattr(self, key), cls):
+                raise TypeError(f"{key} must be a {cls.__name__}, got {getattr(self, key)!r}")
+        self._check_consistency()
+
+    def _check_consistency(self) -> None:
+        """Relations between fields (each error names both keys and their values)."""
+        for hc, hp in (("HC_uav", "HP_uav"), ("HC_ell", "HP_ell")):
+            _require(getattr(self, hc) <= getattr(self, hp),
+                     f"{hc} must be <= {hp} (control horizon within the prediction horizon), "
+                     f"got {hc}={getattr(self, hc)}, {hp}={getattr(self, hp)}")
+        _require(self.v_min <= self.v0 <= self.v_max,
+                 f"v0 must be in [v_min, v_max] (v_min <= v0 <= v_max), got v_min={self.v_min}, v0={self.v0}, "
+                 f"v_max={self.v_max}")
+        _require(self.v_c_min <= self.v_c_max,
+                 f"v_c_min must be <= v_c_max, got v_c_min={self.v_c_min}, v_c_max={self.v_c_max}")
+        for key in ("a0", "b0"):
+            _require(getattr(self, key) >= self.axis_min,
+                     f"{key} must be >= axis_min={self.axis_min} m, got {key}={getattr(self, key)}")
+        _require(self.d1 < self.d2, f"d1 must be < d2 (J_col blend), got d1={self.d1}, d2={self.d2}")
+        _require(any(u > 0 for u in self.structure_u_max),
+                 "at least one structure input bound (u_v_max, u_alpha_max, u_theta_max, u_a_max, u_b_max) "
+                 f"must be > 0, got {self.structure_u_max}")
 
     # --- derived -------------------------------------------------------------
     @property
     def A0(self) -> float:
         """Nominal ellipse area pi*a0*b0 [m^2]."""
-        import math
-
         return math.pi * self.a0 * self.b0
 
     @property
@@ -148,15 +239,69 @@ class FormationConfig:
         (``w_c=...``, ``w_t=...``) may be overridden by name too.
         """
         preset = weights or "default"
-        if preset not in WEIGHT_PRESETS:
+        if not isinstance(preset, str) or preset not in WEIGHT_PRESETS:
             raise ValueError(f"unknown weights preset {preset!r}; choose one of {sorted(WEIGHT_PRESETS)}")
         sw, uw = WEIGHT_PRESETS[preset]
+        for key, want in (("structure_weights", StructureWeights), ("uav_weights", UAVWeights)):
+            if key in kwargs and not isinstance(kwargs[key], want):
+                raise TypeError(f"{key} must be a {want.__name__}, got {kwargs[key]!r}")
         sw_over = {k: kwargs.pop(k) for k in list(kwargs) if k in _names(StructureWeights)}
         uw_over = {k: kwargs.pop(k) for k in list(kwargs) if k in _names(UAVWeights)}
         check_known_keys(kwargs, CONFIG_KEYS, "FormationConfig")
         sw = dataclasses.replace(kwargs.pop("structure_weights", sw), **sw_over)
         uw = dataclasses.replace(kwargs.pop("uav_weights", uw), **uw_over)
         return cls(structure_weights=sw, uav_weights=uw, **kwargs)
+
+
+#: Allowed values per field (docs/model.md §Validation): ("real", lo, hi, lo_open),
+#: ("int", lo, hi) or ("choice", options).  A field without a rule gets a generic one
+#: from its default's type (tests/test_config.py asserts every field has a rule).
+FIELD_RULES: dict[str, tuple] = {
+    "dt": ("real", 0.0, 60.0, True),
+    **{k: ("int", 1, HORIZON_LIMIT) for k in ("HP_uav", "HC_uav", "HP_ell", "HC_ell")},
+    **{k: ("real", 0.0, SPEED_LIMIT, True) for k in ("v0", "v_min", "v_max", "v_c_min", "v_c_max")},
+    "dalpha_max": ("real", 0.0, 10.0, False),
+    "u1_max": ("real", 0.0, SPEED_LIMIT, False),
+    "d1": ("real", 0.0, LENGTH_LIMIT, False),
+    "d2": ("real", 0.0, LENGTH_LIMIT, True),
+    "l3": ("real", 0.0, 1e3, False),
+    "l4": ("real", 0.0, 1e3, True),
+    **{k: ("real", 0.0, LENGTH_LIMIT, True) for k in ("a0", "b0", "l2", "axis_min", "lookahead")},
+    "l1": ("real", 0.0, LENGTH_LIMIT, False),
+    "u_v_max": ("real", 0.0, SPEED_LIMIT, False),
+    "u_alpha_max": ("real", 0.0, 10.0, False),
+    "u_theta_max": ("real", 0.0, 10.0, False),
+    "u_a_max": ("real", 0.0, SPEED_LIMIT, False),
+    "u_b_max": ("real", 0.0, SPEED_LIMIT, False),
+    "guidance": ("choice", ("path", "literal")),
+    "neighbours": ("int", 0, SLOT_LIMIT),
+    "obstacle_slots": ("int", 0, SLOT_LIMIT),
+    "reward_scale": ("real", 0.0, WEIGHT_LIMIT, True),
+}
+
+
+def _generic_rule(default: Any) -> tuple:
+    if isinstance(default, bool):
+        return ("choice_bool",)
+    if isinstance(default, numbers.Integral):
+        return ("int", 0, 10**6)
+    if isinstance(default, numbers.Real):
+        return ("real", -LENGTH_LIMIT, LENGTH_LIMIT, False)
+    return ("any",)
+
+
+def _check_field(f: dataclasses.Field, value: Any) -> Any:
+    rule = FIELD_RULES.get(f.name) or _generic_rule(f.default)
+    unit = f.metadata.get("unit", "")
+    if rule[0] == "real":
+        return check_real(f.name, value, rule[1], rule[2], lo_open=rule[3], unit=unit)
+    if rule[0] == "int":
+        return check_int(f.name, value, rule[1], rule[2], unit=unit)
+    if rule[0] == "choice":
+        return check_choice(f.name, value, rule[1])
+    if rule[0] == "choice_bool" and not isinstance(value, bool):
+        raise TypeError(f"{f.name} must be True or False, got {value!r}")
+    return value
 
 
 def _names(cls: type) -> tuple[str, ...]:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -19,11 +19,28 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import FormationConfig, check_known_keys
+from .config import (
+    ANGLE_LIMIT,
+    COORD_LIMIT,
+    LENGTH_LIMIT,
+    SPEED_LIMIT,
+    FormationConfig,
+    check_int,
+    check_known_keys,
+    check_real,
+)
 from .geometry import as_convex_polygon, pack_polygons
 
 FloatArray = NDArray[np.float64]
 UAV_START_MODES = ("line", "scattered")
+#: Limits of the scenario's inputs (docs/model.md §Validation).
+NUM_UAVS_LIMIT = 256  #: agents; the observation and the scattered start are O(N^2)
+#: Steps per episode: reset() plans the structure for all of them (about 3 ms a step, 0.5 kB a step).
+MAX_CYCLES_LIMIT = 10_000
+OBSTACLE_LIMIT = 100  #: obstacles per scenario (J_c costs O(obstacles x vertices) per candidate)
+VERTEX_LIMIT = 128  #: vertices per obstacle (a shapely circle has 64)
+#: Relaxations of the scattered start's spacing (x0.9 each) before the deterministic grid fallback.
+SCATTER_RELAXATIONS = 20
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,18 +72,25 @@ class Scenario:
     random_pool: tuple[int, ...] = field(default=(), repr=False)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.num_uavs, (int, np.integer)) or self.num_uavs < 1:
-            raise ValueError(f"num_uavs must be an integer >= 1, got {self.num_uavs!r}")
+        # Every field is checked and normalized here (docs/model.md §Validation); arrays are
+        # copied and made read-only, so nothing the caller keeps can change the scenario later.
+        if not isinstance(self.name, str):
+            raise TypeError(f"name must be a string, got {self.name!r}")
+        set_ = object.__setattr__
+        set_(self, "num_uavs", check_int("num_uavs", self.num_uavs, 1, NUM_UAVS_LIMIT, "UAVs"))
         for key in ("target", "start"):
-            v = np.asarray(getattr(self, key), float)
-            if v.shape != (2,) or not np.all(np.isfinite(v)):
-                raise ValueError(f"{key} must be two finite numbers (x, y) in m, got {getattr(self, key)!r}")
-            object.__setattr__(self, key, (float(v[0]), float(v[1])))
-        polys = tuple(as_convex_polygon(o, f"obstacle {i}") for i, o in enumerate(self.obstacles))
-        object.__setattr__(self, "obstacles", polys)
-        object.__setattr__(self, "uav_start", _check_uav_start(self.uav_start, self.num_uavs))
-        if self.goal_radius <= 0 or self.max_cycles < 1:
-            raise ValueError("goal_radius must be > 0 and max_cycles >= 1")
+            set_(self, key, check_point(key, getattr(self, key)))
+        set_(self, "obstacles", check_obstacles(self.obstacles))
+        set_(self, "uav_start", _check_uav_start(self.uav_start, self.num_uavs))
+        for key in ("heading", "theta0"):
+            if getattr(self, key) is not None:
+                set_(self, key, check_real(key, getattr(self, key), -ANGLE_LIMIT, ANGLE_LIMIT, unit="rad"))
+        set_(self, "v_c0", check_real("v_c0", self.v_c0, 0.0, SPEED_LIMIT, unit="m/s"))
+        set_(self, "scatter", check_real("scatter", self.scatter, 1.0, LENGTH_LIMIT, unit="m"))
+        goal = check_real("goal_radius", self.goal_radius, 0.0, LENGTH_LIMIT, lo_open=True, unit="m")
+        set_(self, "goal_radius", goal)
+        set_(self, "max_cycles", check_int("max_cycles", self.max_cycles, 1, MAX_CYCLES_LIMIT, "steps"))
+        set_(self, "random_pool", _check_pool(self.random_pool))
 
     # --- derived ---------------------------------------------------------
     @property
@@ -113,33 +137,126 @@ class Scenario:
 SCENARIO_FIELDS = tuple(f.name for f in dataclasses.fields(Scenario))
 
 
+def _numeric_array(key: str, value: Any) -> FloatArray:
+    """A float64 copy of a numeric (not bool, not string) array, or an error naming ``key``."""
+    if value is None or isinstance(value, (str, bytes, Mapping)) or hasattr(value, "geom_type"):
+        raise TypeError(f"{key} must be numbers, got {type(value).__name__} {value!r:.80}")
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError) as e:  # ragged nesting
+        raise ValueError(f"{key} must be a rectangular array of numbers, got {value!r:.80} ({e})") from None
+    if arr.dtype.kind not in "iuf":
+        raise TypeError(f"{key} must hold numbers only, got {value!r:.80} (dtype {arr.dtype})")
+    return np.array(arr, dtype=np.float64)  # always a copy
+
+
+def _check_coords(key: str, xy: FloatArray) -> None:
+    if not np.all(np.isfinite(xy)) or np.max(np.abs(xy), initial=0.0) > COORD_LIMIT:
+        raise ValueError(f"{key} coordinates must be finite with |x|, |y| <= {COORD_LIMIT:g} m, "
+                         f"got {xy.tolist()!r:.120}")
+
+
+def check_point(key: str, value: Any) -> tuple[float, float]:
+    """``(x, y)`` [m]: two finite numbers within the coordinate limit."""
+    v = _numeric_array(key, value)
+    if v.shape != (2,):
+        raise ValueError(f"{key} must be two numbers (x, y) in m, got {value!r:.80}")
+    _check_coords(key, v)
+    return (float(v[0]), float(v[1]))
+
+
+def check_obstacles(value: Any) -> tuple[FloatArray, ...]:
+    """The obstacles as a tuple of read-only ``(V, 2)`` counter-clockwise vertex arrays.
+
+    ``value`` is a list/tuple (or ``(L, V, 2)`` array) of convex polygons, each a vertex
+    list or a shapely Polygon.  Anything else raises an error naming the obstacle input.
+    """
+    if isinstance(value, np.ndarray) and value.ndim == 3:
+        value = list(value)
+    if not isinstance(value, (list, tuple)):
+        raise TypeError("obstacles must be a list of convex polygons (vertex lists or shapely Polygons), "
+                        f"got {type(value).__name__} {value!r:.80}")
+    if len(value) > OBSTACLE_LIMIT:
+        raise ValueError(f"obstacles: at most {OBSTACLE_LIMIT} obstacles, got {len(value)}")
+    return tuple(_check_obstacle(o, f"obstacle {i}") for i, o in enumerate(value))
+
+
+def _check_obstacle(o: Any, name: str) -> FloatArray:
+    if hasattr(o, "geom_type"):  # shapely
+        if o.geom_type != "Polygon":
+            raise TypeError(f"{name} (obstacles[{name.split()[-1]}]) must be a convex Polygon, got a shapely "
+                            f"{o.geom_type} (split a MultiPolygon into its polygons)")
+        if len(o.interiors):
+            raise ValueError(f"{name}: polygons with holes are not supported")
+        o = np.asarray(o.exterior.coords)[:-1]
+    v = _numeric_array(f"{name} (obstacles[{name.split()[-1]}])", o)
+    if v.ndim != 2 or v.shape[1] != 2 or not 3 <= len(v) <= VERTEX_LIMIT:
+        raise ValueError(f"{name}: expected 3 to {VERTEX_LIMIT} vertices of shape (V, 2), got shape {v.shape} "
+                         "(obstacles is a list of polygons, each a list of (x, y) vertices)")
+    _check_coords(name, v)
+    poly = np.array(as_convex_polygon(v, name))
+    poly.flags.writeable = False
+    return poly
+
+
 def _check_uav_start(value: Any, n: int) -> Any:
     if isinstance(value, str):
         if value not in UAV_START_MODES:
             raise ValueError(f"uav_start must be one of {UAV_START_MODES} or an array, got {value!r}")
         return value
-    arr = np.asarray(value, float)
+    arr = _numeric_array("uav_start", value)
     if arr.ndim != 2 or arr.shape[1] not in (2, 4) or len(arr) != n:
-        raise ValueError(f"uav_start array must have shape ({n}, 2) or ({n}, 4), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError("uav_start must be finite")
+        raise ValueError(f"uav_start array must have shape ({n}, 2) or ({n}, 4) = (x, y[, v, alpha]), "
+                         f"got shape {arr.shape}")
+    _check_coords("uav_start", arr[:, :2])
+    if arr.shape[1] == 4:
+        columns = ((2, "v", 0.0, SPEED_LIMIT, "m/s"), (3, "alpha", -ANGLE_LIMIT, ANGLE_LIMIT, "rad"))
+        for col, key, lo, hi, unit in columns:
+            bad = ~(np.isfinite(arr[:, col]) & (arr[:, col] >= lo) & (arr[:, col] <= hi))
+            if bad.any():
+                raise ValueError(f"uav_start[:, {col}] ({key}) must be finite in [{lo:g}, {hi:g}] {unit}, "
+                                 f"got {arr[bad, col].tolist()}")
+    arr.flags.writeable = False
     return arr
 
 
+def _check_pool(value: Any) -> tuple[int, ...]:
+    if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, (Sequence, np.ndarray)):
+        raise TypeError(f"random_pool must be a sequence of integer seeds >= 0, got {value!r:.80}")
+    return tuple(check_int(f"random_pool[{i}]", s, 0, 2**63 - 1, "") for i, s in enumerate(value))
+
+
 def _scattered(rng: np.random.Generator, n: int, centre: FloatArray, half: float, cfg: FormationConfig) -> FloatArray:
-    """Random starts at least d1 + d2 apart (rejection sampling, relaxed if crowded)."""
+    """Random starts at least d1 + d2 apart (rejection sampling, relaxed if crowded).
+
+    The spacing shrinks by 0.9 after every 50 n failed draws, at most SCATTER_RELAXATIONS
+    times; then the UAVs go on a regular grid over the box (deterministic), so this always ends.
+    """
     sep = cfg.d1 + cfg.d2
-    pos: list[FloatArray] = []
-    attempt = 0
-    while len(pos) < n:
+    pos = np.empty((n, 2))
+    placed, attempt = 0, 0
+    while placed < n:
         p = centre + rng.uniform(-half, half, 2)
-        if all(np.hypot(*(p - q)) >= sep for q in pos):
-            pos.append(p)
+        d = pos[:placed] - p
+        if np.all(np.hypot(d[:, 0], d[:, 1]) >= sep):
+            pos[placed] = p
+            placed += 1
         attempt += 1
         if attempt % (50 * n) == 0:
+            if attempt // (50 * n) > SCATTER_RELAXATIONS:
+                pos = _grid(n, centre, half)
+                break
             sep *= 0.9
     heading = rng.uniform(-math.pi, math.pi, n)
-    return np.column_stack([np.array(pos), np.full(n, cfg.v0), heading])
+    return np.column_stack([pos, np.full(n, cfg.v0), heading])
+
+
+def _grid(n: int, centre: FloatArray, half: float) -> FloatArray:
+    """n points on a k x k grid (k = ceil(sqrt(n))) filling the box of half-size ``half``."""
+    k = math.ceil(math.sqrt(n))
+    ticks = (np.arange(k) + 0.5) / k * 2 * half - half
+    gx, gy = np.meshgrid(ticks, ticks)
+    return centre + np.column_stack([gx.ravel(), gy.ravel()])[:n]
 
 
 # --------------------------------------------------------------------------
@@ -229,10 +346,10 @@ def make_scenario(spec: str | Scenario | Path | dict[str, Any] | None = None, **
 
 
 def scenario_from_dict(d: dict[str, Any]) -> Scenario:
+    """A scenario from a dict of fields (e.g. parsed JSON); Scenario validates every value."""
+    if not isinstance(d, Mapping):
+        raise TypeError(f"a scenario dict must be a mapping of Scenario fields, got {type(d).__name__}")
     check_known_keys(d, SCENARIO_FIELDS, "scenario")
-    d = dict(d)
-    d["obstacles"] = tuple(d.get("obstacles", ()))
-    d["random_pool"] = tuple(d.get("random_pool", ()))
     return Scenario(**d)
 
 

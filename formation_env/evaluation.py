@@ -3,7 +3,9 @@
 :func:`run_episode` returns the per-episode metrics (keys documented in
 :data:`EPISODE_METRICS`) and the recorded trajectory; :func:`evaluate` runs
 several episodes, writes ``metrics.json`` and, optionally, plots and a video.
-``scripts/evaluate.py`` is a thin CLI over :func:`evaluate`.
+Both take policy objects (or, for :func:`evaluate`, a factory ``env -> Policy``);
+policies by name come from ``baselines.policies`` (``scripts/evaluate.py``, a
+thin CLI over :func:`evaluate`, resolves them there).
 """
 
 from __future__ import annotations
@@ -20,8 +22,8 @@ from numpy.typing import NDArray
 
 from .costs import UAV_TERMS, structure_obstacle_areas
 from .dynamics import A, B
-from .env import FormationEnv
-from .policy import Policy
+from .formation_v0 import FormationEnv
+from .policy import Policy, PolicyFactory, resolve_policy
 from .scenarios import scenario_to_dict
 
 FloatArray = NDArray[np.float64]
@@ -39,6 +41,8 @@ EPISODE_METRICS = {
     "inside_fraction": "UAV-steps inside / all UAV-steps, counted from gather_steps on (0 if never gathered)",
     "area_deviation_max": "max |pi a b - pi a0 b0| / (pi a0 b0)",
     "cost_terms": "each J_d term summed over steps and agents",
+    "cost": "Safety-Gymnasium cost summed over steps and agents (per agent and step: 1 if its nearest "
+            "other UAV is closer than d1, +1 if it is inside an obstacle)",
     "return_mean": "mean over agents of the episode return",
     "policy_ms_per_step": "[ms] wall-clock time of the policy for all agents, per step",
     "env_ms_per_step": "[ms] (reset + all env.step) time / steps; reset plans the structure (uncached on first use)",
@@ -60,10 +64,6 @@ class EpisodeRecord:
     frames: list[NDArray[np.uint8]] = field(default_factory=list)
 
 
-def _split_state(env: FormationEnv) -> tuple[FloatArray, FloatArray]:
-    return env.world_state()
-
-
 def run_episode(env: FormationEnv, policy: Policy, seed: int | None = None,
                 video_every: int = 0) -> tuple[dict[str, Any], EpisodeRecord]:
     """Run one episode; ``video_every > 0`` keeps every k-th rgb_array frame."""
@@ -72,11 +72,12 @@ def run_episode(env: FormationEnv, policy: Policy, seed: int | None = None,
     env_s, pol_s = time.perf_counter() - t0, 0.0
     policy.reset(seed)
     cfg, N = env.cfg, env.num_uavs
-    s, x = _split_state(env)
+    s, x = env.world_state()
     structures, uavs, actions, seps, inside = [s], [x], [], [], []
     terms = dict.fromkeys(UAV_TERMS, 0.0)
     returns = np.zeros(N)
     hits = viol = 0
+    cost = 0.0
     frames = [env.render()] if video_every else []
     reached = False
     while env.agents:
@@ -85,14 +86,15 @@ def run_episode(env: FormationEnv, policy: Policy, seed: int | None = None,
         t2 = time.perf_counter()
         obs, rew, term, _, info = env.step(act)
         env_s, pol_s = env_s + time.perf_counter() - t2, pol_s + t2 - t1
-        s, x = _split_state(env)
+        s, x = env.world_state()
         structures.append(s)
         uavs.append(x)
         actions.append(np.stack([np.asarray(act[a], float) for a in env.possible_agents]))
         for i, a in enumerate(env.possible_agents):
             returns[i] += rew[a]
-            for k, v in info[a]["cost_terms"].items():
-                terms[k] += v
+            for k in UAV_TERMS:
+                terms[k] += info[a][k]
+            cost += info[a]["cost"]
         inside.append([info[a]["inside"] for a in env.possible_agents])
         hits += sum(info[a]["in_obstacle"] for a in env.possible_agents)
         d = np.hypot(*(x[:, None, :2] - x[None, :, :2]).transpose(2, 0, 1))[np.triu_indices(N, 1)]
@@ -109,6 +111,7 @@ def run_episode(env: FormationEnv, policy: Policy, seed: int | None = None,
         target=env.layout.target, frames=[f for f in frames if f is not None],
     )
     metrics = _episode_metrics(env, rec, terms, returns, hits, viol, reached, seed)
+    metrics["cost"] = float(cost)
     metrics["policy_ms_per_step"] = 1e3 * pol_s / max(steps, 1)
     metrics["env_ms_per_step"] = 1e3 * env_s / max(steps, 1)
     return metrics, rec
@@ -160,31 +163,38 @@ def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def evaluate(policy_spec: str, scenario: Any = "paper_passage", episodes: int = 1, seed: int = 0,
+def evaluate(policy: Policy | PolicyFactory, scenario: Any = "paper_passage", episodes: int = 1, seed: int = 0,
              out: str | Path | None = None, video: bool = False, plots: bool = True,
-             progress: bool = False, **env_kwargs: Any) -> dict[str, Any]:
-    """Evaluate ``policy_spec`` (``mpc``, ``random``, ``pursuit``, ``sb3:PATH``) on a scenario.
+             progress: bool = False, name: str | None = None, **env_kwargs: Any) -> dict[str, Any]:
+    """Evaluate ``policy`` (a :class:`Policy`, or a factory ``env -> Policy`` called with the
+    env built here, e.g. ``baselines.policies.policy_factory("mpc")``) on a scenario.
 
-    Seeds are ``seed, seed+1, ...``.  Writes ``out/metrics.json``; with ``video``
-    a GIF (or MP4 if imageio-ffmpeg is installed) of the first episode; with
-    ``plots`` PNG figures (see :mod:`formation_env.plots`).  Returns the metrics dict.
+    Seeds are ``seed, seed+1, ...``.  ``name`` labels the results (default: the
+    policy's class name).  Writes ``out/metrics.json``; with ``video`` a GIF (or
+    MP4 if imageio-ffmpeg is installed) of the first episode; with ``plots`` PNG
+    figures (see :mod:`formation_env.plots`).  Returns the metrics dict.
     """
-    from baselines.policies import make_policy
-
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes!r}")
     render_mode = "rgb_array" if video else None
     env = FormationEnv(scenario, render_mode=render_mode, render_camera="overview" if video else "follow",
                        **env_kwargs)
-    policy = make_policy(policy_spec, env)
+    try:
+        pol = resolve_policy(policy, env)
+    except BaseException:
+        env.close()
+        raise
+    name = name or type(pol).__name__
     eps, first = [], None
-    for e in _progress(range(episodes), progress, f"{policy_spec} on {env.scenario.name}"):
-        m, rec = run_episode(env, policy, seed + e, video_every=2 if (video and e == 0) else 0)
+    for e in _progress(range(episodes), progress, f"{name} on {env.scenario.name}"):
+        m, rec = run_episode(env, pol, seed + e, video_every=2 if (video and e == 0) else 0)
         eps.append(m)
         first = first or rec
     env.close()
     result = {
         "scenario": env.scenario.name,
         "scenario_spec": _jsonable(scenario_to_dict(env.scenario)),
-        "policy": policy_spec,
+        "policy": name,
         "config": _jsonable(dataclasses.asdict(env.cfg)),
         "metric_definitions": EPISODE_METRICS,
         "episodes": eps,
@@ -226,7 +236,7 @@ def write_video(frames: list[NDArray[np.uint8]], stem: Path, fps: int = 20) -> P
 
 def comparison_table(results: list[dict[str, Any]]) -> str:
     """A markdown table comparing several policies' summaries."""
-    cols = ["reached_target", "steps", "separation_violations", "min_separation", "uav_obstacle_hits",
+    cols = ["reached_target", "steps", "separation_violations", "min_separation", "uav_obstacle_hits", "cost",
             "inside_fraction", "gather_steps", "structure_overlap_max", "area_deviation_max", "return_mean",
             "policy_ms_per_step"]
     terms = list(UAV_TERMS)

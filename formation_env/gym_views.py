@@ -1,4 +1,4 @@
-"""Single-agent Gymnasium views of :class:`~formation_env.env.FormationEnv`.
+"""Single-agent Gymnasium views of :class:`~formation_env.formation_v0.FormationEnv`.
 
 ``gymnasium.make`` cannot return a ParallelEnv (docs/model.md §Environment), so two views are
 registered (see :mod:`formation_env.registration`):
@@ -6,7 +6,10 @@ registered (see :mod:`formation_env.registration`):
 - :class:`JointControlEnv`: one controller flies every UAV with one action
   vector; the reward is the mean of the agents' rewards.
 - :class:`OneLearnerEnv`: one UAV learns; the others are flown by a
-  :class:`~formation_env.policy.Policy`.
+  :class:`~formation_env.policy.Policy` the caller passes (or a factory).
+  The registered id builds it with ``baselines.policies.one_learner_env``, whose
+  ``others`` keyword names the policy (default ``"mpc"``): this package never
+  imports ``baselines`` itself.
 
 Both accept every :class:`FormationEnv` keyword.
 """
@@ -20,17 +23,8 @@ import numpy as np
 from gymnasium.utils import EzPickle
 from numpy.typing import NDArray
 
-from .config import FormationConfig
-from .env import FormationEnv
-from .policy import Policy, as_policy
-
-
-def _default_others_policy(cfg: FormationConfig, num_uavs: int) -> Policy:
-    """The policy that flies the non-learning UAVs of :class:`OneLearnerEnv` by default:
-    the paper's UAV MPC (imported here because ``baselines`` builds on this package)."""
-    from baselines.uav_mpc import MPCPolicy
-
-    return MPCPolicy(cfg, num_uavs)
+from .formation_v0 import FormationEnv
+from .policy import Policy, PolicyFactory, resolve_policy
 
 
 class JointControlEnv(gymnasium.Env, EzPickle):
@@ -41,7 +35,8 @@ class JointControlEnv(gymnasium.Env, EzPickle):
     - Observation: ``Box((N * D,), float32)``, the per-agent egocentric
       observations concatenated in agent order.
     - Reward: mean over agents of the per-agent reward (minus the J_d step cost).
-    - ``info``: ``rewards`` (per agent, ``(N,)``), ``cost_terms`` and ``agents``
+    - ``info``: ``rewards`` and ``costs`` (per agent, ``(N,)``; 0 at reset), ``cost``
+      (their sum, the Safety-Gymnasium cost of the joint controller) and ``agents``
       (the per-agent info dicts of :class:`FormationEnv`).
     - Ends when the ParallelEnv ends (termination or truncation for all agents).
     """
@@ -67,7 +62,7 @@ class JointControlEnv(gymnasium.Env, EzPickle):
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
         super().reset(seed=seed)
         obs, infos = self.par_env.reset(seed=seed, options=options)
-        return self._flat(obs), {"agents": infos}
+        return self._flat(obs), self._info(np.zeros(len(self.agents)), infos)
 
     def step(self, action: Any) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
         a = np.asarray(action)
@@ -76,8 +71,11 @@ class JointControlEnv(gymnasium.Env, EzPickle):
         actions = {agent: a[2 * i : 2 * i + 2] for i, agent in enumerate(self.agents)}
         obs, rew, term, trunc, infos = self.par_env.step(actions)
         r = np.array([rew[agent] for agent in self.agents])
-        info = {"rewards": r, "cost_terms": {k: v["cost_terms"] for k, v in infos.items()}, "agents": infos}
-        return self._flat(obs), float(r.mean()), any(term.values()), any(trunc.values()), info
+        return self._flat(obs), float(r.mean()), any(term.values()), any(trunc.values()), self._info(r, infos)
+
+    def _info(self, rewards: NDArray[np.float64], infos: dict[str, dict[str, Any]]) -> dict[str, Any]:
+        costs = np.array([float(infos[agent]["cost"]) for agent in self.agents])
+        return {"rewards": rewards, "costs": costs, "cost": float(costs.sum()), "agents": infos}
 
     def _flat(self, obs: dict[str, NDArray[np.float32]]) -> NDArray[np.float32]:
         return np.concatenate([obs[agent] for agent in self.agents]).astype(np.float32)
@@ -93,17 +91,21 @@ class OneLearnerEnv(gymnasium.Env, EzPickle):
     """One UAV (``learner``) learns; the others are flown by ``others_policy``.
 
     - Action / observation: the learner's, as in :class:`FormationEnv`.
-    - Reward: the learner's reward; ``info`` is the learner's info dict plus
-      ``others_rewards`` (a dict by agent).
-    - ``others_policy``: a :class:`~formation_env.policy.Policy` or a per-agent
-      callable ``obs -> action``; default :func:`_default_others_policy`.  It is
-      reset with the episode's seed and sees only the other agents' observations.
+    - Reward: the learner's reward; ``info`` is the learner's info dict (its
+      ``cost`` included) plus ``others_rewards`` (a dict by agent).
+    - ``others_policy`` (required): a :class:`~formation_env.policy.Policy`, or a
+      factory ``env -> Policy`` called with the inner :class:`FormationEnv`, e.g.
+      ``baselines.policies.policy_factory("mpc")`` (picklable, unlike a lambda).
+      Wrap a per-agent function ``obs -> action`` in
+      :class:`~formation_env.policy.CallablePolicy`.  The policy is reset
+      with the episode's seed and sees only the other agents' observations.
     """
 
     metadata: ClassVar[dict[str, Any]] = JointControlEnv.metadata
 
     def __init__(
-        self, learner: int = 0, others_policy: Any = None, render_mode: str | None = None, **kwargs: Any
+        self, learner: int = 0, others_policy: Policy | PolicyFactory | None = None,
+        render_mode: str | None = None, **kwargs: Any
     ) -> None:
         EzPickle.__init__(self, learner=learner, others_policy=others_policy, render_mode=render_mode, **kwargs)
         self.par_env = FormationEnv(render_mode=render_mode, **kwargs)
@@ -113,9 +115,11 @@ class OneLearnerEnv(gymnasium.Env, EzPickle):
             raise ValueError(f"learner must be an agent index in [0, {len(agents) - 1}], got {learner!r}")
         self.learner = agents[learner]
         self.others = [a for a in agents if a != self.learner]
-        self.others_policy = (
-            _default_others_policy(self.par_env.cfg, len(agents)) if others_policy is None else as_policy(others_policy)
-        )
+        if others_policy is None:
+            raise TypeError("OneLearnerEnv needs others_policy (a Policy or a factory env -> Policy), e.g. "
+                            "baselines.policies.policy_factory('mpc'); gymnasium.make("
+                            "'formation_env/FormationOneLearner-v0') supplies one")
+        self.others_policy = resolve_policy(others_policy, self.par_env, "others_policy")
         self.action_space = self.par_env.action_space(self.learner)
         self.observation_space = self.par_env.observation_space(self.learner)
         self._obs: dict[str, NDArray[np.float32]] = {}

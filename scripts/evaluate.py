@@ -3,8 +3,10 @@
 
     python scripts/evaluate.py --policy mpc --scenario paper_passage --episodes 1 --seed 0 --out runs/demo --video
 
-Several policies (``--policy mpc,random``) write one sub-folder each and a
-``comparison.md`` table in ``--out``.
+Policies by name (baselines.policies.make_policy): mpc, mpc_eq19, random,
+pursuit, sb3:PATH (a model zip), rllib:CHECKPOINT_DIR.  Several policies
+(``--policy mpc,random``) write one sub-folder each and a ``comparison.md``
+table in ``--out``.
 """
 
 from __future__ import annotations
@@ -14,12 +16,13 @@ import json
 import sys
 from pathlib import Path
 
+from baselines.policies import POLICY_NAMES, check_policy_spec, policy_factory
 from formation_env.evaluation import comparison_table, evaluate
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--policy", default="mpc", help="mpc | random | pursuit | sb3:PATH (comma-separated for several)")
+    p.add_argument("--policy", default="mpc", help=f"{' | '.join(POLICY_NAMES)} (comma-separated for several)")
     p.add_argument("--scenario", default="paper_passage", help="scenario name or JSON path")
     p.add_argument("--episodes", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
@@ -32,6 +35,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.episodes < 1:
         p.error("--episodes must be >= 1")
     policies = [s for s in args.policy.split(",") if s]
+    try:  # every spec, before running any
+        for spec in policies:
+            check_policy_spec(spec)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     out = Path(args.out)
     env_kw = {"weights": args.weights}
     if args.max_cycles:
@@ -40,14 +49,14 @@ def main(argv: list[str] | None = None) -> int:
     for spec in policies:
         sub = out if len(policies) == 1 else out / spec.replace(":", "_").replace("/", "_")
         try:
-            r = evaluate(spec, args.scenario, args.episodes, args.seed, sub, video=args.video,
-                         plots=not args.no_plots, progress=True, **env_kw)
+            r = evaluate(policy_factory(spec), args.scenario, args.episodes, args.seed, sub, video=args.video,
+                         plots=not args.no_plots, progress=True, name=spec, **env_kw)
         except (ValueError, FileNotFoundError, TypeError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
         except ImportError as e:
             print(f"error: {e}; plots and videos need the viz extra (pip install -e '.[viz]'), "
-                  "SB3 models the rl extra, or pass --no-plots", file=sys.stderr)
+                  "SB3 models the rl extra, RLlib checkpoints ray[rllib]; or pass --no-plots", file=sys.stderr)
             return 2
         results.append(r)
         print(f"{spec}: {json.dumps(r['summary'], indent=1)}")

@@ -17,18 +17,20 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from baselines.policies import check_policy_spec, policy_factory
 from formation_env.evaluation import evaluate
 
 RUNS = (("paper_passage", 1), ("paper_gathering", 5))
 HEADER = ("| scenario | weights | policy | episodes | reached | separation violations | min separation [m] "
-          "| UAV-obstacle hits | max overlap | max area dev. | gather step (rate) | inside fraction | return "
-          "| policy ms/step |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "| UAV-obstacle hits | cost | max overlap | max area dev. | gather step (rate) | inside fraction | return "
+          "| policy ms/step |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
 
 
 def row(scenario: str, weights: str, policy: str, s: dict[str, Any]) -> str:
     g = "-" if s["gather_steps"] is None else f"{s['gather_steps']:.0f}"
     return (f"| {scenario} | `{weights}` | {policy} | {s['episodes']} | {s['reached_target']:.0%} "
             f"| {s['separation_violations']:.1f} | {s['min_separation']:.1f} | {s['uav_obstacle_hits']:.1f} "
+            f"| {s['cost']:.1f} "
             f"| {s['structure_overlap_max']:.4f} | {s['area_deviation_max']:.3f} | {g} ({s['gathered_rate']:.0%}) "
             f"| {s['inside_fraction']:.4f} | {s['return_mean']:.4g} | {s['policy_ms_per_step']:.2f} |")
 
@@ -40,11 +42,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--policies", default="mpc,random")
     args = p.parse_args(argv)
     out, rows = Path(args.out), []
+    for policy in args.policies.split(","):
+        check_policy_spec(policy)
     for scenario, episodes in RUNS:
         for weights in ("default", "paper"):
             for policy in args.policies.split(","):
                 d = out / f"{scenario}_{weights}_{policy.replace(':', '_').replace('/', '_')}"
-                r = evaluate(policy, scenario, episodes, 0, d, plots=True, weights=weights)
+                r = evaluate(policy_factory(policy), scenario, episodes, 0, d, plots=True, name=policy, weights=weights)
                 rows.append(row(scenario, weights, policy, r["summary"]))
                 if weights == "default" and policy == "mpc":
                     _copy_figures(d, Path(args.figures), scenario)

@@ -12,9 +12,13 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import formation_env
+from baselines.policies import PursuitPolicy, policy_factory
+from baselines.uav_mpc import MPCPolicy
 from formation_env import registration
-from formation_env.env import FormationEnv
+from formation_env.costs import UAV_TERMS
+from formation_env.formation_v0 import FormationEnv
 from formation_env.gym_views import JointControlEnv, OneLearnerEnv
+from formation_env.policy import CallablePolicy
 
 SHORT = 30
 GYM_IDS = ["formation_env/FormationJoint-v0", "formation_env/FormationOneLearner-v0"]
@@ -45,14 +49,16 @@ def test_joint_env_matches_parallel_env() -> None:
     assert obs.shape == joint.observation_space.shape == (3 * par.observation_space("uav_0").shape[0],)
     assert np.array_equal(obs, np.concatenate([pobs[a] for a in par.possible_agents]))
     assert set(info["agents"]) == set(par.possible_agents)
+    assert info["cost"] == 0.0 and info["costs"].shape == (3,)
     rng = np.random.default_rng(0)
     steps, done = 0, False
     while not done:
         a = rng.uniform(-1, 1, 6)
         obs, rew, term, trunc, info = joint.step(a)
-        _, prew, *_ = par.step({ag: a[2 * i : 2 * i + 2] for i, ag in enumerate(par.possible_agents)})
+        _, prew, _, _, pinfo = par.step({ag: a[2 * i : 2 * i + 2] for i, ag in enumerate(par.possible_agents)})
         assert rew == pytest.approx(np.mean(list(prew.values())), rel=1e-12)
-        assert set(info["cost_terms"]) == set(par.possible_agents)
+        costs = [pinfo[ag]["cost"] for ag in par.possible_agents]
+        assert np.array_equal(info["costs"], costs) and info["cost"] == sum(costs)
         steps, done = steps + 1, term or trunc
     assert steps == SHORT and trunc
     joint.reset(seed=0)
@@ -60,18 +66,23 @@ def test_joint_env_matches_parallel_env() -> None:
         joint.step(np.zeros(5))
 
 
-def test_one_learner_env_default_and_custom_others() -> None:
-    e = OneLearnerEnv(learner=1, scenario="paper_gathering", num_uavs=3, max_cycles=SHORT)
-    from baselines.uav_mpc import MPCPolicy
-
-    assert isinstance(e.others_policy, MPCPolicy)
+def test_one_learner_env_registered_default_and_custom_others() -> None:
+    e = gymnasium.make(GYM_IDS[1], learner=1, scenario="paper_gathering", num_uavs=3, max_cycles=SHORT).unwrapped
+    assert isinstance(e, OneLearnerEnv) and isinstance(e.others_policy, MPCPolicy)
     assert e.learner == "uav_1" and e.others == ["uav_0", "uav_2"]
     obs, info = e.reset(seed=0)
-    assert e.observation_space.contains(obs) and "inside" in info
+    assert e.observation_space.contains(obs) and "inside" in info and info["cost"] == 0.0
     obs, rew, term, trunc, info = e.step(np.zeros(2, np.float32))
-    assert -sum(info["cost_terms"].values()) == rew
+    assert -e.par_env.cfg.reward_scale * sum(info[k] for k in UAV_TERMS) == pytest.approx(rew, rel=1e-12)
     assert set(info["others_rewards"]) == {"uav_0", "uav_2"}
-    zero = OneLearnerEnv(others_policy=lambda o: np.zeros(2), scenario="paper_gathering", num_uavs=2, max_cycles=3)
+    pursuit = gymnasium.make(GYM_IDS[1], others="pursuit", num_uavs=2, max_cycles=3).unwrapped
+    assert isinstance(pursuit.others_policy, PursuitPolicy)
+    with pytest.raises(ValueError, match="unknown policy"):
+        gymnasium.make(GYM_IDS[1], others="nonsense", num_uavs=2)
+    with pytest.raises(TypeError, match="others_policy"):
+        OneLearnerEnv(num_uavs=2, max_cycles=3)
+    zero = OneLearnerEnv(others_policy=CallablePolicy(lambda o: np.zeros(2)), scenario="paper_gathering",
+                         num_uavs=2, max_cycles=3)
     zero.reset(seed=0)
     for _ in range(3):
         *_, term, trunc, _ = zero.step(np.zeros(2))
@@ -79,11 +90,12 @@ def test_one_learner_env_default_and_custom_others() -> None:
     with pytest.raises(RuntimeError, match="reset"):
         zero.step(np.zeros(2))
     with pytest.raises(ValueError, match="learner"):
-        OneLearnerEnv(learner=3, num_uavs=3, max_cycles=SHORT)
+        OneLearnerEnv(learner=3, others_policy=policy_factory("random"), num_uavs=3, max_cycles=SHORT)
 
 
 def test_gym_views_pickle() -> None:
-    for e in (JointControlEnv(num_uavs=2, max_cycles=SHORT), OneLearnerEnv(num_uavs=2, max_cycles=SHORT)):
+    one = OneLearnerEnv(others_policy=policy_factory("pursuit"), num_uavs=2, max_cycles=SHORT)
+    for e in (JointControlEnv(num_uavs=2, max_cycles=SHORT), one):
         e2 = pickle.loads(pickle.dumps(e))
         assert np.array_equal(e.reset(seed=2)[0], e2.reset(seed=2)[0])
 

@@ -1,0 +1,111 @@
+"""The evaluation's metrics against an independent recount of a short episode, and its inputs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+
+from baselines.policies import RandomPolicy, policy_factory
+from formation_env.costs import UAV_TERMS
+from formation_env.evaluation import EPISODE_METRICS, evaluate, run_episode, summarize
+from formation_env.formation_v0 import FormationEnv
+
+ROOT = Path(__file__).resolve().parents[1]
+BLOCK = [[140.0, -20.0], [180.0, -20.0], [180.0, 20.0], [140.0, 20.0]]
+#: Two UAVs 3 m apart (closer than d1 = 6 m) and one inside the obstacle: the cost is non-zero.
+CROWDED = {
+    "name": "crowded", "obstacles": [BLOCK], "num_uavs": 3,
+    "uav_start": [[100.0, 0.0, 4.0, 0.0], [100.0, 3.0, 4.0, 0.0], [160.0, 0.0, 2.0, 0.0]], "max_cycles": 6,
+}
+
+
+def recount(env: FormationEnv, seed: int) -> dict[str, float]:
+    """Replay the episode run_episode runs (same seed, same policy seeding) and count by hand:
+    the infos' terms, rewards and cost, and the safety facts from the world state (shapely oracle)."""
+    policy = RandomPolicy(env.cfg)
+    obs, _ = env.reset(seed=seed)
+    policy.reset(seed)
+    block = shapely.Polygon(BLOCK)
+    out = dict.fromkeys([*UAV_TERMS, "cost", "oracle_cost", "violations", "hits", "steps"], 0.0)
+    returns = np.zeros(env.num_uavs)
+    while env.agents:
+        obs, rew, _, _, infos = env.step(policy.act(obs))
+        _, x = env.world_state()
+        d = np.hypot(*(x[:, None, :2] - x[None, :, :2]).transpose(2, 0, 1))
+        np.fill_diagonal(d, np.inf)
+        inside = np.array([block.covers(shapely.Point(p)) for p in x[:, :2]])
+        out["oracle_cost"] += float(np.sum(d.min(1) < env.cfg.d1) + np.sum(inside))
+        out["violations"] += float(np.sum(np.triu(d < env.cfg.d1, 1)))
+        out["hits"] += float(np.sum(inside))
+        out["steps"] += 1
+        for i, a in enumerate(env.possible_agents):
+            returns[i] += rew[a]
+            out["cost"] += infos[a]["cost"]
+            for k in UAV_TERMS:
+                out[k] += infos[a][k]
+    out["return_mean"] = float(returns.mean())
+    return out
+
+
+def test_episode_metrics_match_a_recount() -> None:
+    env = FormationEnv(CROWDED)
+    m, rec = run_episode(env, RandomPolicy(env.cfg), seed=3)
+    ref = recount(env, seed=3)
+    assert set(EPISODE_METRICS) <= set(m)
+    assert m["steps"] == ref["steps"] == 6 and rec.uavs.shape == (7, 3, 4)
+    assert ref["cost"] == ref["oracle_cost"] > 0
+    assert m["cost"] == pytest.approx(ref["cost"])
+    assert m["separation_violations"] == ref["violations"] > 0
+    assert m["uav_obstacle_hits"] == ref["hits"] > 0
+    for k in UAV_TERMS:
+        assert m["cost_terms"][k] == pytest.approx(ref[k], rel=1e-12)
+    assert m["return_mean"] == pytest.approx(ref["return_mean"], rel=1e-12)
+    assert m["min_separation"] < env.cfg.d1
+
+
+def test_evaluate_reports_each_episode_cost_and_the_mean(tmp_path: Path) -> None:
+    res = evaluate(policy_factory("random"), CROWDED, episodes=3, seed=0, out=tmp_path, plots=False, name="rnd")
+    costs = [e["cost"] for e in res["episodes"]]
+    assert len(costs) == 3 and all(c > 0 for c in costs)
+    assert res["summary"]["cost"] == pytest.approx(np.mean(costs))
+    assert res["policy"] == "rnd" and [e["seed"] for e in res["episodes"]] == [0, 1, 2]
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert saved["summary"]["cost"] == pytest.approx(res["summary"]["cost"]) and "cost" in saved["metric_definitions"]
+
+
+def test_summarize_means_rates_and_minima() -> None:
+    eps = [{"seed": 0, "cost": 2.0, "reached_target": True, "gather_steps": 4, "min_separation": 3.0,
+            "cost_terms": {"J_t": 1.0}},
+           {"seed": 1, "cost": 4.0, "reached_target": False, "gather_steps": None, "min_separation": 5.0,
+            "cost_terms": {"J_t": 3.0}}]
+    s = summarize(eps)
+    assert s == {"episodes": 2, "cost": 3.0, "reached_target": 0.5, "gather_steps": 4.0, "gathered_rate": 0.5,
+                 "min_separation": 3.0, "cost_terms": {"J_t": 2.0}}
+
+
+def test_evaluate_takes_a_policy_object_and_rejects_non_policies() -> None:
+    env = FormationEnv(CROWDED)
+    res = evaluate(RandomPolicy(env.cfg), CROWDED, episodes=1, seed=3)
+    assert res["policy"] == "RandomPolicy"
+    assert res["episodes"][0]["cost"] == run_episode(env, RandomPolicy(env.cfg), seed=3)[0]["cost"]
+    with pytest.raises(TypeError, match="factory returned ndarray"):
+        evaluate(lambda obs: np.zeros(2), CROWDED)
+    with pytest.raises(TypeError, match="Policy"):
+        evaluate(3, CROWDED)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="episodes"):
+        evaluate(policy_factory("random"), CROWDED, episodes=0)
+
+
+def test_cli_rejects_a_missing_rllib_checkpoint_before_running(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    cmd = [sys.executable, str(ROOT / "scripts" / "evaluate.py"), "--policy", f"random,rllib:{tmp_path / 'nope'}",
+           "--out", str(out), "--no-plots"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "RLlib checkpoint directory not found" in r.stderr
+    assert not out.exists()

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from baselines.policies import make_policy
+from baselines.policies import make_policy, policy_factory
 from baselines.uav_mpc import UAVMPC, MPCPolicy
 from formation_env import FormationConfig
 from formation_env.env import parallel_env
@@ -91,7 +91,8 @@ def test_mpc_beats_random_on_the_yardstick() -> None:
 
 
 def test_evaluate_library_writes_metrics_and_plots(tmp_path: Path) -> None:
-    r = evaluate("pursuit", GATE, episodes=2, seed=3, out=tmp_path, video=True, plots=True, max_cycles=40)
+    r = evaluate(policy_factory("pursuit"), GATE, episodes=2, seed=3, out=tmp_path, video=True, plots=True,
+                 max_cycles=40, name="pursuit")
     data = json.loads((tmp_path / "metrics.json").read_text())
     assert data["policy"] == "pursuit" and data["scenario"] == "short_gate"
     assert len(data["episodes"]) == 2 and [e["seed"] for e in data["episodes"]] == [3, 4]
@@ -145,4 +146,4 @@ def test_malformed_scenario_files(tmp_path: Path, content: str, message: str) ->
     path = tmp_path / "bad.json"
     path.write_text(content)
     with pytest.raises((ValueError, TypeError), match=message):
-        evaluate("random", str(path), episodes=1, out=None)
+        evaluate(policy_factory("random"), str(path), episodes=1, out=None)

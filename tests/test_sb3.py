@@ -13,6 +13,7 @@ pytest.importorskip("supersuit")
 import torch
 from pettingzoo.test import parallel_api_test
 
+from baselines.policies import policy_factory
 from baselines.sb3_policy import SETTINGS_FILE, ActionScaling, SB3Policy
 from baselines.training import RolloutRecorder, ScaledActionEnv, make_vec_env, train
 from formation_env.env import FormationEnv
@@ -55,7 +56,8 @@ def test_train_writes_model_settings_and_logs(trained):
 def test_evaluate_loads_sb3_model(trained, tmp_path):
     r, _ = trained
     for path in (r.model_path, r.out / "checkpoints" / "ppo_256_steps.zip"):
-        res = evaluate(f"sb3:{path}", SCEN, episodes=1, seed=0, out=tmp_path / path.stem, plots=False, max_cycles=24)
+        res = evaluate(policy_factory(f"sb3:{path}"), SCEN, episodes=1, seed=0, out=tmp_path / path.stem,
+                       plots=False, max_cycles=24)
         ep = res["episodes"][0]
         assert set(EPISODE_METRICS) <= set(ep)
         assert ep["steps"] == 24

@@ -17,10 +17,10 @@ __all__ = [
 
 # --- the environment, policies and registration (appended) -------------------
 from . import registration
-from .env import FormationEnv, env, parallel_env, raw_env
+from .formation_v0 import FormationEnv, env, parallel_env, raw_env
 from .gym_views import JointControlEnv, OneLearnerEnv
 from .observation import decode_observation, encode_observations
-from .policy import Policy, PursuitPolicy, RandomPolicy, as_policy
+from .policy import Policy, as_policy
 from .registration import make_parallel
 
 __all__ += [
@@ -28,8 +28,6 @@ __all__ += [
     "JointControlEnv",
     "OneLearnerEnv",
     "Policy",
-    "PursuitPolicy",
-    "RandomPolicy",
     "as_policy",
     "decode_observation",
     "encode_observations",

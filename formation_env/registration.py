@@ -27,10 +27,11 @@ import gymnasium
 
 GYM_ENTRY_POINTS: dict[str, str] = {
     "formation_env/FormationJoint-v0": "formation_env.gym_views:JointControlEnv",
-    "formation_env/FormationOneLearner-v0": "formation_env.gym_views:OneLearnerEnv",
+    # The others fly a baselines policy (keyword ``others``, default "mpc"); a string, so no import here.
+    "formation_env/FormationOneLearner-v0": "baselines.policies:one_learner_env",
 }
-PARALLEL_ENTRY_POINTS: dict[str, str] = {"formation_env/Formation-v0": "formation_env.env:parallel_env"}
-AEC_ENTRY_POINTS: dict[str, str] = {"formation_env/Formation-v0": "formation_env.env:env"}
+PARALLEL_ENTRY_POINTS: dict[str, str] = {"formation_env/Formation-v0": "formation_env.formation_v0:parallel_env"}
+AEC_ENTRY_POINTS: dict[str, str] = {"formation_env/Formation-v0": "formation_env.formation_v0:env"}
 #: The id of the ParallelEnv.
 PARALLEL_ID = "formation_env/Formation-v0"
 

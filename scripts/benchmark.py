@@ -92,7 +92,7 @@ def _steps_per_second(env: Any, steps: int, seed: int = 0) -> float:
 
 
 def bench_env(quick: bool) -> None:
-    from formation_env.env import parallel_env
+    from formation_env.formation_v0 import parallel_env
 
     steps = 2000 if quick else 10000
     ours = parallel_env("paper_passage")
@@ -114,7 +114,7 @@ def bench_env(quick: bool) -> None:
 def bench_uav(quick: bool) -> None:
     from baselines.uav_mpc import UAVMPC, UAVMPCSettings
     from formation_env.dynamics import uav_step
-    from formation_env.simulation import others_positions
+    from formation_env.simulator import others_positions
 
     cfg = FormationConfig()
     scen = make_scenario("paper_passage")
@@ -150,7 +150,7 @@ def bench_uav(quick: bool) -> None:
 
 def bench_episode(quick: bool) -> None:
     from baselines.uav_mpc import MPCPolicy
-    from formation_env.env import parallel_env
+    from formation_env.formation_v0 import parallel_env
     from formation_env.structure_mpc import clear_plan_cache
 
     print("## full paper_passage episode with the MPC baseline (simulated time = steps * dt)")

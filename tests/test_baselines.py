@@ -13,9 +13,9 @@ import pytest
 from baselines.policies import make_policy, policy_factory
 from baselines.uav_mpc import UAVMPC, MPCPolicy
 from formation_env import FormationConfig
-from formation_env.env import parallel_env
+from formation_env.formation_v0 import parallel_env
 from formation_env.evaluation import EPISODE_METRICS, evaluate, run_episode
-from formation_env.simulation import others_positions
+from formation_env.simulator import others_positions
 
 ROOT = Path(__file__).resolve().parents[1]
 # A short custom mission: a 300 m gate 500 m ahead, reached in about 150 steps.

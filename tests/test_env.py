@@ -21,26 +21,28 @@ from pettingzoo.test import (
     state_test,
 )
 
+import formation_env
+from baselines.policies import PursuitPolicy, RandomPolicy
 from formation_env.config import FormationConfig
 from formation_env.costs import UAV_TERMS, uav_cost_terms
-from formation_env.env import FormationEnv, env, parallel_env, raw_env
+from formation_env.dynamics import clip_uav_input, uav_step
+from formation_env.formation_v0 import INFO_KEYS, FormationEnv, env, parallel_env, raw_env
 from formation_env.geometry import pack_polygons
 from formation_env.observation import (
-    FastEncoder,
-    block_caches,
+    closest_points_on_polygons,
     decode_observation,
     encode_observations,
-    num_structure_blocks,
+    observation_bounds,
     observation_labels,
     observation_size,
 )
-from formation_env.policy import CallablePolicy, Policy, PursuitPolicy, RandomPolicy, as_policy
-from formation_env.simulation import (
-    StepKernel,
+from formation_env.policy import CallablePolicy, Policy, as_policy
+from formation_env.scenarios import make_scenario
+from formation_env.simulator import (
     nearest_distances,
     points_in_convex_polygons,
-    step_uavs,
-    structure_step_cache,
+    safety_cost,
+    step_cost_terms,
     uav_facts,
 )
 
@@ -86,6 +88,18 @@ def test_pettingzoo_checkers(scenario: str, kwargs: dict[str, Any]) -> None:
     )
     max_cycles_test(mod)
     render_test(functools.partial(aec, render_camera="overview"))
+
+
+def test_max_cycles_test_takes_the_module() -> None:
+    assert formation_env.env is formation_env.formation_v0.env
+    max_cycles_test(formation_env.formation_v0)
+
+
+def test_render_accepts_and_ignores_extra_arguments() -> None:
+    """RLlib's ParallelPettingZooEnv.render() passes an argument."""
+    e = parallel_env(max_cycles=SHORT, num_uavs=2, render_mode="rgb_array")
+    e.reset(seed=0)
+    assert np.array_equal(e.render("rgb_array"), e.render())
 
 
 def test_render_rgb_array_parallel_and_close_twice() -> None:
@@ -142,18 +156,42 @@ def test_random_family_draws_layouts_from_the_pool() -> None:
     assert len(names) > 1 and all(n.startswith("random[") for n in names)
 
 
-def test_reward_is_minus_sum_of_cost_terms_and_infos_complete() -> None:
-    e = parallel_env("paper_gathering", max_cycles=SHORT, num_uavs=4)
-    e.reset(seed=0)
+INFO_TYPES = {**dict.fromkeys(UAV_TERMS, float), "cost": float, "inside": bool, "d_M": float,
+              "nearest_distance": float, "in_obstacle": bool}
+
+
+def _check_flat_infos(infos: dict[str, dict[str, Any]], cfg: FormationConfig) -> None:
+    for info in infos.values():
+        assert list(info) == list(INFO_KEYS) == list(INFO_TYPES)
+        assert all(type(info[k]) is t for k, t in INFO_TYPES.items()), info
+        assert info["inside"] == (info["d_M"] <= 1.0)
+        assert info["cost"] == (info["nearest_distance"] < cfg.d1) + info["in_obstacle"]
+
+
+@pytest.mark.parametrize("reward_scale", [1.0, 0.01])
+def test_reward_is_minus_scaled_sum_of_cost_terms_and_infos_flat(reward_scale: float) -> None:
+    e = parallel_env("paper_gathering", max_cycles=SHORT, num_uavs=4, reward_scale=reward_scale)
+    _, infos = e.reset(seed=0)
+    _check_flat_infos(infos, e.cfg)
+    assert all(info[k] == 0.0 for info in infos.values() for k in (*UAV_TERMS, "cost"))
     rng = np.random.default_rng(0)
     while e.agents:
         _, rew, _, _, infos = e.step(random_actions(e, rng, scale=3.0))
+        _check_flat_infos(infos, e.cfg)
         for a, info in infos.items():
-            assert set(info["cost_terms"]) == set(UAV_TERMS)
-            assert -sum(info["cost_terms"].values()) == rew[a]
-            assert isinstance(info["inside"], bool) and isinstance(info["in_obstacle"], bool)
-            assert info["inside"] == (info["d_M"] <= 1.0)
+            assert rew[a] == -reward_scale * (info["J_t"] + info["J_col"] + info["J_n1"] + info["J_n2"] + info["J_u"])
             assert info["nearest_distance"] > 0
+
+
+def test_cost_counts_close_pairs_and_obstacle_hits() -> None:
+    # Two UAVs 3 m apart inside a square obstacle: cost 1 + 1 each; a third one far and free: 0.
+    scen = make_scenario("paper_gathering", obstacles=[[(-50, -50), (50, -50), (50, 50), (-50, 50)]], num_uavs=3,
+                         uav_start=[(0.0, 0.0, 4.0, 0.0), (0.0, 3.0, 4.0, 0.0), (100.0, 300.0, 4.0, 0.0)])
+    e = parallel_env(scen, max_cycles=SHORT)
+    _, infos = e.reset(seed=0)
+    _, _, _, _, infos = e.step(zero_actions(e))
+    assert [infos[a]["cost"] for a in e.possible_agents] == [2.0, 2.0, 0.0]
+    assert safety_cost(e._facts, e.cfg)[0].tolist() == [2.0, 2.0, 0.0]
 
 
 def test_state_layout() -> None:
@@ -194,7 +232,9 @@ def test_spaces_are_cached_and_shaped() -> None:
     for a in e.possible_agents:
         assert e.observation_space(a) is e.observation_space(a)
         assert e.action_space(a) is e.action_space(a)
-        assert e.observation_space(a).shape == (observation_size(cfg, 5),)
+        assert e.observation_space(a).shape == (observation_size(cfg),) == (136,)
+        low, high = observation_bounds(cfg)
+        assert np.array_equal(e.observation_space(a).low, low) and np.array_equal(e.observation_space(a).high, high)
         np.testing.assert_allclose(e.action_space(a).high, cfg.uav_u_max, rtol=1e-6)
     assert e.metadata["name"] == "formation_v0" and e.metadata["is_parallelizable"]
 
@@ -367,9 +407,52 @@ def test_pickle_round_trip() -> None:
 
 def test_observation_layout_and_decode_errors() -> None:
     cfg = FormationConfig()
-    assert observation_size(cfg, 8) == 1 + 8 * 11 + 4 * 7 == len(observation_labels(cfg, 8))
+    assert observation_size(cfg, 8) == 1 + 8 * 11 + 5 * 7 + 3 * 4 == len(observation_labels(cfg)) == 136
+    assert observation_size(FormationConfig(neighbours=2, obstacle_slots=0), 16) == 1 + 88 + 10
     with pytest.raises(ValueError, match="length"):
         decode_observation(np.zeros(10), cfg, 8)
+
+
+@pytest.mark.parametrize("num_uavs", [1, 3, 8, 12])
+def test_observation_length_is_independent_of_the_team_size(num_uavs: int) -> None:
+    e = parallel_env("paper_passage", max_cycles=SHORT, num_uavs=num_uavs, neighbours=4)
+    obs, _ = e.reset(seed=1)
+    obs, *_ = e.step(zero_actions(e))
+    d = decode_observation(np.stack(list(obs.values())), e.cfg, num_uavs)
+    assert all(o.shape == (1 + 88 + 20 + 12,) for o in obs.values())
+    filled = min(4, num_uavs - 1)
+    assert d["others_mask"].sum(-1).tolist() == [filled] * num_uavs
+    assert np.all(np.isinf(d["others"][:, filled:])) and np.all(d["others_vel"][:, filled:] == 0)
+    assert all(e.observation_space(a).contains(o) for a, o in obs.items())
+
+
+def test_obstacle_slots_hold_closest_points_nearest_first() -> None:
+    cfg = FormationConfig(obstacle_slots=3)
+    square = [(-50.0, -50.0), (50.0, -50.0), (50.0, 50.0), (-50.0, 50.0)]
+    far = [(300.0, -20.0), (340.0, -20.0), (320.0, 20.0)]
+    polys = pack_polygons([np.array(far), np.array(square)])
+    # UAV 0 inside the square, heading north; UAV 1 at (100, 0) heading east.
+    uavs = np.array([[[0.0, 10.0, 4.0, np.pi / 2], [100.0, 0.0, 4.0, 0.0]]])
+    blocks = np.tile([0.0, 0.0, 4.0, 0.0, 0.0, 200.0, 100.0], (1, cfg.HP_uav + 1, 1))
+    d = decode_observation(encode_observations(uavs, blocks, cfg, polys), cfg)
+    pts, mask = d["obstacle_points"][0], d["obstacle_mask"][0]
+    assert mask.tolist() == [[True, True, False]] * 2
+    np.testing.assert_allclose(pts[0, 0], [0.0, 0.0])  # inside: the agent itself
+    np.testing.assert_allclose(pts[0, 1], [-30.0, -300.0], atol=1e-3)  # corner (300, -20), agent heading north
+    np.testing.assert_allclose(pts[1, 0], [-50.0, 0.0], atol=1e-4)  # the square's east edge
+    np.testing.assert_allclose(pts[1, 1], [200.0, -20.0], atol=1e-4)  # the triangle's corner
+    q, dist = closest_points_on_polygons(uavs[0, :, :2], polys)
+    assert dist[0, 1] == 0.0 and np.array_equal(q[0, 1], uavs[0, 0, :2])
+
+
+def test_observations_are_clipped_to_the_declared_bounds() -> None:
+    cfg = FormationConfig()
+    uavs = np.array([[[5000.0, 0.0, 6.0, 0.0], [0.0, 0.0, 2.0, np.pi]]])
+    blocks = np.tile([0.0, 0.0, 4.0, 0.0, 0.0, 900.0, 100.0], (1, cfg.HP_uav + 1, 1))
+    obs = encode_observations(uavs, blocks, cfg)
+    low, high = observation_bounds(cfg)
+    assert np.all(obs >= low) and np.all(obs <= high)
+    assert obs[0, 0, 1] == -5.0 and obs[0, 0, 5] == 2.0 and obs[0, 1, 5] == 2.0
 
 
 def test_decoded_cost_terms_equal_world_frame_terms() -> None:
@@ -387,7 +470,7 @@ def test_decoded_cost_terms_equal_world_frame_terms() -> None:
             time_weights=np.ones(1),
         )
         for k in UAV_TERMS:
-            assert float(terms[k]) == pytest.approx(infos[a]["cost_terms"][k], rel=1e-4, abs=1e-4), k
+            assert float(terms[k]) == pytest.approx(infos[a][k], rel=1e-4, abs=1e-4), k
 
 
 def test_decode_inverts_encode_batch_first() -> None:
@@ -405,7 +488,11 @@ def test_decode_inverts_encode_batch_first() -> None:
     obs = encode_observations(uavs, blocks, cfg)
     assert obs.shape == (B, N, observation_size(cfg, N)) and obs.dtype == np.float32
     d = decode_observation(obs, cfg, N)
-    assert d["structure"].shape == (B, N, K, 7) and d["others"].shape == (B, N, N - 1, 2)
+    assert d["structure"].shape == (B, N, K, 7) and d["others"].shape == (B, N, cfg.neighbours, 2)
+    assert d["others_mask"].shape == (B, N, cfg.neighbours) and d["obstacle_mask"].shape == (B, N, 4)
+    assert np.all(d["others_mask"][..., : N - 1]) and not np.any(d["others_mask"][..., N - 1 :])
+    assert not np.any(d["obstacle_mask"])
+    d["others"] = d["others"][..., : N - 1, :]
     np.testing.assert_allclose(d["v"], uavs[..., 2], rtol=1e-6)
     np.testing.assert_allclose(d["structure"][..., 2], 4.0, atol=1e-3)  # v_c recovered from the centres
     np.testing.assert_allclose(d["structure"][..., 5:], np.broadcast_to([150.0, 80.0], (B, N, K, 2)), rtol=1e-6)
@@ -433,24 +520,6 @@ def test_points_in_convex_polygons() -> None:
 
 def test_nearest_distances_single_uav_is_inf() -> None:
     assert np.isinf(nearest_distances(np.zeros((2, 1, 4)))).all()
-
-
-def test_step_uavs_batch_matches_single() -> None:
-    cfg = FormationConfig()
-    rng = np.random.default_rng(1)
-    states = np.concatenate([rng.uniform(-100, 100, (3, 4, 2)), np.full((3, 4, 1), 4.0),
-                             rng.uniform(-3, 3, (3, 4, 1))], -1)
-    actions = rng.uniform(-2, 2, (3, 4, 2))
-    structure = np.tile([0.0, 0.0, 4.0, 0.0, 1.5, 200.0, 100.0], (3, 1))
-    obstacles = np.array([SQUARE], float) * 50
-    batch = step_uavs(states, actions, structure, cfg, obstacles)
-    for b in range(3):
-        one = step_uavs(states[b : b + 1], actions[b : b + 1], structure[b : b + 1], cfg, obstacles)
-        np.testing.assert_array_equal(one.states[0], batch.states[b])
-        for k in UAV_TERMS:
-            np.testing.assert_array_equal(one.cost_terms[k][0], batch.cost_terms[k][b])
-        np.testing.assert_array_equal(one.facts.in_obstacle[0], batch.facts.in_obstacle[b])
-    assert np.all(np.abs(batch.actions) <= np.asarray(cfg.uav_u_max))
 
 
 # --------------------------------------------------------------------------
@@ -496,13 +565,8 @@ def test_policy_adapters() -> None:
 
 
 # --------------------------------------------------------------------------
-# The env's fast step path (StepKernel, FastEncoder) is the reference, bit for bit
+# The env's step equals the numpy reference functions
 # --------------------------------------------------------------------------
-
-def _facts_dict(f: Any, i: int) -> dict[str, Any]:
-    return {"inside": bool(f.inside[0, i]), "d_M": float(f.d_M[0, i]),
-            "nearest_distance": float(f.nearest_distance[0, i]), "in_obstacle": bool(f.in_obstacle[0, i])}
-
 
 def _reference_blocks(e: FormationEnv, t: int) -> np.ndarray:
     H, plan = e.cfg.HP_uav, e.plan
@@ -510,44 +574,58 @@ def _reference_blocks(e: FormationEnv, t: int) -> np.ndarray:
     return np.concatenate([plan.states[t][None], pred], 0)
 
 
+def _reference_infos(e: FormationEnv, terms: dict, facts: Any) -> dict[str, dict[str, Any]]:
+    cost = safety_cost(facts, e.cfg)
+    out = {}
+    for i, a in enumerate(e.possible_agents):
+        out[a] = {**{k: float(terms[k][0, i]) for k in UAV_TERMS}, "cost": float(cost[0, i]),
+                  "inside": bool(facts.inside[0, i]), "d_M": float(facts.d_M[0, i]),
+                  "nearest_distance": float(facts.nearest_distance[0, i]), "in_obstacle": bool(facts.in_obstacle[0, i])}
+    return out
+
+
 def _reference_step(e: FormationEnv, actions: dict[str, Any]) -> tuple[dict, dict, dict, np.ndarray]:
-    """FormationEnv.step written with the batch-first reference functions (step_uavs,
-    encode_observations): observations, rewards, infos and the new UAV states."""
+    """FormationEnv.step written with the batch-first reference functions: observations,
+    rewards, infos and the new UAV states."""
     u = np.stack([np.asarray(actions[a], np.float64) for a in e.agents])
     t = e._t + 1
     structure = e.plan.states[t]
-    res = step_uavs(e._uavs[None], u[None], structure[None], e.cfg, e.layout.packed_obstacles)
-    obs = encode_observations(res.states, _reference_blocks(e, t)[None], e.cfg)[0]
-    rewards, infos = {}, {}
-    for i, a in enumerate(e.agents):
-        terms = {k: float(res.cost_terms[k][0, i]) for k in UAV_TERMS}
-        rewards[a] = -sum(terms.values())
-        infos[a] = {"cost_terms": terms, **_facts_dict(res.facts, i)}
-    return {a: obs[i] for i, a in enumerate(e.agents)}, rewards, infos, res.states[0]
+    obstacles = e.layout.packed_obstacles
+    applied = clip_uav_input(u, e.cfg)
+    new = uav_step(e._uavs, applied, e.cfg)[None]
+    terms = step_cost_terms(new, applied[None], structure[None], e.cfg)
+    facts = uav_facts(new, structure[None], obstacles)
+    obs = encode_observations(new, _reference_blocks(e, t)[None], e.cfg, obstacles)[0]
+    infos = _reference_infos(e, terms, facts)
+    rewards = {a: -e.cfg.reward_scale * sum(infos[a][k] for k in UAV_TERMS) for a in e.agents}
+    return {a: obs[i] for i, a in enumerate(e.agents)}, rewards, infos, new[0]
 
 
-def _assert_same_obs(got: dict, want: dict) -> None:
+def _assert_close_obs(got: dict, want: dict) -> None:
+    """Equal up to one float32 rounding step (the compiled kernel may round differently in the last bit)."""
     assert list(got) == list(want)
     for a in want:
         assert got[a].dtype == np.float32 and got[a].shape == want[a].shape
-        assert np.array_equal(got[a], want[a]), a
+        np.testing.assert_allclose(got[a], want[a], rtol=1e-6, atol=1e-6, err_msg=a)
 
 
-def _assert_same_infos(got: dict, want: dict) -> None:
+def _assert_close_infos(got: dict, want: dict) -> None:
     assert list(got) == list(want)
     for a in want:
-        assert list(got[a]) == list(want[a]) and got[a] == want[a], a
+        assert list(got[a]) == list(want[a]), a
         assert [type(v) for v in got[a].values()] == [type(v) for v in want[a].values()]
+        for k, v in want[a].items():
+            assert got[a][k] == pytest.approx(v, rel=1e-12, abs=1e-12), (a, k)
 
 
 @pytest.mark.parametrize(
     ("scenario", "kwargs"),
     [
         ("paper_passage", {}),
-        ("paper_gathering", {"num_uavs": 3, "dt": 0.5}),
-        ("random", {"num_uavs": 2, "weights": "paper"}),
+        ("paper_gathering", {"num_uavs": 3, "dt": 0.5, "reward_scale": 0.1}),
+        ("random", {"num_uavs": 2, "weights": "paper", "obstacle_slots": 1}),
         ("paper_passage", {"num_uavs": 1}),
-        ("paper_passage", {"num_uavs": 4, "HP_uav": 12, "obstacles": []}),
+        ("paper_passage", {"num_uavs": 4, "HP_uav": 12, "obstacles": [], "neighbours": 2}),
     ],
     ids=["passage", "gathering-n3-dt", "random-n2", "passage-n1", "no-obstacles-H12"],
 )
@@ -556,69 +634,26 @@ def test_env_step_equals_reference_functions(scenario: str, kwargs: dict[str, An
     rng = np.random.default_rng(7)
     for episode in range(2):
         obs, infos = e.reset(seed=episode)
-        ref_obs = encode_observations(e._uavs[None], _reference_blocks(e, 0)[None], e.cfg)[0]
-        ref_facts = uav_facts(e._uavs[None], e.plan.states[0][None], e.layout.packed_obstacles)
-        _assert_same_obs(obs, {a: ref_obs[i] for i, a in enumerate(e.agents)})
-        _assert_same_infos(infos, {a: _facts_dict(ref_facts, i) for i, a in enumerate(e.agents)})
+        obstacles = e.layout.packed_obstacles
+        ref_obs = encode_observations(e._uavs[None], _reference_blocks(e, 0)[None], e.cfg, obstacles)[0]
+        ref_facts = uav_facts(e._uavs[None], e.plan.states[0][None], obstacles)
+        zeros = dict.fromkeys(UAV_TERMS, np.zeros((1, e.num_uavs)))
+        _assert_close_obs(obs, {a: ref_obs[i] for i, a in enumerate(e.agents)})
+        want = _reference_infos(e, zeros, ref_facts)
+        _assert_close_infos(infos, {a: {**w, "cost": 0.0} for a, w in want.items()})
         while e.agents:  # to truncation: the last step observes the plan's final state
             kinds = [np.float32, np.float64, list]
             actions = {a: kinds[i % 3](random_actions(e, rng, scale=2.0)[a]) for i, a in enumerate(e.agents)}
             want_obs, want_rew, want_infos, want_states = _reference_step(e, actions)
             got_obs, got_rew, _, _, got_infos = e.step(actions)
-            _assert_same_obs(got_obs, want_obs)
-            assert got_rew == want_rew
-            _assert_same_infos(got_infos, want_infos)
-            assert np.array_equal(e._uavs, want_states)
+            _assert_close_obs(got_obs, want_obs)
+            assert list(got_rew) == list(want_rew)
+            assert all(got_rew[a] == pytest.approx(want_rew[a], rel=1e-12, abs=1e-12) for a in want_rew)
+            _assert_close_infos(got_infos, want_infos)
+            np.testing.assert_allclose(e._uavs, want_states, rtol=1e-12, atol=1e-12)
 
 
-def _random_uavs(rng: np.random.Generator, n: int, obstacles: np.ndarray) -> np.ndarray:
-    x = np.concatenate([rng.uniform(-300, 300, (n, 2)), rng.uniform(2, 6, (n, 1)), rng.uniform(-4, 4, (n, 1))], 1)
-    if n >= 3:
-        x[1, :2] = x[0, :2]  # a tie in the distances (the encoding keeps agent order)
-        x[2, :2] = x[0, :2] + [3.0, -4.0]
-    if n >= 4:
-        x[3, :2] = 1e6  # far away: observation entries are clipped
-    if n >= 5 and len(obstacles):
-        x[4, :2] = obstacles[0, 0]  # on an obstacle vertex (inside, on the edge)
-    return x
-
-
-@pytest.mark.parametrize("n", [1, 2, 3, 8])
-@pytest.mark.parametrize("dt", [1.0, 0.4])
-@pytest.mark.parametrize("with_obstacles", [True, False])
-def test_step_kernel_and_fast_encoder_equal_the_reference(n: int, dt: float, with_obstacles: bool) -> None:
-    cfg = FormationConfig(dt=dt)
-    rng = np.random.default_rng(n)
-    polys = [np.array(SQUARE, float) * 60 + [20, -30], [(-200, -10), (-120, -40), (-150, 60)]]
-    obstacles = pack_polygons(polys if with_obstacles else [])
-    kernel, encoder = StepKernel(cfg, n, obstacles), FastEncoder(cfg, n)
-    K = num_structure_blocks(cfg)
-    for _ in range(20):
-        x = _random_uavs(rng, n, obstacles)
-        blocks = np.concatenate([rng.uniform(-150, 150, (K, 2)), rng.uniform(2, 5, (K, 1)),
-                                 rng.uniform(-4, 4, (K, 2)), rng.uniform(20, 200, (K, 2))], 1)
-        s = blocks[0]
-        consts = structure_step_cache(s, blocks[:, :2], obstacles)
-        k0 = kernel.facts(x, consts)
-        ref_f = uav_facts(x[None], s[None], obstacles)
-        for name in ("d_M", "inside", "nearest_distance", "in_obstacle"):
-            assert np.array_equal(getattr(k0.uav_facts(), name), getattr(ref_f, name)), name
-        obs = encoder.encode(k0.states, k0.rot, k0.vec, k0.dist, block_caches(blocks[None], cfg)[0])
-        ref_obs = encode_observations(x[None], blocks[None], cfg)[0]
-        assert obs.dtype == np.float32 and np.array_equal(obs, ref_obs)
-        u = rng.uniform(-3, 3, (n, 2))  # out of bounds too: clipped
-        k1 = kernel.step(k0, u, consts)
-        ref = step_uavs(x[None], u[None], s[None], cfg, obstacles)
-        assert np.array_equal(k1.states, ref.states[0])
-        for name in UAV_TERMS:
-            assert np.array_equal(k1.terms[name], ref.cost_terms[name]), name
-        for name in ("d_M", "inside", "nearest_distance", "in_obstacle"):
-            assert np.array_equal(getattr(k1.uav_facts(), name), getattr(ref.facts, name)), name
-    if with_obstacles and n >= 5:
-        assert k0.in_obstacle[4]
-
-
-@pytest.mark.parametrize("kind", ["float32", "float64", "list", "tuple", "int", "bool", "float16", "mixed", "order"])
+@pytest.mark.parametrize("kind", ["float32", "float64", "list", "tuple", "int", "float16", "mixed", "order"])
 def test_fast_and_per_agent_action_checks_agree(kind: str) -> None:
     """Actions the fast validation path takes and those it hands to the per-agent checks give
     the same step as the same actions as float64 arrays."""
@@ -631,7 +666,7 @@ def test_fast_and_per_agent_action_checks_agree(kind: str) -> None:
         conv = {
             "float32": lambda v: v.astype(np.float32), "float64": lambda v: v, "list": lambda v: v.tolist(),
             "tuple": lambda v: tuple(v.tolist()), "int": lambda v: v.round().astype(int),
-            "bool": lambda v: v > 0, "float16": lambda v: v.astype(np.float16), "order": lambda v: v,
+            "float16": lambda v: v.astype(np.float16), "order": lambda v: v,
         }
         if kind == "mixed":
             fns = [conv["float32"], conv["list"], conv["int"], conv["float16"]]
@@ -661,3 +696,30 @@ def test_fast_path_non_finite_action_names_the_agent(dtype: type, bad: float) ->
     big = np.finfo(np.float64).max
     e.step({a: np.array([big, big]) for a in e.agents})
     assert np.all(np.isfinite(e.state()))
+
+
+@pytest.mark.parametrize("how", ["all", "one"])
+def test_bool_actions_are_rejected(how: str) -> None:
+    e = parallel_env(max_cycles=SHORT, num_uavs=3)
+    e.reset(seed=0)
+    before = e.state()
+    actions = {a: np.array([True, False]) if how == "all" or a == "uav_1" else np.zeros(2) for a in e.agents}
+    with pytest.raises(TypeError, match=r"uav_\d.*numeric"):
+        e.step(actions)
+    assert np.array_equal(e.state(), before)
+
+
+@pytest.mark.parametrize("bad", [np.array([np.nan, 0.0]), np.array([True, True]), np.zeros(3)])
+def test_aec_checks_each_action_at_its_own_turn(bad: np.ndarray) -> None:
+    aec = env(max_cycles=SHORT, num_uavs=3)
+    aec.reset(seed=0)
+    assert aec.agent_selection == "uav_0"
+    with pytest.raises((TypeError, ValueError), match="uav_0"):
+        aec.step(bad)
+    assert aec.agent_selection == "uav_0"  # nothing was stored: uav_0 acts again
+    ref = env(max_cycles=SHORT, num_uavs=3)
+    ref.reset(seed=0)
+    for e in (aec, ref):
+        for _ in e.agents:
+            e.step(np.zeros(2, np.float32))
+    assert all(np.array_equal(aec.observe(a), ref.observe(a)) for a in aec.agents)

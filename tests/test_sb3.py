@@ -1,63 +1,205 @@
-"""PPO training through SuperSuit, the SB3 policy loader and reproducibility (short runs, CPU)."""
+"""SB3 training: the vector-env adapter, PPO through it and through SuperSuit, the loader, seeding (short CPU runs)."""
 
 from __future__ import annotations
 
 import json
 
+import gymnasium
 import numpy as np
 import pytest
 
 pytest.importorskip("stable_baselines3")
-pytest.importorskip("supersuit")
 
 import torch
-from pettingzoo.test import parallel_api_test
+from gymnasium.vector import AutoresetMode
+from stable_baselines3.common.callbacks import BaseCallback
 
-from baselines.policies import policy_factory
 from baselines.sb3_policy import SETTINGS_FILE, ActionScaling, SB3Policy
-from baselines.training import RolloutRecorder, ScaledActionEnv, make_vec_env, train
-from formation_env.env import FormationEnv
+from baselines.sb3_vec import SB3VecEnv
+from baselines.training import SUMMARY_FILE, PPOSettings, ScaledActionEnv, TrainSettings, make_supersuit_vec_env, train
+from formation_env import FormationEnv
 from formation_env.evaluation import EPISODE_METRICS, evaluate
 from formation_env.policy import Policy
 
 SCEN = "paper_gathering"  # seeded scattered starts: the first observations depend on the seed
-SHORT = {"n_envs": 1, "num_cpus": 0, "max_cycles": 24, "n_steps": 32, "batch_size": 128, "n_epochs": 2,
-         "progress_bar": False, "verbose": 0, "eval_max_cycles": 24}
+SHORT = TrainSettings(scenario=SCEN, timesteps=512, n_envs=2, max_cycles=24, eval_max_cycles=24,
+                      ppo=PPOSettings(n_steps=16, batch_size=128, n_epochs=2), progress_bar=False, verbose=0, log_formats=("csv",),
+                      eval_every=256, checkpoint_every=256)
+
+
+class RolloutRecorder(BaseCallback):
+    """Keeps a copy of the first ``n`` rollouts' observations, actions and rewards."""
+
+    def __init__(self, n: int = 1) -> None:
+        super().__init__(0)
+        self.n = n
+        self.rollouts: list[dict[str, np.ndarray]] = []
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        if len(self.rollouts) < self.n:
+            buf = self.model.rollout_buffer
+            self.rollouts.append({"observations": buf.observations.copy(), "actions": buf.actions.copy(),
+                                  "rewards": buf.rewards.copy()})
+
+
+class StandInVectorEnv(gymnasium.vector.VectorEnv):
+    """B sub-envs x N agents of a 1-d walk: obs = (position, step / T), reward = -|position|,
+    cost = 1 when |position| > 1, terminated when |position| > 3, truncated at T steps; next-step autoreset."""
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int, n: int = 3, max_cycles: int = 5) -> None:
+        self.num_envs, self.n, self.T = num_envs, n, max_cycles
+        self.single_observation_space = gymnasium.spaces.Box(-10.0, 10.0, (n, 2), np.float32)
+        self.single_action_space = gymnasium.spaces.Box(np.tile([-2.0, -0.5], (n, 1)), np.tile([2.0, 0.5], (n, 1)),
+                                                        dtype=np.float32)
+        self.rngs = [np.random.default_rng(k) for k in range(num_envs)]
+        self.x = np.zeros((num_envs, n))
+        self.t = np.zeros(num_envs, int)
+        self.pending = np.zeros(num_envs, bool)
+        self.last_actions = None
+
+    def _reset_one(self, b: int) -> None:
+        self.x[b] = self.rngs[b].uniform(-1, 1, self.n)
+        self.t[b] = 0
+        self.pending[b] = False
+
+    def _obs(self) -> np.ndarray:
+        return np.stack([self.x, np.broadcast_to(self.t[:, None] / self.T, self.x.shape)], -1).astype(np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        mask = (options or {}).get("reset_mask", np.ones(self.num_envs, bool))
+        for b in np.flatnonzero(mask):
+            if seed is not None:
+                self.rngs[b] = np.random.default_rng(seed + b)
+            self._reset_one(b)
+        return self._obs(), {"cost": np.zeros((self.num_envs, self.n))}
+
+    def step(self, actions):
+        self.last_actions = np.array(actions)
+        pending = self.pending.copy()
+        self.x += 0.5 * actions[..., 0] + actions[..., 1]
+        self.t += 1
+        for b in np.flatnonzero(pending):
+            self._reset_one(b)
+        term = np.any(np.abs(self.x) > 3, axis=1) & ~pending
+        trunc = (self.t >= self.T) & ~term & ~pending
+        self.pending = term | trunc
+        self.last_term = term
+        rew = np.where(pending[:, None], 0.0, -np.abs(self.x))
+        cost = np.where(pending[:, None], 0.0, (np.abs(self.x) > 1).astype(float))
+        return self._obs(), rew, term, trunc, {"cost": cost}
+
+
+# ---------------------------------------------------------------------------
+# The adapter
+# ---------------------------------------------------------------------------
+
+def test_adapter_contract_on_stand_in():
+    venv = StandInVectorEnv(4, n=3, max_cycles=5)
+    vec = SB3VecEnv(venv, cost_penalty=0.5)
+    assert vec.num_envs == 12 and vec.observation_space.shape == (2,) and vec.action_space.shape == (2,)
+    np.testing.assert_array_equal(vec.action_space.low, [-1, -1])
+    vec.seed(7)
+    obs = vec.reset()
+    assert obs.shape == (12, 2) and obs.dtype == np.float32
+    np.testing.assert_array_equal(obs[3:6, 0], np.random.default_rng(8).uniform(-1, 1, 3).astype(np.float32))
+    rng = np.random.default_rng(0)
+    ep_cost = np.zeros(12)
+    ep_ret = np.zeros(12)
+    seen_trunc = seen_term = False
+    for _ in range(12):
+        a = rng.uniform(-1.2, 1.2, (12, 2)).astype(np.float32)
+        obs, rew, dones, infos = vec.step(a)
+        np.testing.assert_allclose(venv.last_actions, ActionScaling(venv.single_action_space.low[0],
+                                                                    venv.single_action_space.high[0]).to_env(
+                                                                        a.reshape(4, 3, 2)))
+        assert obs.shape == (12, 2) and rew.shape == (12,) and rew.dtype == np.float32 and dones.dtype == bool
+        assert len(infos) == 12 and all(vec.observation_space.contains(o) for o in obs)
+        cost = vec.last_infos["cost"].reshape(-1)
+        ep_cost += cost
+        ep_ret += rew + 0.5 * cost
+        assert not venv.pending.any()  # finished sub-envs were reset in the same call, as SB3 expects
+        for k in np.flatnonzero(dones):
+            info = infos[k]
+            assert info["terminal_observation"].shape == (2,)
+            assert info["TimeLimit.truncated"] == (not venv.last_term[k // 3])
+            assert obs[k, 1] == 0.0  # the reset observation
+            assert info["cost"] == pytest.approx(ep_cost[k]) and info["raw_return"] == pytest.approx(ep_ret[k])
+            ep_cost[k] = ep_ret[k] = 0.0
+        assert np.all(dones.reshape(4, 3) == dones.reshape(4, 3)[:, :1])  # a sub-env ends for all its agents
+        seen_trunc = seen_trunc or any(infos[k]["TimeLimit.truncated"] for k in np.flatnonzero(dones))
+        seen_term = seen_term or venv.last_term.any()
+    assert seen_trunc and seen_term
+
+
+def test_adapter_rejects_bad_input():
+    with pytest.raises(ValueError, match="cost_penalty"):
+        SB3VecEnv(StandInVectorEnv(2), cost_penalty=-1)
+    venv = StandInVectorEnv(2)
+    venv.single_action_space = gymnasium.spaces.Box(np.array([[-1, -1], [-2, -2], [-1, -1]], np.float32), 2.0)
+    with pytest.raises(ValueError, match="differ between agents"):
+        SB3VecEnv(venv)
+    with pytest.raises(RuntimeError, match="step_async"):
+        SB3VecEnv(StandInVectorEnv(2)).step_wait()
+
+
+# ---------------------------------------------------------------------------
+# Training
+# ---------------------------------------------------------------------------
+
+def test_settings_validation_names_the_field():
+    with pytest.raises(ValueError, match="backend"):
+        TrainSettings(backend="gpu")
+    with pytest.raises(ValueError, match="n_envs"):
+        TrainSettings(n_envs=0)
+    with pytest.raises(ValueError, match="cost_penalty"):
+        TrainSettings(cost_penalty=float("nan"))
+    with pytest.raises(ValueError, match="ppo.gamma"):
+        PPOSettings(gamma=1.5)
+    with pytest.raises(ValueError, match="num_cpus"):
+        TrainSettings(num_cpus=2)
+    s = SHORT.replace(ppo={"n_epochs": 3}, seed=4)
+    assert s.ppo.n_epochs == 3 and s.ppo.n_steps == SHORT.ppo.n_steps and s.seed == 4
 
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
+    pytest.importorskip("formation_env.vector")
     out = tmp_path_factory.mktemp("ppo")
     rec = RolloutRecorder()
-    r = train(SCEN, timesteps=512, out=out, seed=0, eval_every=256, checkpoint_every=256, callbacks=[rec], **SHORT)
-    return r, rec
+    return train(SHORT.replace(cost_penalty=1.0), out, callbacks=[rec]), rec
 
 
-def test_train_writes_model_settings_and_logs(trained):
+def test_train_writes_model_settings_summary_and_logs(trained):
     r, _ = trained
     out = r.out
     assert r.timesteps == 512
-    for name in ("model.zip", SETTINGS_FILE, "best_model.zip", "progress.csv", "monitor.csv", "evaluations.json"):
+    for name in ("model.zip", SETTINGS_FILE, SUMMARY_FILE, "best_model.zip", "progress.csv", "monitor.csv",
+                 "evaluations.json"):
         assert (out / name).is_file(), name
     assert sorted(p.name for p in (out / "checkpoints").glob("*.zip")) == ["ppo_256_steps.zip", "ppo_512_steps.zip"]
     settings = json.loads((out / SETTINGS_FILE).read_text())
-    env = FormationEnv(SCEN)
-    u_max = env.action_space("uav_0").high
+    u_max = FormationEnv(SCEN).action_space("uav_0").high
     np.testing.assert_allclose(settings["action_scaling"]["high"], u_max)
     np.testing.assert_allclose(settings["action_scaling"]["low"], -u_max)
+    assert settings["training"]["cost_penalty"] == 1.0 and settings["training"]["backend"] == "vector"
     header = (out / "progress.csv").read_text().splitlines()[0].split(",")
-    for key in ("eval/return_mean", "eval/inside_fraction", "eval/separation_violations", "time/fps"):
+    for key in ("eval/return_mean", "eval/cost", "eval/separation_violations", "time/fps", "rollout/ep_cost_mean"):
         assert key in header
-    evals = json.loads((out / "evaluations.json").read_text())
-    assert [e["timesteps"] for e in evals] == [256, 512]
-    assert r.fps > 0 and r.env_share is not None and 0 < r.env_share < 1
+    assert [e["timesteps"] for e in json.loads((out / "evaluations.json").read_text())] == [256, 512]
+    summary = json.loads((out / SUMMARY_FILE).read_text())
+    assert summary["timesteps"] == 512 and summary["agent_steps_per_s"] > 0 and 0 < summary["env_share"] < 1
+    assert "cost,raw_return" in (out / "monitor.csv").read_text().splitlines()[1]
 
 
 def test_evaluate_loads_sb3_model(trained, tmp_path):
     r, _ = trained
     for path in (r.model_path, r.out / "checkpoints" / "ppo_256_steps.zip"):
-        res = evaluate(policy_factory(f"sb3:{path}"), SCEN, episodes=1, seed=0, out=tmp_path / path.stem,
-                       plots=False, max_cycles=24)
+        res = evaluate(f"sb3:{path}", SCEN, episodes=1, seed=0, out=tmp_path / path.stem, plots=False, max_cycles=24)
         ep = res["episodes"][0]
         assert set(EPISODE_METRICS) <= set(ep)
         assert ep["steps"] == 24
@@ -65,11 +207,12 @@ def test_evaluate_loads_sb3_model(trained, tmp_path):
         assert (tmp_path / path.stem / "metrics.json").is_file()
 
 
-def test_sb3_policy_obeys_policy_interface(trained):
+@pytest.mark.parametrize("num_uavs", [8, 5])
+def test_sb3_policy_obeys_policy_interface_for_any_team_size(trained, num_uavs):
     r, _ = trained
     policy = SB3Policy(r.model_path)
     assert isinstance(policy, Policy)
-    env = FormationEnv(SCEN, max_cycles=24)
+    env = FormationEnv(SCEN, max_cycles=24, num_uavs=num_uavs)
     obs, _ = env.reset(seed=1)
     policy.reset(1)
     box = env.action_space("uav_0")
@@ -91,9 +234,9 @@ def test_sb3_policy_obeys_policy_interface(trained):
 
 def test_reproducible_for_a_seed(trained, tmp_path):
     r0, rec0 = trained
+    quiet = {"eval_every": 0, "checkpoint_every": 0, "cost_penalty": 1.0}
     rec1 = RolloutRecorder()
-    r1 = train(SCEN, timesteps=512, out=tmp_path / "again", seed=0, eval_every=0, checkpoint_every=0,
-               callbacks=[rec1], save=False, **SHORT)
+    r1 = train(SHORT.replace(**quiet), tmp_path / "again", callbacks=[rec1], save=False)
     a, b = rec0.rollouts[0], rec1.rollouts[0]
     for k in ("observations", "actions", "rewards"):
         np.testing.assert_array_equal(a[k], b[k])
@@ -102,15 +245,26 @@ def test_reproducible_for_a_seed(trained, tmp_path):
     assert all(torch.equal(s0[k], s1[k]) for k in s0)
 
     rec2 = RolloutRecorder()
-    train(SCEN, timesteps=256, out=tmp_path / "other", seed=1, eval_every=0, checkpoint_every=0, callbacks=[rec2],
-          save=False, **SHORT)
+    train(SHORT.replace(timesteps=256, seed=1, **quiet), tmp_path / "other", callbacks=[rec2], save=False)
     assert not np.array_equal(a["observations"][0], rec2.rollouts[0]["observations"][0])
 
 
-def test_vec_env_copies_get_distinct_seeds_for_any_num_cpus():
+# ---------------------------------------------------------------------------
+# The SuperSuit path (an option)
+# ---------------------------------------------------------------------------
+
+def test_supersuit_backend_trains(tmp_path):
+    pytest.importorskip("supersuit")
+    r = train(SHORT.replace(backend="supersuit", n_envs=1, timesteps=256, eval_every=0, checkpoint_every=0),
+              tmp_path)
+    assert r.timesteps == 256 and (tmp_path / "model.zip").is_file() and 0 < r.env_share < 1
+
+
+def test_supersuit_copies_get_distinct_seeds_for_any_num_cpus():
+    pytest.importorskip("supersuit")
     first = {}
     for cpus in (0, 2):
-        vec, _ = make_vec_env(SCEN, n_envs=2, num_cpus=cpus, seed=5, max_cycles=24)
+        vec, _ = make_supersuit_vec_env(SCEN, n_envs=2, num_cpus=cpus, seed=5, max_cycles=24)
         try:
             first[cpus] = vec.reset()  # continues the generators seeded with 5 and 6
         finally:
@@ -121,6 +275,8 @@ def test_vec_env_copies_get_distinct_seeds_for_any_num_cpus():
 
 
 def test_scaled_action_env():
+    from pettingzoo.test import parallel_api_test
+
     env = ScaledActionEnv(FormationEnv(SCEN, max_cycles=20))
     parallel_api_test(env, num_cycles=25)
     s = env.scaling

@@ -77,7 +77,7 @@ def test_plan_prediction_helper(passage_plan) -> None:
 
 
 def test_random_pool_keeps_the_scenarios_other_fields() -> None:
-    from formation_env.env import parallel_env
+    from formation_env.formation_v0 import parallel_env
 
     env = parallel_env({"random_pool": [1, 2], "goal_radius": 100.0, "max_cycles": 20, "uav_start": "line"})
     env.reset(seed=0)

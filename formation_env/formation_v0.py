@@ -1,8 +1,8 @@
-"""The PettingZoo environment: :class:`FormationEnv` and its factories.
+"""The PettingZoo environment ``formation_v0``: :class:`FormationEnv` and its factories.
 
 ``parallel_env(**kw)`` is the ParallelEnv, ``raw_env(**kw)`` the unwrapped AEC
 conversion and ``env(**kw)`` the AEC env with PettingZoo's order-enforcing
-wrapper (SPEC 6).
+wrapper, so ``pettingzoo.test.max_cycles_test(formation_env.formation_v0)`` works.
 """
 
 from __future__ import annotations
@@ -22,10 +22,10 @@ from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from .config import CONFIG_KEYS, FormationConfig, check_known_keys
 from .costs import UAV_TERMS
-from .dynamics import XC, YC, A, B
-from .observation import OBS_LIMIT, BlockCache, FastEncoder, block_caches, observation_size
-from .scenarios import Scenario, make_scenario, random_layout
-from .simulation import StepKernel, StructureStepCache, UAVFacts, structure_step_caches
+from .dynamics import A, B, clip_uav_input, uav_step
+from .observation import encode_observations, observation_bounds, observation_size
+from .scenarios import Scenario, check_obstacles, make_scenario, random_layout
+from .simulator import UAVFacts, safety_cost, step_cost_terms, uav_facts
 from .structure_mpc import StructurePlan, plan_structure
 
 FloatArray = NDArray[np.float64]
@@ -37,6 +37,8 @@ TRAIL_LENGTH = 30
 RENDER_CAMERAS = ("follow", "overview")
 #: Dtypes of stacked actions that take the fast validation path (anything else is checked one by one).
 _FAST_ACTION_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+#: Keys of ``infos[agent]``, at reset and at every step.
+INFO_KEYS = (*UAV_TERMS, "cost", "inside", "d_M", "nearest_distance", "in_obstacle")
 
 
 class FormationEnv(ParallelEnv, EzPickle):
@@ -64,41 +66,57 @@ class FormationEnv(ParallelEnv, EzPickle):
 
     Finite out-of-bounds actions are clipped to the bounds (the clipped action
     is what is flown and what ``J_u`` charges).  NaN/inf, a wrong shape, a
-    non-numeric dtype, a missing or an unknown agent raise before anything
-    changes.
+    dtype that is neither integer nor float (bool included), a missing or an
+    unknown agent raise before anything changes.  The AEC env (:func:`env`,
+    :func:`raw_env`) checks each action at its own agent's turn.
 
     ## Observation Space
 
-    Per agent ``Box(-1e3, 1e3, (D,), float32)``, egocentric (origin at the
+    Per agent ``Box(low, high, (D,), float32)``, egocentric (origin at the
     agent, x axis along its heading), lengths / ``a0``, speeds / ``v_max``,
-    with ``D = 1 + 8 (HP_uav + 1) + 4 (N - 1)`` (117 for the defaults):
+    ``D = 1 + 8K + 5J + 3S`` with ``K = HP_uav + 1`` structure blocks,
+    ``J = neighbours`` and ``S = obstacle_slots`` (136 for the defaults, for
+    any number of UAVs).  Values are clipped to the declared bounds:
 
-    | index | observation |
-    |---|---|
-    | 0 | own speed ``v / v_max`` |
-    | 1 + 8k + (0, 1) | structure centre at t+k in the agent frame ``dx, dy`` |
-    | 1 + 8k + (2, 3) | ``cos, sin(theta - alpha)``: the first axis, relative |
-    | 1 + 8k + (4, 5) | semi-axes ``a, b`` |
-    | 1 + 8k + (6, 7) | ``cos, sin(alpha_c - alpha)``: the structure's heading, relative |
-    | 1 + 8K + 4j + (0, 1) | j-th nearest other UAV: position ``dx, dy`` |
-    | 1 + 8K + 4j + (2, 3) | its velocity minus own velocity ``dvx, dvy`` |
+    | index | observation | bounds |
+    |---|---|---|
+    | 0 | own speed ``v / v_max`` | [0, 1] |
+    | 1 + 8k + (0, 1) | structure centre at t+k in the agent frame ``dx, dy`` | ±5 |
+    | 1 + 8k + (2, 3) | ``cos, sin(theta - alpha)``: the first axis, relative | ±1 |
+    | 1 + 8k + (4, 5) | semi-axes ``a, b`` | [0, 2] |
+    | 1 + 8k + (6, 7) | ``cos, sin(alpha_c - alpha)``: the structure's heading, relative | ±1 |
+    | o + 5j + (0, 1) | j-th nearest other UAV: position ``dx, dy`` | ±5 |
+    | o + 5j + (2, 3) | its velocity minus own velocity ``dvx, dvy`` | ±2 |
+    | o + 5j + 4 | slot filled (1) or empty (0) | [0, 1] |
+    | w + 3m + (0, 1) | closest point of the m-th nearest obstacle ``dx, dy`` | ±5 |
+    | w + 3m + 2 | slot filled (1) or empty (0) | [0, 1] |
 
-    Structure blocks ``k = 0..HP_uav`` (``K = HP_uav + 1``): k = 0 is the
-    current state, k >= 1 the structure's prediction made at t.
-
+    with ``o = 1 + 8K``, ``w = o + 5J``.  Structure blocks ``k = 0..HP_uav``:
+    k = 0 is the current state, k >= 1 the structure's prediction made at t.
+    Neighbours and obstacles come nearest first (ties: lower index first);
+    empty slots (``N - 1 < J`` or fewer than ``S`` obstacles) are all 0.
+    Inside an obstacle its closest point is the agent itself (0, 0, 1).
     :func:`formation_env.observation.decode_observation` turns it back into SI
     units; the UAV MPC baseline acts from it alone.
 
     ## Rewards
 
-    ``reward_i = -(J_t + J_col + J_n1 + J_n2 + J_u)``, the paper's UAV cost J_d
-    evaluated per step on the realized state (SPEC 4, computed by
-    :func:`formation_env.costs.uav_cost_terms`).  Each term is in
-    ``infos[agent]["cost_terms"]``; ``infos[agent]`` also holds ``inside``
-    (``d_M <= 1``), ``d_M``, ``nearest_distance`` [m] and ``in_obstacle``
-    (the infos of :meth:`reset` hold these facts, without ``cost_terms``).
-    ``g`` (eq. 18) is ``d_M - 1 < 0`` inside the ellipse, so a UAV well inside
-    earns a positive reward.
+    ``reward_i = -reward_scale * (J_t + J_col + J_n1 + J_n2 + J_u)``, the
+    paper's UAV cost J_d evaluated per step on the realized state (H = 1,
+    unit time weights; :func:`formation_env.costs.uav_cost_terms`).  J_col
+    counts every other UAV, not only the observed neighbours.  ``g`` (eq. 18)
+    is ``d_M - 1 < 0`` inside the ellipse, so a UAV well inside earns a
+    positive reward.
+
+    ## Info
+
+    ``infos[agent]`` is flat, with the same keys at :meth:`reset` and at
+    every step: ``J_t, J_col, J_n1, J_n2, J_u`` (float, unscaled; 0.0 at
+    reset), ``cost`` (float, the Safety-Gymnasium convention: 1 if the
+    nearest other UAV is closer than ``d1``, plus 1 if the agent is inside an
+    obstacle; 0.0 at reset), ``inside`` (bool, ``d_M <= 1``), ``d_M``
+    (float), ``nearest_distance`` (float, m; inf when N = 1) and
+    ``in_obstacle`` (bool).
 
     ## Starting State
 
@@ -135,6 +153,9 @@ class FormationEnv(ParallelEnv, EzPickle):
     | ``max_cycles`` | scenario's (600) | truncation step |
     | ``render_mode`` | ``None`` | ``"human"`` or ``"rgb_array"`` |
     | ``render_camera`` | ``"follow"`` | ``"follow"`` or ``"overview"`` |
+    | ``neighbours`` | 7 | nearest other UAVs observed (slots, with a mask) |
+    | ``obstacle_slots`` | 4 | nearest obstacles observed (closest points, with a mask) |
+    | ``reward_scale`` | 1.0 | factor of the reward (the infos keep the unscaled terms) |
     | any config key | Table I | e.g. ``dt``, ``HP_uav``, ``v_max``, ``w_t`` (2) |
 
     (1) ``"paper_passage"`` (Fig. 7), ``"paper_gathering"`` (Fig. 6) or
@@ -178,7 +199,9 @@ class FormationEnv(ParallelEnv, EzPickle):
         self.cfg = FormationConfig.from_kwargs(weights=weights, **config)
         given = {"obstacles": obstacles, "target": target, "max_cycles": max_cycles}
         # Explicit overrides also apply to every layout the random family draws.
-        self._layout_overrides = {k: (tuple(v) if k == "obstacles" else v) for k, v in given.items() if v is not None}
+        # Obstacles are validated (and copied) once here: the caller's list cannot change them later.
+        self._layout_overrides = {k: (check_obstacles(v) if k == "obstacles" else v)
+                                  for k, v in given.items() if v is not None}
         extra = {} if num_uavs is None else {"num_uavs": num_uavs}
         self.scenario = make_scenario(scenario, **extra, **self._layout_overrides)
         self.max_cycles = self.scenario.max_cycles
@@ -190,22 +213,16 @@ class FormationEnv(ParallelEnv, EzPickle):
         self._rng: np.random.Generator | None = None
         self._uavs: FloatArray | None = None
         self._renderer: Any = None
-        self._encoder = FastEncoder(self.cfg, n)
-        self._kernel: StepKernel | None = None
-        self._obstacles: FloatArray | None = None
-        # Per-step structure constants for the whole plan, built when the plan or the obstacles
-        # change (plans are cached and shared by resets: later episodes of a layout reuse them).
-        self._step_cache_plan: StructurePlan | None = None
-        self._step_cache: list[tuple[StructureStepCache, BlockCache]] = []
+        self._obstacles: FloatArray = np.zeros((0, 3, 2))
+        self._facts: UAVFacts | None = None
 
     # ------------------------------------------------------------------ spaces
     def _build_spaces(self, n: int) -> None:
         """Create every space once: PettingZoo requires the same object on each call."""
         u_max = np.asarray(self.cfg.uav_u_max, dtype=np.float32)
-        D = observation_size(self.cfg, n)
-        self._obs_spaces = {
-            a: gymnasium.spaces.Box(-OBS_LIMIT, OBS_LIMIT, (D,), np.float32) for a in self.possible_agents
-        }
+        low, high = observation_bounds(self.cfg)
+        assert low.shape == (observation_size(self.cfg),)
+        self._obs_spaces = {a: gymnasium.spaces.Box(low, high, dtype=np.float32) for a in self.possible_agents}
         self._act_spaces = {a: gymnasium.spaces.Box(-u_max, u_max, (2,), np.float32) for a in self.possible_agents}
         high = np.full(7 + 4 * n + 1, STATE_LIMIT, np.float32)
         low = -high
@@ -231,22 +248,17 @@ class FormationEnv(ParallelEnv, EzPickle):
             self._rng = np.random.default_rng(seed)
         self.layout = self._draw_layout(self._rng)
         self.plan: StructurePlan = plan_structure(self.layout, self.cfg)
-        obstacles = self.layout.packed_obstacles
-        same_obstacles = self._obstacles is not None and np.array_equal(obstacles, self._obstacles)
-        if not same_obstacles:
-            self._kernel, self._obstacles = StepKernel(self.cfg, self.num_uavs, obstacles), obstacles
-        if self.plan is not self._step_cache_plan or not same_obstacles:
-            self._step_cache_plan, self._step_cache = self.plan, self._build_step_cache()
+        self._obstacles = self.layout.packed_obstacles
         self._t = 0
         self._structure = self.plan.states[0]
-        self._kstep = self._kernel.facts(self.layout.uav_states0(self._rng, self.cfg), self._step_cache[0][0])
-        self._uavs = self._kstep.states
+        self._uavs = np.asarray(self.layout.uav_states0(self._rng, self.cfg), float)
+        self._facts = uav_facts(self._uavs[None], self._structure[None], self._obstacles)
         self._trails: deque[FloatArray] = deque([self._uavs[:, :2].copy()], maxlen=TRAIL_LENGTH)
         self._extent = _world_extent(self.layout, self._uavs, self.cfg.a0)
         self.agents = list(self.possible_agents)
         self._agent_set = frozenset(self.agents)
         obs = self._observe()
-        infos = {a: self._facts_info(i) for i, a in enumerate(self.agents)}
+        infos = self._infos(dict.fromkeys(UAV_TERMS, np.zeros((1, self.num_uavs))), np.zeros((1, self.num_uavs)))
         if self.render_mode == "human":
             self.render()
         return obs, infos
@@ -269,28 +281,22 @@ class FormationEnv(ParallelEnv, EzPickle):
     def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         u = self._validate_actions(actions)
         t = self._t + 1
-        # The structure is replayed from the plan.  The UAV step is simulation.step_uavs and
-        # uav_facts (B = 1) done by the step kernel, which shares its intermediates with the
-        # observation encoder; both give the reference functions' values bit for bit.
-        consts = self._step_cache[t]
-        k = self._kernel.step(self._kstep, u, consts[0])  # type: ignore[union-attr]
-        self._t, self._structure, self._uavs, self._kstep = t, self.plan.states[t], k.states, k
-        self._trails.append(k.states[:, :2].copy())
+        # The structure is replayed from the plan; the UAV step is the reference functions (B = 1).
+        structure = self.plan.states[t]
+        applied = clip_uav_input(u, self.cfg)
+        uavs = uav_step(self._uavs, applied, self.cfg)
+        terms = step_cost_terms(uavs[None], applied[None], structure[None], self.cfg)
+        self._facts = uav_facts(uavs[None], structure[None], self._obstacles)
+        self._t, self._structure, self._uavs = t, structure, uavs
+        self._trails.append(uavs[:, :2].copy())
         reached = self.plan.reached_step is not None and t >= self.plan.reached_step
         # The plan ends at max_cycles unless max_cycles grew after reset; never step past it.
         truncated = not reached and t >= min(int(self.max_cycles), self.plan.T)
         agents = self.agents
-        obs = self._observe(consts[1])
-        rows = list(zip(*[k.terms[name][0].tolist() for name in UAV_TERMS], strict=True))  # type: ignore[index]
-        rewards = {a: -sum(row) for a, row in zip(agents, rows, strict=True)}  # -sum(terms.values())
-        infos = {
-            a: {"cost_terms": _terms_dict(row), "inside": inside, "d_M": d_M, "nearest_distance": near,
-                "in_obstacle": in_obs}
-            for a, row, inside, d_M, near, in_obs in zip(
-                agents, rows, k.inside.tolist(), k.d_M.tolist(), k.nearest_distance.tolist(),
-                k.in_obstacle.tolist(), strict=True,
-            )
-        }
+        obs = self._observe()
+        total = sum(terms[k] for k in UAV_TERMS)
+        rewards = dict(zip(agents, (-self.cfg.reward_scale * total[0]).tolist(), strict=True))
+        infos = self._infos(terms, safety_cost(self._facts, self.cfg))
         terminations = dict.fromkeys(agents, reached)
         truncations = dict.fromkeys(agents, truncated)
         if reached or truncated:
@@ -306,16 +312,17 @@ class FormationEnv(ParallelEnv, EzPickle):
         if not isinstance(actions, Mapping):
             raise TypeError(f"actions must be a dict {{agent: action}}, got {type(actions).__name__}")
         if actions.keys() == self._agent_set:
-            # Fast path: the actions stack into a finite (N, 2) float array.  Anything else (or a
-            # failed check) goes through the per-agent checks below, which accept the same actions
-            # with the same values and raise the precise error otherwise.
-            try:
-                u = np.array([actions[a] for a in self.agents])
-            except Exception:  # ragged or unconvertible: the per-agent checks name the agent
-                u = None
-            if u is not None and u.shape == (len(self.agents), 2) and u.dtype in _FAST_ACTION_DTYPES:
-                u = u.astype(np.float64)
-                if np.logical_and.reduce(np.isfinite(u), axis=None):
+            # Fast path: float32/float64 arrays that stack into a finite (N, 2) array.  Anything
+            # else (lists, other dtypes, a failed check) goes through the per-agent checks below,
+            # which accept the same actions with the same values and raise the precise error
+            # otherwise (stacking alone would silently turn a bool array among floats into floats).
+            vals = [actions[a] for a in self.agents]
+            if all(getattr(v, "dtype", None) in _FAST_ACTION_DTYPES for v in vals):
+                try:
+                    u = np.array(vals, dtype=np.float64)
+                except ValueError:  # different shapes: the per-agent checks name the agent
+                    u = None
+                if u is not None and u.shape == (len(vals), 2) and np.logical_and.reduce(np.isfinite(u), axis=None):
                     return u
         unknown = [a for a in actions if a not in self._index]
         if unknown:
@@ -337,33 +344,21 @@ class FormationEnv(ParallelEnv, EzPickle):
         pred = plan.predicted(t, H) if t < plan.T else plan.predicted(plan.T - 1, H + 1)[1:]
         return np.concatenate([plan.states[t][None], pred], 0)
 
-    def _build_step_cache(self) -> list[tuple[StructureStepCache, BlockCache]]:
-        """The kernel's and the encoder's constants for the structure at every step of the plan."""
-        blocks = np.stack([self._structure_blocks(t) for t in range(self.plan.T + 1)])
-        encoder = block_caches(blocks, self.cfg)
-        kernel = structure_step_caches(self.plan.states[: self.plan.T + 1], blocks[:, :, [XC, YC]], self._obstacles)
-        return list(zip(kernel, encoder, strict=True))
-
-    def _observe(self, blocks: BlockCache | None = None) -> dict[str, NDArray[np.float32]]:
+    def _observe(self) -> dict[str, NDArray[np.float32]]:
         """``encode_observations`` of the current state (B = 1), one array per agent."""
-        k = self._kstep
-        blocks = self._step_cache[self._t][1] if blocks is None else blocks
-        obs = self._encoder.encode(k.states, k.rot, k.vec, k.dist, blocks)
-        return {a: obs[i].copy() for i, a in enumerate(self.possible_agents)}
+        blocks = self._structure_blocks()[None]
+        obs = encode_observations(self._uavs[None], blocks, self.cfg, self._obstacles)[0]
+        return {a: obs[i] for i, a in enumerate(self.possible_agents)}
 
-    @property
-    def _facts(self) -> UAVFacts:
-        """The current :class:`~formation_env.simulation.UAVFacts` (B = 1)."""
-        return self._kstep.uav_facts()
-
-    def _facts_info(self, i: int) -> dict[str, Any]:
-        f: UAVFacts = self._facts
-        return {
-            "inside": bool(f.inside[0, i]),
-            "d_M": float(f.d_M[0, i]),
-            "nearest_distance": float(f.nearest_distance[0, i]),
-            "in_obstacle": bool(f.in_obstacle[0, i]),
-        }
+    def _infos(self, terms: dict[str, FloatArray], cost: FloatArray) -> dict[str, dict[str, Any]]:
+        """The flat per-agent infos: each J_d term, the safety cost and the facts."""
+        f = self._facts
+        assert f is not None
+        cols = [terms[k][0].tolist() for k in UAV_TERMS] + [cost[0].tolist(), f.inside[0].tolist(),
+                                                             f.d_M[0].tolist(), f.nearest_distance[0].tolist(),
+                                                             f.in_obstacle[0].tolist()]
+        rows = zip(*cols, strict=True)
+        return {a: dict(zip(INFO_KEYS, row, strict=True)) for a, row in zip(self.agents, rows, strict=True)}
 
     def world_state(self) -> tuple[FloatArray, FloatArray]:
         """The structure state ``(7,)`` and the UAV states ``(N, 4)``, float64 copies (what
@@ -380,8 +375,10 @@ class FormationEnv(ParallelEnv, EzPickle):
         return np.clip(s, self.state_space.low, self.state_space.high).astype(np.float32)
 
     # --------------------------------------------------------------- rendering
-    def render(self) -> NDArray[np.uint8] | None:
-        """Draw the current frame (``rgb_array``: ``(H, W, 3)`` uint8; ``human``: a window, None)."""
+    def render(self, *args: Any, **kwargs: Any) -> NDArray[np.uint8] | None:
+        """Draw the current frame (``rgb_array``: ``(H, W, 3)`` uint8; ``human``: a window, None).
+
+        Extra arguments are accepted and ignored (RLlib's ``ParallelPettingZooEnv.render()`` passes one)."""
         if self.render_mode is None:
             gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
@@ -423,15 +420,6 @@ class FormationEnv(ParallelEnv, EzPickle):
 # Helpers
 # ---------------------------------------------------------------------------
 
-def _make_terms_dict() -> Any:
-    """``row -> dict(zip(UAV_TERMS, row))`` as a dict display (twice as fast for the per-step infos)."""
-    body = ", ".join(f"{k!r}: row[{i}]" for i, k in enumerate(UAV_TERMS))
-    return eval(f"lambda row: {{{body}}}")  # built from the constant UAV_TERMS only
-
-
-_terms_dict = _make_terms_dict()
-
-
 def _check_choice(name: str, value: Any, choices: tuple) -> None:
     if value not in choices:
         raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}")
@@ -443,8 +431,9 @@ def _as_action(agent: str, action: Any) -> FloatArray:
         arr = np.asarray(action)
     except Exception as e:  # ragged lists and other unconvertible objects
         raise TypeError(f"action for {agent!r} is not a numeric array: {action!r}") from e
-    if arr.dtype.kind not in "biuf":
-        raise TypeError(f"action for {agent!r} must be numeric, got dtype {arr.dtype} ({action!r})")
+    if arr.dtype.kind not in "iuf":
+        raise TypeError(f"action for {agent!r} must be numeric (integer or float), got dtype {arr.dtype} "
+                        f"({action!r})")
     if arr.shape != (2,):
         raise ValueError(f"action for {agent!r} must have shape (2,) = (u1, u2), got shape {arr.shape}")
     arr = arr.astype(np.float64)
@@ -466,9 +455,26 @@ def parallel_env(scenario: str | Scenario | dict[str, Any] = "paper_passage", **
     return FormationEnv(scenario, **kwargs)
 
 
+class FormationAECEnv(parallel_to_aec_wrapper):
+    """PettingZoo's parallel-to-AEC conversion of :class:`FormationEnv`, with each action checked at
+    its own agent's turn.
+
+    The stock conversion only collects actions and hands them to the parallel env at the last
+    agent's turn, so a NaN action for ``uav_0`` would raise only then.  Here a bad action raises
+    at once, naming its agent, and is not stored: the same agent may then act again.
+    """
+
+    def step(self, action: Any) -> None:
+        agent = self.agent_selection
+        if action is not None and not (self.terminations[agent] or self.truncations[agent]):
+            _as_action(agent, action)
+        super().step(action)
+
+
 def raw_env(scenario: str | Scenario | dict[str, Any] = "paper_passage", **kwargs: Any) -> AECEnv:
-    """The AEC conversion of :class:`FormationEnv`, without the order-enforcing wrapper."""
-    return parallel_to_aec_wrapper(FormationEnv(scenario, **kwargs))
+    """The AEC conversion of :class:`FormationEnv` (actions checked at each turn), without the
+    order-enforcing wrapper."""
+    return FormationAECEnv(FormationEnv(scenario, **kwargs))
 
 
 def env(scenario: str | Scenario | dict[str, Any] = "paper_passage", **kwargs: Any) -> AECEnv:

@@ -1,156 +1,341 @@
-"""The paper's decentralized UAV MPC (eq. 14 to 24), the reference baseline.
+"""The UAV layer's MPC baselines: the paper's eq. (14 to 24), and a collision-free
+distributed variant (docs/model.md §Distributed UAV MPC).
 
 Each agent minimizes its own J_d over its HC_uav inputs ``(u1, u2)`` (held to
-HP_uav), from its own observation only: its speed, the structure's current
-and predicted states, and the others' current positions.  All agents'
-problems are solved together as one batch, each warm-started from its
-previous solution.  The cost is :func:`formation_env.costs.uav_cost_terms`,
-the same function the env's reward uses.
+HP_uav), acting from its own observation (its speed, the structure's current
+and predicted states, its nearest neighbours and obstacles) plus, in the
+distributed mode, the others' messages.  All agents' problems are solved as one
+batch with :class:`formation_env.optim.SamplingOptimizer`, each warm-started
+from its previous solution.  The cost terms come from
+:mod:`formation_env.costs`, the functions the env's reward uses.
 
-Optimizer: J_t has a deliberate jump of w_t * (HP - k)/HP at the ellipse
-boundary (eq. 18), so gradients are useless exactly where the decision matters
-(whether a predicted position ends inside).  As in the structure layer, a
-batched sampling search copes with it: warm start, zero input and constant
-"primitive" inputs, a few cross-entropy iterations, then a compass polish,
-keeping the best candidate ever seen — never worse than the warm start or
-zero input.
+Two modes (:class:`MPCPolicy`):
+
+- ``"eq19"``: the paper as printed.  J_col charges the agent's predicted
+  positions against the others' *current* positions (eq. 19).  Registered as
+  ``mpc_eq19``.
+- ``"dmpc"`` (default, registered as ``mpc``): distributed MPC.  Each agent
+  publishes its planned positions; the others use them one step late, shifted by
+  one step.  J_col is charged over predicted pairs (own position at t+k against
+  the other's communicated position at t+k), only for the neighbours whose plans
+  come within ``d1 + d2 + neighbour_margin`` of the agent's own previous plan
+  (at most ``max_neighbours``, so the cost is about linear in N).  Two hard
+  constraints, as penalties of ``w_hard`` per violating step: predicted
+  separation ``>= d1 + separation_margin`` against those plans, and predicted
+  positions at least ``obstacle_margin`` inside the half-planes that separate the
+  agent from each observed obstacle.
+
+Messages need no world frame: every agent sees the structure's centre and first
+axis in its own frame, and the structure's prediction for t+1 made at t (block
+1) is the structure realized at t+1 (the structure replays its plan).  So a
+plan made at t is published in the frame of block 1 and read at t+1 in the
+frame of block 0.  :class:`MPCPolicy` solves every agent in one batch and plays
+the role of the communication channel between them (:class:`PlanChannel`).
 """
 
 from __future__ import annotations
 
-import itertools
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from formation_env.config import FormationConfig
-from formation_env.costs import total, uav_cost_terms
-from formation_env.dynamics import uav_rollout_blocked
+from formation_env.costs import (
+    J_col,
+    J_constraint,
+    halfplane_clearance,
+    predicted_pair_distances,
+    total,
+    uav_cost_terms,
+)
+from formation_env.dynamics import THETA, XC, YC, uav_rollout_blocked
 from formation_env.observation import decode_observation
+from formation_env.optim import SamplingOptimizer, SamplingSettings, constant_primitives, shift_warm_start
 
 FloatArray = NDArray[np.float64]
+MODES = ("dmpc", "eq19")
+#: Constant-input levels of the optimizer's primitives (fractions of (u1_max, dalpha_max)).
+PRIMITIVE_LEVELS = ((-1.0, 0.0, 1.0), (-1.0, -0.4, 0.0, 0.4, 1.0))
 
 
 @dataclass(frozen=True)
 class UAVMPCSettings:
-    """Optimizer settings (not part of the paper)."""
+    """Optimizer and distributed-MPC settings (ours, not the paper's)."""
 
-    n_samples: int = 24  #: Gaussian samples per agent per cross-entropy iteration
-    n_iters: int = 2  #: cross-entropy iterations
-    n_elite: int = 6
-    std0: float = 0.4  #: initial std as a fraction of the bounds
-    std_decay: float = 0.6  #: std multiplier per iteration
-    n_polish: int = 1  #: compass-search iterations
-    polish_step: float = 0.2
-    seed: int = 0
+    optim: SamplingSettings = field(default_factory=lambda: SamplingSettings(
+        n_samples=24, n_iters=2, n_elite=6, std0=0.4, std_decay=0.6, n_polish=1, polish_step=0.2,
+        keep_best_in_samples=False))
+    neighbour_margin: float = 20.0  #: [m] added to d1 + d2 for the J_col cutoff (dmpc)
+    max_neighbours: int = 10  #: at most this many nearest communicated plans per agent (dmpc)
+    separation_margin: float = 4.0  #: [m] hard constraint d >= d1 + margin against the plans (dmpc)
+    obstacle_margin: float = 4.0  #: [m] hard constraint: clearance to each obstacle half-plane (dmpc)
+    w_hard: float = 1e4  #: penalty per violating predicted step of a hard constraint
+
+    def __post_init__(self) -> None:
+        bad = [k for k in ("neighbour_margin", "separation_margin", "obstacle_margin", "w_hard")
+               if not getattr(self, k) >= 0]
+        if self.max_neighbours < 1:
+            bad.append("max_neighbours")
+        if bad:
+            raise ValueError(f"invalid UAVMPCSettings value(s) for: {', '.join(bad)}")
+
+
+@dataclass
+class UAVProblem:
+    """B UAV problems, each in its agent's own frame (origin at the agent, x along its heading).
+
+    ``others`` holds the others' current positions ``(B, M, 2)`` (eq. 19) or,
+    with ``predicted=True``, their predicted positions at t+1..t+HP ``(B, HP, M, 2)``;
+    absent entries are ``inf``.  ``obstacle_points`` ``(B, S, 2)``: closest points
+    of the observed obstacles (``inf`` when absent), or ``None`` for no obstacle term.
+    """
+
+    x0: FloatArray  #: (B, 4) own state
+    structure: FloatArray  #: (B, HP, 7) structure at t+1..t+HP
+    others: FloatArray
+    predicted: bool = False
+    obstacle_points: FloatArray | None = None
+
+
+@numba.njit(cache=True)
+def _pair_obstacle_kernel(px: FloatArray, py: FloatArray, ox: FloatArray, oy: FloatArray, nx: FloatArray,
+                          ny: FloatArray, r: FloatArray, prm: FloatArray, out: FloatArray) -> None:  # pragma: no cover
+    """J_col, J_sep, J_obs ``out`` (3, B, S) for predicted positions ``px, py`` (B, S, H),
+    the others' (B, H, M) and the obstacle half-planes ``nx, ny, r`` (B, L) (normal,
+    distance of the closest point); ``prm`` = (d1, d2, w_col, d_safe, obs_margin, w_hard).
+    Equal to the numpy terms of :mod:`formation_env.costs` (only pairs within range are visited)."""
+    d1, d2, w_col, d_safe, margin, w_hard = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
+    R = max(d1 + d2, d_safe)
+    R2 = R * R
+    for b in range(px.shape[0]):
+        for s in range(px.shape[1]):
+            col = 0.0
+            sep = 0.0
+            obs = 0.0
+            for k in range(px.shape[2]):
+                x, y = px[b, s, k], py[b, s, k]
+                for m in range(ox.shape[2]):
+                    dx, dy = x - ox[b, k, m], y - oy[b, k, m]
+                    dd = dx * dx + dy * dy
+                    if dd < R2:
+                        d = math.sqrt(dd)
+                        col += 0.5 * (1.0 + math.cos(math.pi * min(max((d - d1) / d2, 0.0), 1.0)))
+                        if d < d_safe:
+                            sep += 1.0 + (d_safe - d) / d_safe
+                for m in range(nx.shape[1]):
+                    c = x * nx[b, m] + y * ny[b, m] + r[b, m]
+                    if c < margin:
+                        obs += 1.0 + (margin - c) / margin
+            out[0, b, s] = w_col * col
+            out[1, b, s] = w_hard * sep
+            out[2, b, s] = w_hard * obs
+
+
+def pair_obstacle_terms(traj: FloatArray, others: FloatArray, points: FloatArray | None, cfg: FormationConfig,
+                        settings: UAVMPCSettings, use_kernel: bool = True) -> dict[str, FloatArray]:
+    """The dmpc's J_col (predicted pairs), J_sep and J_obs ``(B, S)`` for predicted
+    states ``traj`` (B, S, H, 4), the others' predicted positions (B, H, M, 2) and
+    the obstacles' closest points (B, L, 2) or None.  ``use_kernel=False``: the
+    numpy reference, the :mod:`formation_env.costs` functions themselves."""
+    st = settings
+    d_safe = cfg.d1 + st.separation_margin
+    if points is None:
+        points = np.full((len(traj), 0, 2), np.inf)
+    if not use_kernel:
+        d_ij = predicted_pair_distances(traj, others[:, None])
+        clear = halfplane_clearance(traj, points[:, None])
+        return {"J_col": J_col(d_ij, cfg.uav_weights.w_col, cfg.d1, cfg.d2),
+                "J_sep": J_constraint(d_ij, d_safe, st.w_hard),
+                "J_obs": J_constraint(clear, st.obstacle_margin, st.w_hard)}
+    r = np.hypot(points[..., 0], points[..., 1])
+    ok = np.isfinite(r) & (r > 0)
+    n = np.where(ok[..., None], -points / np.where(ok, r, 1.0)[..., None], 0.0)
+    prm = np.array([cfg.d1, cfg.d2, cfg.uav_weights.w_col, d_safe, st.obstacle_margin, st.w_hard])
+    out = np.empty((3,) + traj.shape[:2])
+    _pair_obstacle_kernel(np.ascontiguousarray(traj[..., 0]), np.ascontiguousarray(traj[..., 1]),
+                          np.ascontiguousarray(others[..., 0]), np.ascontiguousarray(others[..., 1]),
+                          np.ascontiguousarray(n[..., 0]), np.ascontiguousarray(n[..., 1]),
+                          np.where(ok, r, np.inf), prm, out)
+    return {"J_col": out[0], "J_sep": out[1], "J_obs": out[2]}
 
 
 class UAVMPC:
     """Batched solver for B independent UAV problems (one per agent)."""
 
-    def __init__(self, cfg: FormationConfig, settings: UAVMPCSettings = UAVMPCSettings()) -> None:
-        self.cfg, self.settings = cfg, settings
+    def __init__(self, cfg: FormationConfig, settings: UAVMPCSettings | None = None) -> None:
+        self.cfg, self.settings = cfg, settings or UAVMPCSettings()
+        self.use_kernel = True  #: dmpc terms by the numba kernel (False: the numpy reference)
         self.u_max = np.asarray(cfg.uav_u_max, float)
-        levels = list(itertools.product((-1.0, 0.0, 1.0), (-1.0, -0.4, 0.0, 0.4, 1.0)))
-        self.primitives = np.repeat((np.array(levels) * self.u_max)[:, None, :], cfg.HC_uav, 1)
+        prims = constant_primitives(self.u_max, cfg.HC_uav, PRIMITIVE_LEVELS)
+        self.optimizer = SamplingOptimizer(self.u_max, cfg.HC_uav, self.settings.optim, prims)
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
-        self.rng = np.random.default_rng(self.settings.seed if seed is None else seed)
+        self.rng = np.random.default_rng(self.settings.optim.seed if seed is None else seed)
         self.U_prev: FloatArray | None = None
 
-    def cost(self, x0: FloatArray, structure: FloatArray, others: FloatArray, U: FloatArray) -> FloatArray:
-        """J_d ``(B, S)`` for candidates ``U`` ``(B, S, HC, 2)``; x0 ``(B, 4)``,
-        structure ``(B, HP, 7)`` at t+1..t+HP, others ``(B, M, 2)``."""
-        traj = uav_rollout_blocked(x0[:, None], U, self.cfg.HP_uav, self.cfg)
-        terms = uav_cost_terms(traj, structure[:, None], others[:, None], U, self.cfg)
-        return total(terms)
+    def terms(self, p: UAVProblem, U: FloatArray) -> dict[str, FloatArray]:
+        """Every cost term ``(B, S)`` of candidates ``U`` ``(B, S, HC, 2)``."""
+        cfg, st = self.cfg, self.settings
+        traj = uav_rollout_blocked(p.x0[:, None], U, cfg.HP_uav, cfg)
+        structure = p.structure[:, None]
+        if not p.predicted:
+            return uav_cost_terms(traj, structure, p.others[:, None], U, cfg)
+        terms = uav_cost_terms(traj, structure, p.others[:, None, 0, :0], U, cfg)
+        terms.update(pair_obstacle_terms(traj, p.others, p.obstacle_points, cfg, st, self.use_kernel))
+        return terms
 
-    def solve(self, x0: FloatArray, structure: FloatArray, others: FloatArray) -> FloatArray:
+    def cost(self, p: UAVProblem, U: FloatArray) -> FloatArray:
+        """Total cost ``(B, S)`` of candidates ``U`` ``(B, S, HC, 2)``."""
+        return total(self.terms(p, U))
+
+    def solve(self, p: UAVProblem) -> FloatArray:
         """Optimal blocked inputs ``(B, HC, 2)``; apply ``[:, 0]``."""
-        B, hc = len(x0), self.cfg.HC_uav
+        B = len(p.x0)
         if self.U_prev is None or len(self.U_prev) != B:
-            self.U_prev = np.zeros((B, hc, 2))
-        warm = np.concatenate([self.U_prev[:, 1:], self.U_prev[:, -1:]], 1)
-        cands = np.concatenate([warm[:, None], np.zeros((B, 1, hc, 2)),
-                                np.broadcast_to(self.primitives, (B,) + self.primitives.shape)], 1)
-        best_U, best_J = self._best(x0, structure, others, cands)
-        best_U, best_J = self._cem(x0, structure, others, best_U, best_J)
-        best_U, best_J = self._polish(x0, structure, others, best_U, best_J)
-        self.U_prev = best_U
-        return best_U
+            self.U_prev = np.zeros((B, self.cfg.HC_uav, 2))
+        res = self.optimizer.solve(lambda U: self.cost(p, U), shift_warm_start(self.U_prev), self.rng)
+        self.U_prev = res.U
+        return res.U
 
-    def _best(self, x0: FloatArray, structure: FloatArray, others: FloatArray,
-              cands: FloatArray) -> tuple[FloatArray, FloatArray]:
-        J = self.cost(x0, structure, others, cands)
-        return self._merge(cands, J, None, None)
 
-    def _cem(self, x0: FloatArray, structure: FloatArray, others: FloatArray,
-             best_U: FloatArray, best_J: FloatArray) -> tuple[FloatArray, FloatArray]:
-        st = self.settings
-        mean, std = best_U.copy(), np.broadcast_to(st.std0 * self.u_max, best_U.shape).copy()
-        for _ in range(st.n_iters):
-            noise = self.rng.standard_normal((len(mean), st.n_samples) + mean.shape[1:]) * std[:, None]
-            S = np.clip(mean[:, None] + noise, -self.u_max, self.u_max)
-            J = self.cost(x0, structure, others, S)
-            elite = np.take_along_axis(S, np.argsort(J, 1)[:, : st.n_elite, None, None], 1)
-            best_U, best_J = self._merge(S, J, best_U, best_J)
-            mean = 0.5 * (elite.mean(1) + best_U)
-            std = 0.5 * (elite.std(1) + std) * st.std_decay
-        return best_U, best_J
+def _rotate(v: FloatArray, angle: FloatArray) -> FloatArray:
+    """Rotate vectors ``(..., 2)`` by ``angle`` (broadcast to ``(...)``)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], -1)
 
-    @staticmethod
-    def _merge(S: FloatArray, J: FloatArray, best_U: FloatArray | None,
-               best_J: FloatArray | None) -> tuple[FloatArray, FloatArray]:
-        """Per agent, the better of the batch's best candidate and the incumbent."""
-        r, i = np.arange(len(J)), np.argmin(J, 1)
-        if best_U is None or best_J is None:
-            return S[r, i].copy(), J[r, i]
-        better = J[r, i] < best_J
-        return np.where(better[:, None, None], S[r, i], best_U), np.where(better, J[r, i], best_J)
 
-    def _polish(self, x0: FloatArray, structure: FloatArray, others: FloatArray,
-                U: FloatArray, J: FloatArray) -> tuple[FloatArray, FloatArray]:
-        hc = self.cfg.HC_uav
-        n = 2 * hc
-        step = np.full(len(U), self.settings.polish_step)
-        k, j = np.divmod(np.arange(n), 2)
-        for _ in range(self.settings.n_polish):
-            moves = np.zeros((len(U), 2 * n, hc, 2))
-            moves[:, np.arange(n), k, j] = step[:, None] * self.u_max[j]
-            moves[:, n:] = -moves[:, :n]
-            cands = np.clip(U[:, None] + moves, -self.u_max, self.u_max)
-            Jc = self.cost(x0, structure, others, cands)
-            U_new, J_new = self._merge(cands, Jc, U, J)
-            step = np.where(J_new < J, step, 0.5 * step)
-            U, J = U_new, J_new
-        return U, J
+def to_structure_frame(p: FloatArray, block: FloatArray) -> FloatArray:
+    """Own-frame points ``(B, ..., 2)`` in the frame of a structure state ``(B, 7)``
+    seen in the same own frame (origin at the centre, x along the first axis)."""
+    extra = (1,) * (p.ndim - 2)
+    c = block[:, [XC, YC]].reshape((len(block),) + extra + (2,))
+    return _rotate(p - c, -block[:, THETA].reshape((len(block),) + extra))
+
+
+def from_structure_frame(q: FloatArray, block: FloatArray) -> FloatArray:
+    """Inverse of :func:`to_structure_frame`."""
+    extra = (1,) * (q.ndim - 2)
+    c = block[:, [XC, YC]].reshape((len(block),) + extra + (2,))
+    return _rotate(q, block[:, THETA].reshape((len(block),) + extra)) + c
+
+
+def select_neighbours(own: FloatArray, plans: FloatArray, radius: float, cap: int) -> tuple[NDArray, NDArray]:
+    """For each agent, the indices ``(N, M)`` of the (at most ``cap``) others whose
+    plans come nearest to its own, and whether each is within ``radius`` ``(N, M)``.
+
+    own, plans: ``(N, H, 2)`` positions in a common frame (the agents' own plans
+    and the communicated ones are the same array here).  M is the largest count
+    within range (at least 1), so the batch carries no empty columns.
+    """
+    n = len(plans)
+    d = np.hypot(own[:, None, :, 0] - plans[None, :, :, 0], own[:, None, :, 1] - plans[None, :, :, 1]).min(-1)
+    d[np.arange(n), np.arange(n)] = np.inf
+    m = int(min(max((d < radius).sum(1).max(initial=0), 1), cap, max(n - 1, 1)))
+    idx = np.argsort(d, axis=1, kind="stable")[:, :m]
+    return idx, np.take_along_axis(d, idx, 1) < radius
+
+
+class PlanChannel:
+    """The message channel of the distributed MPC: plans published at t, read at t+1.
+
+    A plan is HP + 1 positions at t+1..t+HP+1 (the held last input extends it one
+    step), expressed in the frame of the structure at t+1.  At t+1 it is shifted
+    by one step (t+2..t+HP+1) and converted into each receiver's own frame.
+    """
+
+    def __init__(self) -> None:
+        self.plans: FloatArray | None = None  #: (N, HP + 1, 2) in the structure frame of the next step
+
+    def reset(self) -> None:
+        self.plans = None
+
+    def publish(self, traj_xy: FloatArray, next_block: FloatArray) -> None:
+        """Own-frame predicted positions ``(N, HP + 1, 2)``; ``next_block`` ``(N, 7)`` block 1."""
+        self.plans = to_structure_frame(traj_xy, next_block)
+
+    def receive(self, block0: FloatArray, radius: float, cap: int) -> FloatArray | None:
+        """Each agent's selected neighbours' plans ``(N, HP, M, 2)`` at t+1..t+HP in its
+        own frame (``inf`` where out of range), or ``None`` before the first message."""
+        if self.plans is None or len(self.plans) != len(block0):
+            return None
+        shifted = self.plans[:, 1:]  # (N, HP, 2): t+1..t+HP, the structure frame at t
+        idx, near = select_neighbours(shifted, shifted, radius, cap)
+        sel = from_structure_frame(shifted[idx], block0)  # (N, M, HP, 2)
+        return np.where(near[:, :, None, None], sel, np.inf).transpose(0, 2, 1, 3)
+
+
+def constant_velocity_plans(others: FloatArray, others_vel: FloatArray, v: FloatArray, HP: int,
+                            dt: float) -> FloatArray:
+    """The observed neighbours ``(N, M, 2)`` flown straight on at their velocity
+    ``others_vel + (v, 0)``: ``(N, HP, M, 2)`` at t+1..t+HP (used before any message)."""
+    vel = others_vel + np.stack([v, np.zeros_like(v)], -1)[:, None]
+    k = dt * np.arange(1, HP + 1)[None, :, None, None]
+    return others[:, None] + k * np.where(np.isfinite(others), vel, 0.0)[:, None]
 
 
 class MPCPolicy:
-    """The UAV MPC as a :class:`formation_env.policy.Policy`: acts from the
-    egocentric observations alone (decoded by
-    :func:`formation_env.observation.decode_observation`), all agents in one batch."""
+    """The UAV MPC as a :class:`formation_env.policy.Policy`, all agents in one batch.
 
-    def __init__(self, cfg: FormationConfig, num_uavs: int, settings: UAVMPCSettings = UAVMPCSettings()) -> None:
-        self.cfg, self.num_uavs = cfg, num_uavs
+    ``mode="dmpc"`` (default): distributed MPC over communicated plans, this
+    object being the channel; ``mode="eq19"``: the paper's J_col against the
+    others' current positions.  Observations are decoded by
+    :func:`formation_env.observation.decode_observation`.
+    """
+
+    def __init__(self, cfg: FormationConfig, num_uavs: int, settings: UAVMPCSettings | None = None,
+                 mode: str = "dmpc") -> None:
+        if mode not in MODES:
+            raise ValueError(f"unknown MPC mode {mode!r}; choose one of {MODES}")
+        self.cfg, self.num_uavs, self.mode = cfg, num_uavs, mode
         self.mpc = UAVMPC(cfg, settings)
+        self.channel = PlanChannel()
         self._keys: list[str] = []
+
+    @property
+    def settings(self) -> UAVMPCSettings:
+        return self.mpc.settings
 
     def reset(self, seed: int | None = None) -> None:
         self.mpc.reset(seed)
+        self.channel.reset()
         self._keys = []
 
     def act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         keys = list(observations)
-        if keys != self._keys:  # a different set of agents: warm starts no longer match
+        if keys != self._keys:  # a different set of agents: warm starts and messages no longer match
             self.mpc.U_prev, self._keys = None, keys
+            self.channel.reset()
         U = self.act_batch(np.stack([observations[k] for k in keys]))
         return {k: U[i] for i, k in enumerate(keys)}
 
     def act_batch(self, obs: np.ndarray) -> np.ndarray:
-        """Actions ``(B, 2)`` float32 for observations ``(B, D)``."""
+        """Actions ``(N, 2)`` float32 for the observations ``(N, D)`` of one env's agents."""
         dec = decode_observation(obs, self.cfg, self.num_uavs)
-        U = self.mpc.solve(dec["own"], dec["structure"][:, 1:], dec["others"])
+        problem = self.problem(dec)
+        U = self.mpc.solve(problem)
+        if self.mode == "dmpc":
+            traj = uav_rollout_blocked(dec["own"], U, self.cfg.HP_uav + 1, self.cfg)
+            self.channel.publish(traj[..., :2], dec["structure"][:, 1])
         return U[:, 0].astype(np.float32)
+
+    def problem(self, dec: dict[str, FloatArray]) -> UAVProblem:
+        """This step's problems from decoded observations (and, in dmpc, the last messages)."""
+        cfg, st = self.cfg, self.settings
+        others = dec["others"]
+        if "others_mask" in dec:
+            others = np.where(dec["others_mask"][..., None], others, np.inf)
+        structure = dec["structure"][:, 1:]
+        if self.mode == "eq19":
+            return UAVProblem(dec["own"], structure, others)
+        plans = self.channel.receive(dec["structure"][:, 0], cfg.d1 + cfg.d2 + st.neighbour_margin,
+                                     st.max_neighbours)
+        if plans is None:
+            plans = constant_velocity_plans(others, dec["others_vel"], dec["v"], cfg.HP_uav, cfg.dt)
+        points = None
+        if "obstacle_points" in dec:
+            points = np.where(dec["obstacle_mask"][..., None], dec["obstacle_points"], np.inf)
+        return UAVProblem(dec["own"], structure, plans, predicted=True, obstacle_points=points)

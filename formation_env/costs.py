@@ -103,6 +103,33 @@ def J_col(d_ij: FloatArray, w_col: float, d1: float, d2: float) -> FloatArray:
     return w_col * _sum(f_blend(d_ij, d1, d2), axis=(-1, -2))
 
 
+def predicted_pair_distances(traj: FloatArray, others: FloatArray) -> FloatArray:
+    """d_ijk ``(..., H, M)`` [m] from own predicted states ``(..., H, 4)`` to the others'
+    predicted positions ``(..., H, M, 2)`` at the same times (eq. 19 over predicted
+    pairs, docs/model.md §Distributed UAV MPC); ``inf`` entries give ``inf``."""
+    return np.hypot(traj[..., :, None, 0] - others[..., 0], traj[..., :, None, 1] - others[..., 1])
+
+
+def halfplane_clearance(traj: FloatArray, points: FloatArray) -> FloatArray:
+    """Signed distance ``(..., H, M)`` [m] of predicted positions ``(..., H, 4)`` to the
+    half-planes through each obstacle's closest point ``q`` ``(..., M, 2)`` seen from the
+    origin (the agent now), normal ``-q/|q|``: positive on the agent's side, which
+    excludes the whole convex obstacle.  ``inf`` for absent (``inf``) or zero ``q``."""
+    r = np.hypot(points[..., 0], points[..., 1])
+    ok = np.isfinite(r) & (r > 0)
+    n = np.where(ok[..., None], -points / np.where(ok, r, 1.0)[..., None], 0.0)
+    dot = traj[..., :, None, 0] * n[..., None, :, 0] + traj[..., :, None, 1] * n[..., None, :, 1]
+    return dot + np.where(ok, r, np.inf)[..., None, :]
+
+
+def J_constraint(clearance: FloatArray, limit: float, w: float) -> FloatArray:
+    """A hard constraint ``clearance >= limit`` as a penalty: w per violating entry plus
+    w times its relative depth, summed over the last two axes (so any feasible
+    candidate beats any infeasible one, and deeper violations cost more)."""
+    depth = np.maximum(limit - clearance, 0.0) / max(limit, 1e-9)
+    return w * _sum(np.where(depth > 0, 1.0 + depth, 0.0), axis=(-1, -2))
+
+
 def J_n1(v: FloatArray, w_n1: float, v0: float) -> FloatArray:
     """Eq. (22): w_n1 * sum_k (v_k - v0)^2; ``v`` is ``(..., H)`` [m/s]."""
     return w_n1 * _sum((v - v0) ** 2, -1)

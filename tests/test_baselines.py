@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from baselines.policies import make_policy, policy_factory
-from baselines.uav_mpc import UAVMPC, MPCPolicy
+from baselines.uav_mpc import UAVMPC, MPCPolicy, UAVProblem
 from formation_env import FormationConfig
-from formation_env.formation_v0 import parallel_env
 from formation_env.evaluation import EPISODE_METRICS, evaluate, run_episode
+from formation_env.formation_v0 import parallel_env
 from formation_env.simulator import others_positions
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -50,9 +50,10 @@ def test_mpc_never_worse_than_zero_or_warm_start(seed: int) -> None:
     rng = np.random.default_rng(100 + seed)
     warm = rng.uniform(-1, 1, (len(x), cfg.HC_uav, 2)) * np.asarray(cfg.uav_u_max)
     mpc.U_prev = warm.copy()
-    U = mpc.solve(x, pred, others)
+    problem = UAVProblem(x, pred, others)
+    U = mpc.solve(problem)
     shifted = np.concatenate([warm[:, 1:], warm[:, -1:]], 1)
-    J = mpc.cost(x, pred, others, np.stack([U, np.zeros_like(U), shifted], 1))
+    J = mpc.cost(problem, np.stack([U, np.zeros_like(U), shifted], 1))
     assert np.all(J[:, 0] <= J[:, 1] + 1e-9)
     assert np.all(J[:, 0] <= J[:, 2] + 1e-9)
     assert np.all(np.abs(U) <= np.asarray(cfg.uav_u_max) + 1e-12)
@@ -61,12 +62,13 @@ def test_mpc_never_worse_than_zero_or_warm_start(seed: int) -> None:
 def test_mpc_is_decentralized_per_agent() -> None:
     """Solving agents together gives each the solution of its own problem."""
     x, pred, others, cfg = _problem(7, n=4)
-    together = UAVMPC(cfg).solve(x, pred, others)
-    alone = UAVMPC(cfg).solve(x[:1], pred[:1], others[:1])
+    first = UAVProblem(x[:1], pred[:1], others[:1])
+    together = UAVMPC(cfg).solve(UAVProblem(x, pred, others))
+    alone = UAVMPC(cfg).solve(first)
     # Sampling noise is drawn for the whole batch, so compare costs, not inputs.
     mpc = UAVMPC(cfg)
-    j_together = mpc.cost(x[:1], pred[:1], others[:1], together[:1, None])[0, 0]
-    j_alone = mpc.cost(x[:1], pred[:1], others[:1], alone[:, None])[0, 0]
+    j_together = mpc.cost(first, together[:1, None])[0, 0]
+    j_alone = mpc.cost(first, alone[:, None])[0, 0]
     assert abs(j_together - j_alone) <= 0.02 * max(abs(j_alone), 1.0)
 
 

@@ -172,10 +172,10 @@ class PursuitPolicy:
         d_M = mahalanobis(np.zeros(2), c_now, S[..., 0, A], S[..., 0, B], S[..., 0, THETA])
         pull = self.pull * np.maximum(d_M - self.inner, 0.0)[..., None] * _unit(c_ahead)
         p = dec["others"]
+        if "others_mask" in dec:  # padded neighbour slots (decoded far away) push nothing
+            p = np.where(dec["others_mask"][..., None], p, np.inf)
         near = f_blend(np.hypot(p[..., 0], p[..., 1]), self.cfg.d1, self.cfg.d2)
-        if "others_mask" in dec:  # padded neighbour slots push nothing
-            near = near * dec["others_mask"]
-        push = self.push * np.sum(near[..., None] * _unit(p), -2)
+        push = self.push * np.sum(near[..., None] * _unit(np.where(np.isfinite(p), p, 0.0)), -2)
         return v_struct + pull - push
 
 

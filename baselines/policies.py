@@ -72,7 +72,7 @@ def make_policy(spec: str, env: Any) -> Policy:
     if spec in ("mpc", "mpc_eq19"):
         from .uav_mpc import MPCPolicy
 
-        return MPCPolicy(env.cfg, env.num_uavs)
+        return MPCPolicy(env.cfg, env.num_uavs, mode="dmpc" if spec == "mpc" else "eq19")
     if spec == "random":
         return RandomPolicy(env.cfg)
     if spec == "pursuit":

@@ -70,6 +70,8 @@ def test_registry_builds_policies_that_act(name: str) -> None:
     env = FormationEnv("paper_gathering", num_uavs=3, max_cycles=3)
     policy = make_policy(name, env)
     assert isinstance(policy, Policy)
+    if name.startswith("mpc"):
+        assert policy.mode == {"mpc": "dmpc", "mpc_eq19": "eq19"}[name]
     obs, _ = env.reset(seed=0)
     policy.reset(0)
     act = policy.act(obs)

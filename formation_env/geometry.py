@@ -32,7 +32,7 @@ def characteristic_matrix(a: ArrayLike, b: ArrayLike, theta: ArrayLike) -> Float
 
 
 def mahalanobis(p: ArrayLike, center: ArrayLike, a: ArrayLike, b: ArrayLike, theta: ArrayLike) -> FloatArray:
-    """d_M(p) = sqrt((p - p_c)^T M^-1 (p - p_c)), eq. (16) with M^-1 (SPEC 3).
+    """d_M(p) = sqrt((p - p_c)^T M^-1 (p - p_c)), eq. (16) with M^-1 (docs/model.md §UAV layer).
 
     Dimensionless: 1 on the ellipse boundary, < 1 inside.  Computed in the
     ellipse frame (rotate by -theta, scale by 1/a, 1/b), where the ellipse is the unit circle.

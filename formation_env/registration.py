@@ -1,10 +1,10 @@
-"""Registration with Gymnasium and PettingZoo (SPEC 6).
+"""Registration with Gymnasium and PettingZoo (docs/model.md §Environment).
 
 Gymnasium (single-agent views, :mod:`formation_env.gym_views`)::
 
     import formation_env, gymnasium
     env = gymnasium.make("formation_env/FormationJoint-v0", scenario="paper_gathering")
-    env = gymnasium.make("formation_env/FormationOneLearner-v0", learner=0)
+    env = gymnasium.make("formation_env/FormationOneLearner-v0", learner=0, others="mpc")  # a baselines name
 
 PettingZoo (the ParallelEnv).  PettingZoo >= 1.27 has a registry::
 

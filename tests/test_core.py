@@ -1,8 +1,8 @@
 """Core model tests: dynamics (eq. 3, 13), cost terms (eq. 7-11, 17-24),
-configuration (Table I, Section IV.B) and scenarios (SPEC 5).
+configuration (Table I, Section IV.B) and scenarios (docs/model.md §Scenarios).
 
 The references below are plain loops written from the paper's equations with
-the SPEC's interpretations, independent of the vectorized code under test.
+the interpretations of docs/model.md, independent of the vectorized code under test.
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ CFG = FormationConfig()
 # --------------------------------------------------------------------------
 
 def ref_f(x, l1, l2):
-    """Fig. 2: 1 below l1, 0 above l1 + l2, cosine blend between (SPEC 2)."""
+    """Fig. 2: 1 below l1, 0 above l1 + l2, cosine blend between (docs/model.md §Structure layer)."""
     if x <= l1:
         return 1.0
     if x >= l1 + l2:
@@ -91,7 +91,7 @@ def ref_wrap(x):
 
 
 def ref_dM(p, c, a, b, theta):
-    """Eq. (16) with M^-1 (SPEC 3), M from eq. (2)."""
+    """Eq. (16) with M^-1 (docs/model.md §UAV layer), M from eq. (2)."""
     R = np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
     M = R @ np.diag([a * a, b * b]) @ R.T
     d = np.asarray(p, float) - np.asarray(c, float)
@@ -241,7 +241,7 @@ def test_input_clipping():
 # --------------------------------------------------------------------------
 
 def ref_structure_terms(traj, obstacles, p_target, cfg):
-    """Eq. (7)-(11) as loops, SPEC 2 interpretations."""
+    """Eq. (7)-(11) as loops, docs/model.md §Structure layer."""
     w = cfg.structure_weights
     HP = len(traj)
     jt = jv = jab = jabmin = jc = 0.0
@@ -326,7 +326,7 @@ def test_structure_obstacle_areas_vs_shapely():
 # --------------------------------------------------------------------------
 
 def ref_uav_terms(traj, structure, others, U, cfg):
-    """Eq. (17)-(24) as loops, SPEC 3 interpretations (M^-1, wrap, f(d_M, l3, l4))."""
+    """Eq. (17)-(24) as loops, docs/model.md §UAV layer (M^-1, wrap, f(d_M, l3, l4))."""
     w = cfg.uav_weights
     HP = len(traj)
     jt = jcol = jn1 = jn2 = 0.0
@@ -415,7 +415,7 @@ def test_uav_time_weights_and_padding():
     padded = np.concatenate([others, np.full((3, 2), np.inf)])
     for k, v in uav_cost_terms(traj, structure, padded, U, cfg).items():
         assert v == pytest.approx(base[k], rel=1e-14), k
-    # Per-step reward form (SPEC 4): H = 1 with unit time weight.
+    # Per-step reward form (docs/model.md §Reward and cost): H = 1 with unit time weight.
     one = uav_cost_terms(traj[:1], structure[:1], others, U[:1], cfg, time_weights=np.ones(1))
     dM = ref_dM(traj[0, :2], structure[0, :2], structure[0, 5], structure[0, 6], structure[0, 4])
     assert one["J_t"] == pytest.approx(cfg.uav_weights.w_t * (dM if dM > 1 else dM - 1))
@@ -473,7 +473,7 @@ def test_table1_defaults():
         assert getattr(c, k) == v, k
     assert paper_passage().num_uavs == 8
     assert c.A0 == pytest.approx(math.pi * 2e4)
-    # SPEC 2: v_c in [v_min, v_max - 1].
+    # docs/model.md §Structure layer: v_c in [v_min, v_max - 1].
     assert (c.v_c_min, c.v_c_max) == (2.0, 5.0)
     assert c.axis_min > 0
 

@@ -1,13 +1,15 @@
 #!/usr/bin/env python
-"""Train PPO with one policy shared by all UAVs (SuperSuit + Stable-Baselines3).
+"""Train PPO with one policy shared by all UAVs (Stable-Baselines3 on the batched vector env).
 
-    python scripts/train_sb3.py --scenario random --timesteps 2000000 --out runs/ppo --seed 0 --n-envs 16
+    OMP_NUM_THREADS=1 python scripts/train_sb3.py --scenario random --timesteps 5000000 --out runs/ppo
 
-Timesteps count agent-steps (one env step of N UAVs in K copies = N*K).  Writes
+Timesteps count agent-steps (one env step of N UAVs in B sub-envs = N*B).
+``--backend supersuit`` trains through PettingZoo + SuperSuit instead.  Writes
 DIR/model.zip (+ formation_sb3.json, the action scaling that SB3Policy reads),
 DIR/best_model.zip, DIR/checkpoints/, DIR/progress.csv (+ TensorBoard events
-when tensorboard is installed), DIR/monitor.csv, DIR/evaluations.json and
-DIR/training_curve.png.  Evaluate with
+when tensorboard is installed), DIR/monitor.csv, DIR/evaluations.json,
+DIR/training_curve.png and DIR/training_summary.json (agent_steps_per_s,
+wall_s, env_share).  Evaluate with
 
     python scripts/evaluate.py --policy sb3:DIR/model.zip --scenario paper_passage
 """
@@ -17,81 +19,91 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:  # run from a checkout without installing
-    sys.path.insert(0, str(ROOT))
+from baselines.training import (
+    BACKENDS,
+    PPOSettings,
+    TrainSettings,
+    available_log_formats,
+    progress_bar_available,
+    train,
+)
 
-from baselines.training import available_log_formats, progress_bar_available, train  # noqa: E402
+DEFAULT, PPO_DEFAULT = TrainSettings(), PPOSettings()
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenario", default="random", help="scenario name (random, paper_passage, ...) or JSON path")
-    p.add_argument("--timesteps", type=int, default=1_000_000, help="total agent-steps")
-    p.add_argument("--out", default="runs/ppo", help="output folder")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--n-envs", type=int, default=16, help="env copies (each gives N SB3 envs, one per UAV)")
-    p.add_argument("--num-cpus", type=int, default=0, help="worker processes for the copies (0/1: in-process)")
-    p.add_argument("--max-cycles", type=int, default=None, help="training episode length (default: scenario's)")
-    p.add_argument("--weights", default="default", help="weight preset: default | paper")
-    p.add_argument("--n-steps", type=int, default=256, help="rollout steps per agent")
-    p.add_argument("--batch-size", type=int, default=2048)
-    p.add_argument("--n-epochs", type=int, default=10)
-    p.add_argument("--lr", type=float, default=3e-4)
-    p.add_argument("--gamma", type=float, default=0.99)
-    p.add_argument("--ent-coef", type=float, default=0.0)
-    p.add_argument("--net-arch", default="128,128", help="hidden layer sizes, comma-separated")
-    p.add_argument("--no-reward-norm", action="store_true", help="do not normalise rewards with VecNormalize")
-    p.add_argument("--checkpoint-every", type=int, default=500_000, help="agent-steps between checkpoints (0: off)")
-    p.add_argument("--eval-every", type=int, default=200_000, help="agent-steps between evaluations (0: end only)")
-    p.add_argument("--eval-scenario", default=None, help="evaluation scenario (default: --scenario)")
-    p.add_argument("--eval-seed", type=int, default=0)
-    p.add_argument("--torch-threads", type=int, default=None)
-    p.add_argument("--time-budget", type=float, default=None, metavar="MINUTES",
-                   help="stop early after this many minutes of training (the model is still saved)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--quiet", action="store_true", help="no SB3 stdout tables")
-    args = p.parse_args(argv)
-    if args.timesteps < 1:
-        p.error("--timesteps must be >= 1")
-    if args.n_envs < 1 or args.num_cpus < 0:
-        p.error("--n-envs must be >= 1 and --num-cpus >= 0")
+    a = p.add_argument
+    a("--scenario", default="random", help="scenario name (random, paper_passage, ...) or JSON path")
+    a("--timesteps", type=int, default=DEFAULT.timesteps, help="total agent-steps")
+    a("--out", default="runs/ppo", help="output folder")
+    a("--seed", type=int, default=0)
+    a("--backend", choices=BACKENDS, default=DEFAULT.backend)
+    a("--n-envs", type=int, default=DEFAULT.n_envs, help="sub-envs (each gives N SB3 envs, one per UAV)")
+    a("--num-cpus", type=int, default=0, help="supersuit backend: worker processes (0/1: in-process)")
+    a("--max-cycles", type=int, default=None, help="training episode length (default: scenario's)")
+    a("--weights", default="default", help="weight preset: default | paper")
+    a("--cost-penalty", type=float, default=0.0, help="training reward -= this * info['cost'] (safety shaping)")
+    a("--n-steps", type=int, default=PPO_DEFAULT.n_steps, help="rollout steps per agent")
+    a("--batch-size", type=int, default=PPO_DEFAULT.batch_size)
+    a("--n-epochs", type=int, default=PPO_DEFAULT.n_epochs)
+    a("--lr", type=float, default=PPO_DEFAULT.learning_rate)
+    a("--gamma", type=float, default=PPO_DEFAULT.gamma)
+    a("--ent-coef", type=float, default=PPO_DEFAULT.ent_coef)
+    a("--net-arch", default=",".join(map(str, PPO_DEFAULT.net_arch)), help="hidden layer sizes, comma-separated")
+    a("--no-reward-norm", action="store_true", help="do not normalise rewards with VecNormalize")
+    a("--checkpoint-every", type=int, default=DEFAULT.checkpoint_every, help="agent-steps between checkpoints (0: off)")
+    a("--eval-every", type=int, default=DEFAULT.eval_every, help="agent-steps between evaluations (0: end only)")
+    a("--eval-scenario", default=None, help="evaluation scenario (default: --scenario)")
+    a("--eval-seed", type=int, default=0)
+    a("--torch-threads", type=int, default=DEFAULT.torch_threads)
+    a("--time-budget", type=float, default=None, metavar="MINUTES",
+      help="stop early after this many minutes of training (the model is still saved)")
+    a("--no-progress", action="store_true", help="no progress bar")
+    a("--quiet", action="store_true", help="no SB3 stdout tables")
+    return p
+
+
+def settings_from_args(args: argparse.Namespace) -> TrainSettings:
+    """The :class:`TrainSettings` of the parsed arguments (ValueError names a bad one)."""
     try:
         net_arch = tuple(int(x) for x in args.net_arch.split(",") if x)
     except ValueError:
-        p.error(f"--net-arch must be comma-separated integers, got {args.net_arch!r}")
-
+        raise ValueError(f"--net-arch must be comma-separated integers, got {args.net_arch!r}") from None
     formats = available_log_formats()
-    if "tensorboard" not in formats:
-        print("note: tensorboard is not installed; logging csv + stdout only (pip install tensorboard)")
-    if not args.no_progress and not progress_bar_available():
-        print("note: tqdm/rich not installed; no progress bar")
     if args.quiet:
         formats = [f for f in formats if f != "stdout"]
+    ppo = PPOSettings(n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs,
+                      learning_rate=args.lr, gamma=args.gamma, ent_coef=args.ent_coef, net_arch=net_arch,
+                      normalize_reward=not args.no_reward_norm)
+    return TrainSettings(
+        scenario=args.scenario, timesteps=args.timesteps, seed=args.seed, backend=args.backend, n_envs=args.n_envs,
+        num_cpus=args.num_cpus, max_cycles=args.max_cycles, env_kwargs={"weights": args.weights},
+        cost_penalty=args.cost_penalty, ppo=ppo, checkpoint_every=args.checkpoint_every,
+        eval_every=args.eval_every, eval_scenario=args.eval_scenario, eval_seed=args.eval_seed,
+        torch_threads=args.torch_threads, progress_bar=not args.no_progress, log_formats=tuple(formats),
+        verbose=0 if args.quiet else 1,
+        time_budget_s=None if args.time_budget is None else 60.0 * args.time_budget)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = _parser()
+    args = p.parse_args(argv)
     try:
-        r = train(
-            args.scenario, args.timesteps, args.out, seed=args.seed, n_envs=args.n_envs, num_cpus=args.num_cpus,
-            max_cycles=args.max_cycles, env_kwargs={"weights": args.weights}, n_steps=args.n_steps,
-            batch_size=args.batch_size, n_epochs=args.n_epochs, learning_rate=args.lr, gamma=args.gamma,
-            ent_coef=args.ent_coef, net_arch=net_arch, normalize_reward=not args.no_reward_norm,
-            checkpoint_every=args.checkpoint_every, eval_every=args.eval_every, eval_scenario=args.eval_scenario,
-            eval_seed=args.eval_seed, progress_bar=not args.no_progress, log_formats=formats,
-            verbose=0 if args.quiet else 1, torch_threads=args.torch_threads,
-            time_budget_s=None if args.time_budget is None else 60.0 * args.time_budget,
-        )
+        settings = settings_from_args(args)
+    except ValueError as e:
+        p.error(str(e))
+    if "tensorboard" not in available_log_formats():
+        print("note: tensorboard is not installed; logging csv + stdout only (pip install tensorboard)")
+    if settings.progress_bar and not progress_bar_available():
+        print("note: tqdm/rich not installed; no progress bar")
+    try:
+        r = train(settings, args.out)
     except (ValueError, FileNotFoundError, TypeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    summary = {
-        "model": str(r.model_path), "timesteps": r.timesteps, "wall_s": round(r.wall_s, 1), "fps": round(r.fps),
-        "env_step_s": None if r.env_step_s is None else round(r.env_step_s, 1),
-        "env_share": None if r.env_share is None else round(r.env_share, 3),
-        "final_eval": r.evaluations[-1] if r.evaluations else None,
-    }
-    print(json.dumps(summary, indent=1))
-    (Path(args.out) / "train_summary.json").write_text(json.dumps(summary, indent=1))
+    print(json.dumps(r.summary, indent=1, default=str))
     return 0
 
 

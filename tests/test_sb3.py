@@ -14,6 +14,7 @@ import torch
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.callbacks import BaseCallback
 
+from baselines.policies import policy_factory
 from baselines.sb3_policy import SETTINGS_FILE, ActionScaling, SB3Policy
 from baselines.sb3_vec import SB3VecEnv
 from baselines.training import SUMMARY_FILE, PPOSettings, ScaledActionEnv, TrainSettings, make_supersuit_vec_env, train
@@ -23,8 +24,8 @@ from formation_env.policy import Policy
 
 SCEN = "paper_gathering"  # seeded scattered starts: the first observations depend on the seed
 SHORT = TrainSettings(scenario=SCEN, timesteps=512, n_envs=2, max_cycles=24, eval_max_cycles=24,
-                      ppo=PPOSettings(n_steps=16, batch_size=128, n_epochs=2), progress_bar=False, verbose=0, log_formats=("csv",),
-                      eval_every=256, checkpoint_every=256)
+                      ppo=PPOSettings(n_steps=16, batch_size=128, n_epochs=2), progress_bar=False, verbose=0,
+                      log_formats=("csv",), eval_every=256, checkpoint_every=256)
 
 
 class RolloutRecorder(BaseCallback):
@@ -49,9 +50,8 @@ class StandInVectorEnv(gymnasium.vector.VectorEnv):
     """B sub-envs x N agents of a 1-d walk: obs = (position, step / T), reward = -|position|,
     cost = 1 when |position| > 1, terminated when |position| > 3, truncated at T steps; next-step autoreset."""
 
-    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
-
     def __init__(self, num_envs: int, n: int = 3, max_cycles: int = 5) -> None:
+        self.metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
         self.num_envs, self.n, self.T = num_envs, n, max_cycles
         self.single_observation_space = gymnasium.spaces.Box(-10.0, 10.0, (n, 2), np.float32)
         self.single_action_space = gymnasium.spaces.Box(np.tile([-2.0, -0.5], (n, 1)), np.tile([2.0, 0.5], (n, 1)),
@@ -158,7 +158,7 @@ def test_settings_validation_names_the_field():
         TrainSettings(n_envs=0)
     with pytest.raises(ValueError, match="cost_penalty"):
         TrainSettings(cost_penalty=float("nan"))
-    with pytest.raises(ValueError, match="ppo.gamma"):
+    with pytest.raises(ValueError, match=r"ppo\.gamma"):
         PPOSettings(gamma=1.5)
     with pytest.raises(ValueError, match="num_cpus"):
         TrainSettings(num_cpus=2)
@@ -199,7 +199,8 @@ def test_train_writes_model_settings_summary_and_logs(trained):
 def test_evaluate_loads_sb3_model(trained, tmp_path):
     r, _ = trained
     for path in (r.model_path, r.out / "checkpoints" / "ppo_256_steps.zip"):
-        res = evaluate(f"sb3:{path}", SCEN, episodes=1, seed=0, out=tmp_path / path.stem, plots=False, max_cycles=24)
+        res = evaluate(policy_factory(f"sb3:{path}"), SCEN, episodes=1, seed=0, out=tmp_path / path.stem,
+                       plots=False, max_cycles=24)
         ep = res["episodes"][0]
         assert set(EPISODE_METRICS) <= set(ep)
         assert ep["steps"] == 24
@@ -285,3 +286,22 @@ def test_scaled_action_env():
     np.testing.assert_allclose(s.to_normalized(s.to_env([0.25, -0.5])), [0.25, -0.5], rtol=1e-6)
     with pytest.raises(ValueError):
         ActionScaling([1.0, 0.0], [0.0, 1.0])
+
+
+def test_cli_builds_settings_and_rejects_bad_arguments(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "train_sb3.py"
+    spec = importlib.util.spec_from_file_location("train_sb3", path)
+    cli = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cli)
+    args = cli._parser().parse_args(["--scenario", SCEN, "--n-envs", "3", "--cost-penalty", "2", "--net-arch", "32,16",
+                                     "--n-epochs", "4", "--time-budget", "1.5", "--quiet"])
+    s = cli.settings_from_args(args)
+    assert (s.scenario, s.n_envs, s.cost_penalty, s.time_budget_s) == (SCEN, 3, 2.0, 90.0)
+    assert s.ppo.net_arch == (32, 16) and s.ppo.n_epochs == 4 and "stdout" not in s.log_formats
+    for bad in (["--net-arch", "a,b"], ["--n-envs", "0"], ["--cost-penalty", "-1"], ["--backend", "x"]):
+        with pytest.raises(SystemExit) as e:
+            cli.main([*bad, "--out", str(tmp_path)])
+        assert e.value.code == 2

@@ -27,9 +27,13 @@ test: setup
 lint: setup
 	$(VENV)/bin/ruff check .
 
-bench: setup  ## MPE2 is only the speed reference; --no-deps keeps its pygame-ce away from pygame
-	$(PY) -m pip install --quiet --no-deps "mpe2>=1.0"
-	$(PY) scripts/benchmark.py
+# The speed references: MPE2 (needs scipy) and VMAS (needs gym's spaces), installed --no-deps so that
+# MPE2's pygame-ce cannot replace pygame and VMAS cannot pull another torch.
+BENCH_REFS := "mpe2>=1.2" "vmas>=1.4" "gym==0.26.2" gym-notices six
+bench: setup  ## speed rows are ratios against references measured in the same run (a few minutes)
+	$(PY) -m pip install --quiet scipy
+	$(PY) -m pip install --quiet --no-deps $(BENCH_REFS)
+	OMP_NUM_THREADS=1 $(PY) scripts/benchmark.py
 
 calibrate: setup
 	$(PY) scripts/calibrate_structure.py

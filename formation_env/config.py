@@ -33,6 +33,9 @@ COORD_LIMIT = 1e6
 SPEED_LIMIT = 1e3
 #: Largest positive length scale [m] of the config (a0, b0, d2, l1, l2, lookahead, ...).
 LENGTH_LIMIT = 1e5
+#: Smallest positive length [m] and sample time [s]: d_M = distance / a must not overflow
+#: for distances up to 2 * COORD_LIMIT (a0 = 1e-300 gave inf observations).
+LENGTH_MIN = 1e-3
 #: Largest magnitude of an angle given in rad (heading, theta0, explicit UAV headings).
 ANGLE_LIMIT = 1e3
 #: Largest cost weight and reward scale: J_d and J_z terms stay far from float overflow.
@@ -257,16 +260,16 @@ class FormationConfig:
 #: ("int", lo, hi) or ("choice", options).  A field without a rule gets a generic one
 #: from its default's type (tests/test_config.py asserts every field has a rule).
 FIELD_RULES: dict[str, tuple] = {
-    "dt": ("real", 0.0, 60.0, True),
+    "dt": ("real", LENGTH_MIN, 60.0, False),
     **{k: ("int", 1, HORIZON_LIMIT) for k in ("HP_uav", "HC_uav", "HP_ell", "HC_ell")},
     **{k: ("real", 0.0, SPEED_LIMIT, True) for k in ("v0", "v_min", "v_max", "v_c_min", "v_c_max")},
     "dalpha_max": ("real", 0.0, 10.0, False),
     "u1_max": ("real", 0.0, SPEED_LIMIT, False),
     "d1": ("real", 0.0, LENGTH_LIMIT, False),
-    "d2": ("real", 0.0, LENGTH_LIMIT, True),
+    "d2": ("real", LENGTH_MIN, LENGTH_LIMIT, False),
     "l3": ("real", 0.0, 1e3, False),
     "l4": ("real", 0.0, 1e3, True),
-    **{k: ("real", 0.0, LENGTH_LIMIT, True) for k in ("a0", "b0", "l2", "axis_min", "lookahead")},
+    **{k: ("real", LENGTH_MIN, LENGTH_LIMIT, False) for k in ("a0", "b0", "l2", "axis_min", "lookahead")},
     "l1": ("real", 0.0, LENGTH_LIMIT, False),
     "u_v_max": ("real", 0.0, SPEED_LIMIT, False),
     "u_alpha_max": ("real", 0.0, 10.0, False),

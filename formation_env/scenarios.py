@@ -145,9 +145,16 @@ def _numeric_array(key: str, value: Any) -> FloatArray:
         arr = np.asarray(value)
     except (TypeError, ValueError) as e:  # ragged nesting
         raise ValueError(f"{key} must be a rectangular array of numbers, got {value!r:.80} ({e})") from None
-    if arr.dtype.kind not in "iuf":
-        raise TypeError(f"{key} must hold numbers only, got {value!r:.80} (dtype {arr.dtype})")
+    if arr.dtype.kind not in "iuf" or _has_bool(value):
+        raise TypeError(f"{key} must hold numbers only (no bool, str or None), got {value!r:.80}")
     return np.array(arr, dtype=np.float64)  # always a copy
+
+
+def _has_bool(value: Any) -> bool:
+    """True if a nested list/tuple holds a bool (numpy would silently turn it into 0.0/1.0)."""
+    if isinstance(value, (bool, np.bool_)):
+        return True
+    return isinstance(value, (list, tuple)) and any(_has_bool(x) for x in value)
 
 
 def _check_coords(key: str, xy: FloatArray) -> None:
@@ -178,18 +185,18 @@ def check_obstacles(value: Any) -> tuple[FloatArray, ...]:
                         f"got {type(value).__name__} {value!r:.80}")
     if len(value) > OBSTACLE_LIMIT:
         raise ValueError(f"obstacles: at most {OBSTACLE_LIMIT} obstacles, got {len(value)}")
-    return tuple(_check_obstacle(o, f"obstacle {i}") for i, o in enumerate(value))
+    return tuple(_check_obstacle(o, f"obstacle {i} (obstacles[{i}])") for i, o in enumerate(value))
 
 
 def _check_obstacle(o: Any, name: str) -> FloatArray:
     if hasattr(o, "geom_type"):  # shapely
         if o.geom_type != "Polygon":
-            raise TypeError(f"{name} (obstacles[{name.split()[-1]}]) must be a convex Polygon, got a shapely "
+            raise TypeError(f"{name} must be a convex Polygon, got a shapely "
                             f"{o.geom_type} (split a MultiPolygon into its polygons)")
         if len(o.interiors):
             raise ValueError(f"{name}: polygons with holes are not supported")
         o = np.asarray(o.exterior.coords)[:-1]
-    v = _numeric_array(f"{name} (obstacles[{name.split()[-1]}])", o)
+    v = _numeric_array(name, o)
     if v.ndim != 2 or v.shape[1] != 2 or not 3 <= len(v) <= VERTEX_LIMIT:
         raise ValueError(f"{name}: expected 3 to {VERTEX_LIMIT} vertices of shape (V, 2), got shape {v.shape} "
                          "(obstacles is a list of polygons, each a list of (x, y) vertices)")

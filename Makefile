@@ -4,9 +4,13 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 # Extra pip arguments for torch, e.g. TORCH_PIP_ARGS="--index-url https://download.pytorch.org/whl/cpu"
 TORCH_PIP_ARGS ?=
+TORCH_VERSION ?= 2.13.0
+# The RL clients (Ray RLlib, BenchMARL) live in their own virtualenv: ray pins gymnasium 1.2.2.
+CLIENTS_VENV ?= .venv-clients
+CPY := $(CLIENTS_VENV)/bin/python
 export SDL_VIDEODRIVER ?= dummy
 
-.PHONY: setup demo test bench calibrate lint train clean
+.PHONY: setup setup-clients demo test test-clients bench calibrate lint train clean
 
 setup: $(VENV)/.installed
 
@@ -14,8 +18,18 @@ setup: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet torch==2.13.0 $(TORCH_PIP_ARGS)
-	$(PY) -m pip install --quiet -e ".[rl,viz,dev]"
+	$(PY) -m pip install --quiet torch==$(TORCH_VERSION) $(TORCH_PIP_ARGS)
+	$(PY) -m pip install --quiet -e ".[rl,viz,dev]" torch==$(TORCH_VERSION)
+	touch $@
+
+setup-clients: $(CLIENTS_VENV)/.installed
+
+# Same torch pin in the second step: otherwise torchvision (from benchmarl) pulls a newer CUDA torch.
+$(CLIENTS_VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(CLIENTS_VENV)
+	$(CPY) -m pip install --quiet --upgrade pip
+	$(CPY) -m pip install --quiet torch==$(TORCH_VERSION) $(TORCH_PIP_ARGS)
+	$(CPY) -m pip install --quiet -e ".[rl,dev,rllib,benchmarl]" torch==$(TORCH_VERSION)
 	touch $@
 
 demo: setup  ## the paper's passage scenario with the MPC baseline: metrics, video, plots in runs/demo
@@ -23,6 +37,10 @@ demo: setup  ## the paper's passage scenario with the MPC baseline: metrics, vid
 
 test: setup
 	$(PY) -m pytest
+
+# RLlib (local Ray), TorchRL and BenchMARL clients; one thread per torch process on small CPUs.
+test-clients: setup-clients
+	OMP_NUM_THREADS=1 $(CPY) -m pytest tests/test_rllib.py tests/test_torchrl.py
 
 lint: setup
 	$(VENV)/bin/ruff check .
@@ -39,4 +57,4 @@ calibrate: setup
 	$(PY) scripts/calibrate_structure.py
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache
+	rm -rf $(VENV) $(CLIENTS_VENV) runs .pytest_cache

@@ -1,0 +1,160 @@
+#!/usr/bin/env python
+"""Train PPO on Ray RLlib's new API stack, one RLModule shared by all UAVs.
+
+    python scripts/train_rllib.py --scenario paper_passage --iterations 50 --out runs/rllib --num-env-runners 2
+
+The env is the PettingZoo ParallelEnv through RLlib's ``ParallelPettingZooEnv``;
+every agent maps to the module ``shared``.  Writes DIR/checkpoint_NNNNNN/
+(``Algorithm.save_to_path``; every ``--checkpoint-every`` iterations and at the
+end), DIR/formation_rllib.json (what :class:`baselines.rllib_policy.RLlibPolicy`
+needs) and DIR/progress.jsonl (one line per iteration).  Without ``--address``
+a local Ray instance is started; ``--address auto`` or ``--address HOST:6379``
+joins a running cluster (``ray start --head`` on one machine, ``ray start
+--address HOST:6379`` on the others; formation_env must be installed on each).
+Evaluate with
+
+    python scripts/evaluate.py --policy rllib:DIR --scenario paper_passage
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run from a checkout without installing
+    sys.path.insert(0, str(ROOT))
+
+from baselines.rllib_policy import CHECKPOINT_PREFIX, MODULE_ID, write_settings  # noqa: E402
+
+ENV_NAME = "formation_v0"
+#: J_d is ~600 per UAV-step for random actions and ~40 for the MPC: scaled to O(1) for PPO's value function.
+DEFAULT_REWARD_SCALE = 1e-3
+
+
+def make_env(env_config: dict[str, Any]) -> Any:
+    """RLlib env creator (runs inside every env runner, also on remote nodes)."""
+    from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+
+    import formation_env
+
+    return ParallelPettingZooEnv(formation_env.parallel_env(**env_config))
+
+
+def build_config(args: argparse.Namespace, env_kwargs: dict[str, Any]) -> Any:
+    """The PPOConfig: shared module, local learner, ``args.num_env_runners`` sampling actors."""
+    from ray.rllib.algorithms.ppo import PPOConfig
+    from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
+    from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
+    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+
+    hidden = [int(x) for x in args.net_arch.split(",") if x]
+    return (
+        PPOConfig()
+        .environment(ENV_NAME, env_config=env_kwargs, normalize_actions=True, clip_actions=False)
+        .multi_agent(policies={MODULE_ID}, policy_mapping_fn=lambda agent_id, episode, **kw: MODULE_ID)
+        .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs={
+            MODULE_ID: RLModuleSpec(model_config=DefaultModelConfig(fcnet_hiddens=hidden))}))
+        .env_runners(num_env_runners=args.num_env_runners, num_envs_per_env_runner=1,
+                     rollout_fragment_length="auto", num_cpus_per_env_runner=1)
+        .learners(num_learners=0)
+        .training(train_batch_size_per_learner=args.train_batch_size, minibatch_size=args.minibatch_size,
+                  num_epochs=args.num_epochs, lr=args.lr, gamma=args.gamma, vf_clip_param=args.vf_clip)
+        .debugging(seed=args.seed, log_level="WARN")
+    )
+
+
+def summary(i: int, result: dict[str, Any], wall: float) -> dict[str, Any]:
+    """The numbers worth a line per iteration (None where RLlib reported none yet)."""
+    runners, learner = result.get("env_runners", {}), result.get("learners", {}).get(MODULE_ID, {})
+    sample_s = _number(result.get("timers", {}).get("env_runner_sampling_timer"))
+    row = {"iteration": i, "env_steps": _number(runners.get("num_env_steps_sampled")),
+           "episode_return_mean": _number(runners.get("episode_return_mean")),
+           "episode_len_mean": _number(runners.get("episode_len_mean")),
+           **{k: _number(learner.get(k)) for k in ("vf_loss", "vf_explained_var", "policy_loss", "entropy")},
+           "sample_s": sample_s, "iteration_s": wall}
+    row["env_steps_per_s"] = row["env_steps"] / sample_s if row["env_steps"] and sample_s else None
+    return row
+
+
+def _number(v: Any) -> float | None:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return None
+
+
+def parse(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", default="paper_passage", help="scenario name (random, paper_passage, ...) or JSON")
+    p.add_argument("--iterations", type=int, default=10, help="PPO iterations (algo.train() calls)")
+    p.add_argument("--out", default="runs/rllib", help="output folder (checkpoints, settings, progress)")
+    p.add_argument("--num-env-runners", type=int, default=0, help="sampling actors (0: sample in the driver)")
+    p.add_argument("--address", default=None, help="join this Ray cluster (auto | HOST:PORT); default: local Ray")
+    p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray instance (default: all)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--reward-scale", type=float, default=DEFAULT_REWARD_SCALE, help="env reward_scale")
+    p.add_argument("--max-cycles", type=int, default=None, help="training episode length (default: scenario's)")
+    p.add_argument("--weights", default="default", help="weight preset: default | paper")
+    p.add_argument("--train-batch-size", type=int, default=4000, help="steps per iteration (RLlib counts)")
+    p.add_argument("--minibatch-size", type=int, default=1000)
+    p.add_argument("--num-epochs", type=int, default=5)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--gamma", type=float, default=0.99)
+    p.add_argument("--vf-clip", type=float, default=10.0, help="PPO vf_clip_param (in reward units)")
+    p.add_argument("--net-arch", default="128,128", help="hidden layer sizes, comma-separated")
+    p.add_argument("--checkpoint-every", type=int, default=10, help="iterations between checkpoints (0: end only)")
+    args = p.parse_args(argv)
+    if args.iterations < 1 or args.num_env_runners < 0 or args.checkpoint_every < 0:
+        p.error("--iterations must be >= 1, --num-env-runners and --checkpoint-every >= 0")
+    if args.reward_scale <= 0:
+        p.error("--reward-scale must be > 0")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(argv)
+    import ray
+    from ray.tune.registry import register_env
+
+    env_kwargs: dict[str, Any] = {"scenario": args.scenario, "weights": args.weights,
+                                  "reward_scale": args.reward_scale}
+    if args.max_cycles is not None:
+        env_kwargs["max_cycles"] = args.max_cycles
+    make_env(env_kwargs).close()  # a bad scenario or keyword fails here, before Ray starts
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    if args.address:
+        ray.init(address=args.address, log_to_driver=False)
+    else:
+        ray.init(num_cpus=args.num_cpus, include_dashboard=False, log_to_driver=False)
+    register_env(ENV_NAME, make_env)
+    config = build_config(args, env_kwargs)
+    write_settings(out, env_kwargs, config.normalize_actions, config.clip_actions)
+    algo = config.build_algo()
+    try:
+        with open(out / "progress.jsonl", "a") as log:
+            for i in range(1, args.iterations + 1):
+                t0 = time.perf_counter()
+                row = summary(i, algo.train(), time.perf_counter() - t0)
+                log.write(json.dumps(row) + "\n")
+                log.flush()
+                print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
+                      flush=True)
+                if i == args.iterations or (args.checkpoint_every and i % args.checkpoint_every == 0):
+                    path = algo.save_to_path(str(out / f"{CHECKPOINT_PREFIX}{i:06d}"))
+                    print(f"checkpoint: {path}")
+    finally:
+        algo.stop()
+        ray.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("OMP_NUM_THREADS", "1")  # torch threads fight over small CPUs (see the README)
+    sys.exit(main())

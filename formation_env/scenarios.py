@@ -35,7 +35,7 @@ FloatArray = NDArray[np.float64]
 UAV_START_MODES = ("line", "scattered")
 #: Limits of the scenario's inputs (docs/model.md §Validation).
 NUM_UAVS_LIMIT = 256  #: agents; the observation and the scattered start are O(N^2)
-#: Steps per episode: reset() plans the structure for all of them (about 3 ms a step, 0.5 kB a step).
+#: Steps per episode: reset() plans the structure for all of them (4 to 9 ms and 1.8 kB a step).
 MAX_CYCLES_LIMIT = 10_000
 OBSTACLE_LIMIT = 100  #: obstacles per scenario (J_c costs O(obstacles x vertices) per candidate)
 VERTEX_LIMIT = 128  #: vertices per obstacle (a shapely circle has 64)

@@ -47,7 +47,7 @@ lint: setup
 
 # The speed references: MPE2 (needs scipy) and VMAS (needs gym's spaces), installed --no-deps so that
 # MPE2's pygame-ce cannot replace pygame and VMAS cannot pull another torch.
-BENCH_REFS := "mpe2>=1.2" "vmas>=1.4" "gym==0.26.2" gym-notices six
+BENCH_REFS := "mpe2>=1.2" "vmas>=1.4" "gym==0.26.2"
 bench: setup  ## speed rows are ratios against references measured in the same run (a few minutes)
 	$(PY) -m pip install --quiet scipy
 	$(PY) -m pip install --quiet --no-deps $(BENCH_REFS)

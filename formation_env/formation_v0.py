@@ -8,6 +8,7 @@ wrapper, so ``pettingzoo.test.max_cycles_test(formation_env.formation_v0)`` work
 from __future__ import annotations
 
 import dataclasses
+import operator
 from collections import deque
 from collections.abc import Mapping
 from typing import Any, ClassVar
@@ -22,10 +23,10 @@ from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from .config import CONFIG_KEYS, FormationConfig, check_known_keys
 from .costs import UAV_TERMS
-from .dynamics import A, B, clip_uav_input, uav_step
-from .observation import encode_observations, observation_bounds, observation_size
+from .dynamics import A, B
+from .observation import observation_bounds, observation_size
 from .scenarios import Scenario, check_obstacles, make_scenario, random_layout
-from .simulator import UAVFacts, safety_cost, step_cost_terms, uav_facts
+from .simulator import Simulator, UAVFacts, structure_blocks
 from .structure_mpc import StructurePlan, plan_structure
 
 FloatArray = NDArray[np.float64]
@@ -36,7 +37,9 @@ STATE_LIMIT = 1e7
 TRAIL_LENGTH = 30
 RENDER_CAMERAS = ("follow", "overview")
 #: Dtypes of stacked actions that take the fast validation path (anything else is checked one by one).
-_FAST_ACTION_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+_FAST_ACTION_DTYPES = frozenset((np.dtype(np.float32), np.dtype(np.float64)))
+_NO_DTYPES = frozenset((None,))
+_dtype_of = operator.attrgetter("dtype")
 #: Keys of ``infos[agent]``, at reset and at every step.
 INFO_KEYS = (*UAV_TERMS, "cost", "inside", "d_M", "nearest_distance", "in_obstacle")
 
@@ -211,10 +214,9 @@ class FormationEnv(ParallelEnv, EzPickle):
         self.agents: list[str] = []
         self._build_spaces(n)
         self._rng: np.random.Generator | None = None
-        self._uavs: FloatArray | None = None
+        self._sim = Simulator(self.cfg, n, 1)
+        self._started = False
         self._renderer: Any = None
-        self._obstacles: FloatArray = np.zeros((0, 3, 2))
-        self._facts: UAVFacts | None = None
 
     # ------------------------------------------------------------------ spaces
     def _build_spaces(self, n: int) -> None:
@@ -246,22 +248,28 @@ class FormationEnv(ParallelEnv, EzPickle):
         """Start an episode.  ``options`` is accepted for API compatibility and unused."""
         if seed is not None or self._rng is None:
             self._rng = np.random.default_rng(seed)
-        self.layout = self._draw_layout(self._rng)
-        self.plan: StructurePlan = plan_structure(self.layout, self.cfg)
-        self._obstacles = self.layout.packed_obstacles
+        self.layout, self.plan, x0 = self._new_episode(self._rng)
         self._t = 0
         self._structure = self.plan.states[0]
-        self._uavs = np.asarray(self.layout.uav_states0(self._rng, self.cfg), float)
-        self._facts = uav_facts(self._uavs[None], self._structure[None], self._obstacles)
+        sim = self._sim
+        sim.load(0, self.plan, self.layout.obstacles, x0)
+        sim.run()
+        sim.mode[0] = 1  # from now on every run() is a step
+        self._started = True
         self._trails: deque[FloatArray] = deque([self._uavs[:, :2].copy()], maxlen=TRAIL_LENGTH)
         self._extent = _world_extent(self.layout, self._uavs, self.cfg.a0)
         self.agents = list(self.possible_agents)
         self._agent_set = frozenset(self.agents)
         obs = self._observe()
-        infos = self._infos(dict.fromkeys(UAV_TERMS, np.zeros((1, self.num_uavs))), np.zeros((1, self.num_uavs)))
+        infos = self._infos()
         if self.render_mode == "human":
             self.render()
         return obs, infos
+
+    def _new_episode(self, rng: np.random.Generator) -> tuple[Scenario, StructurePlan, FloatArray]:
+        """An episode's layout, its structure plan and the initial UAV states, from ``rng`` only."""
+        layout = self._draw_layout(rng)
+        return layout, plan_structure(layout, self.cfg), np.asarray(layout.uav_states0(rng, self.cfg), float)
 
     def _draw_layout(self, rng: np.random.Generator) -> Scenario:
         """This episode's scenario; its max_cycles is the env's, so the plan covers the episode
@@ -281,22 +289,18 @@ class FormationEnv(ParallelEnv, EzPickle):
     def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         u = self._validate_actions(actions)
         t = self._t + 1
-        # The structure is replayed from the plan; the UAV step is the reference functions (B = 1).
-        structure = self.plan.states[t]
-        applied = clip_uav_input(u, self.cfg)
-        uavs = uav_step(self._uavs, applied, self.cfg)
-        terms = step_cost_terms(uavs[None], applied[None], structure[None], self.cfg)
-        self._facts = uav_facts(uavs[None], structure[None], self._obstacles)
-        self._t, self._structure, self._uavs = t, structure, uavs
-        self._trails.append(uavs[:, :2].copy())
+        # The structure is replayed from the plan; the UAVs are the simulator's B = 1 step.
+        self._sim.run(u[None])
+        self._t, self._structure = t, self.plan.states[t]
+        if self.render_mode is not None:  # trails are only drawn
+            self._trails.append(self._uavs[:, :2].copy())
         reached = self.plan.reached_step is not None and t >= self.plan.reached_step
         # The plan ends at max_cycles unless max_cycles grew after reset; never step past it.
         truncated = not reached and t >= min(int(self.max_cycles), self.plan.T)
         agents = self.agents
         obs = self._observe()
-        total = sum(terms[k] for k in UAV_TERMS)
-        rewards = dict(zip(agents, (-self.cfg.reward_scale * total[0]).tolist(), strict=True))
-        infos = self._infos(terms, safety_cost(self._facts, self.cfg))
+        rewards = dict(zip(agents, self._sim.out[0, :, -1].tolist(), strict=True))
+        infos = self._infos()
         terminations = dict.fromkeys(agents, reached)
         truncations = dict.fromkeys(agents, truncated)
         if reached or truncated:
@@ -317,7 +321,11 @@ class FormationEnv(ParallelEnv, EzPickle):
             # which accept the same actions with the same values and raise the precise error
             # otherwise (stacking alone would silently turn a bool array among floats into floats).
             vals = [actions[a] for a in self.agents]
-            if all(getattr(v, "dtype", None) in _FAST_ACTION_DTYPES for v in vals):
+            try:
+                dtypes = set(map(_dtype_of, vals))
+            except AttributeError:  # not all arrays
+                dtypes = _NO_DTYPES
+            if dtypes <= _FAST_ACTION_DTYPES:
                 try:
                     u = np.array(vals, dtype=np.float64)
                 except ValueError:  # different shapes: the per-agent checks name the agent
@@ -338,38 +346,43 @@ class FormationEnv(ParallelEnv, EzPickle):
     # ------------------------------------------------------------ observations
     def _structure_blocks(self, t: int | None = None) -> FloatArray:
         """Structure state at step t (default: now) and its HP_uav predicted states ``(HP_uav + 1, 7)``."""
-        H, plan = self.cfg.HP_uav, self.plan
-        t = self._t if t is None else t
-        # At the plan's last state there is no prediction made at t: shift the one made at t-1.
-        pred = plan.predicted(t, H) if t < plan.T else plan.predicted(plan.T - 1, H + 1)[1:]
-        return np.concatenate([plan.states[t][None], pred], 0)
+        return structure_blocks(self.plan, self._t if t is None else t, self.cfg.HP_uav)
+
+    @property
+    def _uavs(self) -> FloatArray:
+        """The UAV states (N, 4) (the simulator's, not a copy)."""
+        return self._sim.states[0]
+
+    @property
+    def _facts(self) -> UAVFacts:
+        """The current facts (B = 1)."""
+        out, flags = self._sim.out, self._sim.flags
+        return UAVFacts(out[:, :, 6].copy(), flags[:, :, 0].copy(), out[:, :, 7].copy(), flags[:, :, 1].copy())
 
     def _observe(self) -> dict[str, NDArray[np.float32]]:
-        """``encode_observations`` of the current state (B = 1), one array per agent."""
-        blocks = self._structure_blocks()[None]
-        obs = encode_observations(self._uavs[None], blocks, self.cfg, self._obstacles)[0]
-        return {a: obs[i] for i, a in enumerate(self.possible_agents)}
+        """The simulator's observations, one array per agent (views of a fresh copy)."""
+        obs = self._sim.obs[0].copy()
+        return dict(zip(self.possible_agents, obs, strict=True))
 
-    def _infos(self, terms: dict[str, FloatArray], cost: FloatArray) -> dict[str, dict[str, Any]]:
+    def _infos(self) -> dict[str, dict[str, Any]]:
         """The flat per-agent infos: each J_d term, the safety cost and the facts."""
-        f = self._facts
-        assert f is not None
-        cols = [terms[k][0].tolist() for k in UAV_TERMS] + [cost[0].tolist(), f.inside[0].tolist(),
-                                                             f.d_M[0].tolist(), f.nearest_distance[0].tolist(),
-                                                             f.in_obstacle[0].tolist()]
-        rows = zip(*cols, strict=True)
-        return {a: dict(zip(INFO_KEYS, row, strict=True)) for a, row in zip(self.agents, rows, strict=True)}
+        rows, flags = self._sim.out[0].tolist(), self._sim.flags[0].tolist()
+        return {
+            a: {"J_t": r[0], "J_col": r[1], "J_n1": r[2], "J_n2": r[3], "J_u": r[4], "cost": r[5], "inside": f[0],
+                "d_M": r[6], "nearest_distance": r[7], "in_obstacle": f[1]}
+            for a, r, f in zip(self.agents, rows, flags, strict=True)
+        }
 
     def world_state(self) -> tuple[FloatArray, FloatArray]:
         """The structure state ``(7,)`` and the UAV states ``(N, 4)``, float64 copies (what
         :meth:`state` holds, unclipped and at full precision)."""
-        if self._uavs is None:
+        if not self._started:
             raise RuntimeError("call reset() before world_state()")
         return np.array(self._structure, float), np.array(self._uavs, float)
 
     def state(self) -> NDArray[np.float32]:
         """Global state, layout in the class docstring."""
-        if self._uavs is None:
+        if not self._started:
             raise RuntimeError("call reset() before state()")
         s = np.concatenate([self._structure, self._uavs.ravel(), [self._t / self.max_cycles]])
         return np.clip(s, self.state_space.low, self.state_space.high).astype(np.float32)
@@ -382,7 +395,7 @@ class FormationEnv(ParallelEnv, EzPickle):
         if self.render_mode is None:
             gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
-        if self._uavs is None:
+        if not self._started:
             raise RuntimeError("call reset() before render()")
         # Imported here so that pygame loads only when something is drawn.
         from .rendering import Renderer

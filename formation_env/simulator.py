@@ -13,15 +13,19 @@ terms (the oracle; the J_d terms themselves come from
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
 from .config import FormationConfig
 from .costs import UAV_TERMS, uav_cost_terms, uav_geometry
+from .dynamics import ALPHA_C, THETA, XC, YC, A, B
 from .observation import others_index
 from .observation import points_in_convex_polygons as _in_each_polygon
+from .structure_mpc import StructurePlan
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -88,3 +92,392 @@ def step_cost_terms(
         time_weights=np.ones(1),
     )
     return {k: np.broadcast_to(terms[k], states.shape[:2]).astype(float) for k in UAV_TERMS}
+
+
+# --------------------------------------------------------------------------
+# The compiled step: B envs x N UAVs in one call
+# --------------------------------------------------------------------------
+#
+# Per env b, ``mode[b]`` says what the kernel does: 0 nothing, 1 a step (clip, eq. 13, then the
+# facts, the J_d terms, the cost, the reward and the observations against the structure at
+# ``rows[b]``), 2 only the facts and the observations (after a reset; terms, cost and reward 0).
+# The structure comes from per-row tables (one row per plan step, several plans stacked):
+# ``struct`` (R, 7) the state, ``feats`` (R, K, 8) per observed block ``x_c, y_c, cos theta,
+# sin theta, a / L, b / L, cos alpha_c, sin alpha_c``.  Obstacles: ``verts`` (P, V, 2) with
+# ``nverts`` (P,) true vertex counts; env b owns polygons ``poly_idx[b, 0] .. + poly_idx[b, 1]``.
+# Angles relative to the agent use cos(x - a) = cos x cos a + sin x sin a (and the sine
+# likewise), so no trig call per block: equal to the reference up to rounding.
+
+#: Columns of :attr:`Simulator.out`, then of :attr:`Simulator.flags`.
+OUT_COLUMNS = (*UAV_TERMS, "cost", "d_M", "nearest_distance", "reward")
+FLAG_COLUMNS = ("inside", "in_obstacle")
+_P_DT, _P_U1, _P_U2, _P_VMIN, _P_VMAX, _P_V0, _P_WT, _P_WCOL, _P_WN1, _P_WN2, _P_D1, _P_D2, _P_L3, _P_L4, \
+    _P_HC, _P_L, _P_SCALE, _P_POS, _P_AXIS, _P_VEL = range(20)
+
+
+def kernel_params(cfg: FormationConfig) -> FloatArray:
+    """The float parameters of :func:`step_kernel` (index names ``_P_*``)."""
+    from .observation import AXIS_LIMIT, POSITION_LIMIT, VELOCITY_LIMIT
+
+    w = cfg.uav_weights
+    return np.array([cfg.dt, cfg.u1_max, cfg.dalpha_max, cfg.v_min, cfg.v_max, cfg.v0, w.w_t, w.w_col, w.w_n1,
+                     w.w_n2 / cfg.HP_uav, cfg.d1, cfg.d2, cfg.l3, cfg.l4, cfg.HC_uav, cfg.a0, cfg.reward_scale,
+                     POSITION_LIMIT, AXIS_LIMIT, VELOCITY_LIMIT], dtype=np.float64)
+
+
+@nb.njit(cache=True, inline="always")
+def _clip(x: float, lo: float, hi: float) -> float:
+    return min(max(x, lo), hi)
+
+
+@nb.njit(cache=True, inline="always")
+def _blend(x: float, start: float, width: float) -> float:
+    """f of Fig. 2 (:func:`formation_env.geometry.f_blend`); 1 and 0 outside the blend are exact."""
+    s = (x - start) / width
+    if s >= 1.0:
+        return 0.0
+    if s <= 0.0:
+        return 1.0
+    return 0.5 * (1.0 + np.cos(np.pi * s))
+
+
+@nb.njit(cache=True, inline="always")
+def _wrap(x: float) -> float:
+    """(-pi, pi] (:func:`formation_env.dynamics.wrap_angle`; Python's float % is numpy's mod)."""
+    return np.pi - (np.pi - x) % (2.0 * np.pi)
+
+
+@nb.njit(cache=True)
+def _advance(x, u, p, ua):
+    """Clip the actions of one env (N, 2) into ``ua`` and advance its UAVs ``x`` (N, 4) by eq. (13)."""
+    dt = p[_P_DT]
+    for i in range(x.shape[0]):
+        u1 = _clip(u[i, 0], -p[_P_U1], p[_P_U1])
+        u2 = _clip(u[i, 1], -p[_P_U2], p[_P_U2])
+        ua[i, 0], ua[i, 1] = u1, u2
+        v, a = x[i, 2], x[i, 3]
+        x[i, 0] = x[i, 0] + dt * v * np.cos(a)
+        x[i, 1] = x[i, 1] + dt * v * np.sin(a)
+        x[i, 2] = _clip(v + dt * u1, p[_P_VMIN], p[_P_VMAX])
+        x[i, 3] = _wrap(a + dt * u2)
+
+
+@nb.njit(cache=True, inline="always")
+def _nearest_first(dist, n, k, order):
+    """Indices of the ``min(k, n)`` smallest of ``dist[:n]`` into ``order``, ascending, ties by index
+    (what a stable argsort keeps); returns their count."""
+    kept = 0
+    if k <= 0:
+        return 0
+    for j in range(n):
+        d = dist[j]
+        if kept == k and not d < dist[order[k - 1]]:
+            continue  # full, and not nearer than the last kept (ties keep the lower index)
+        pos = kept if kept < k else k - 1
+        while pos > 0 and d < dist[order[pos - 1]]:
+            order[pos] = order[pos - 1]
+            pos -= 1
+        order[pos] = j
+        if kept < k:
+            kept += 1
+    return kept
+
+
+@nb.njit(cache=True)
+def _closest_points(px, py, verts, nverts, first, count, dist, qx, qy):
+    """Closest point of each of the env's obstacles to ``(px, py)`` (squared distance in ``dist``,
+    the point in ``qx, qy``; inside: the point itself); returns whether it is inside any."""
+    inside_any = False
+    for m in range(count):
+        poly, nv = first + m, nverts[first + m]
+        inside, best = True, np.inf
+        bx, by = px, py
+        vx, vy = verts[poly, 0, 0], verts[poly, 0, 1]
+        for k in range(nv):
+            kn = k + 1 if k + 1 < nv else 0
+            wx, wy = verts[poly, kn, 0], verts[poly, kn, 1]
+            ex, ey = wx - vx, wy - vy
+            rx, ry = px - vx, py - vy
+            if ex * ry - ey * rx < 0.0:
+                inside = False
+            ee = ex * ex + ey * ey
+            # clip(proj / ee, 0, 1), dividing only when the projection falls inside the edge.
+            proj = rx * ex + ry * ey
+            t = 0.0 if (proj <= 0.0 or ee <= 0.0) else (1.0 if proj >= ee else proj / ee)
+            cx, cy = vx + t * ex, vy + t * ey
+            d = (px - cx) ** 2 + (py - cy) ** 2
+            if d < best:
+                best, bx, by = d, cx, cy
+            vx, vy = wx, wy
+        if inside:
+            best, bx, by = 0.0, px, py
+            inside_any = True
+        dist[m], qx[m], qy[m] = best, bx, by
+    return inside_any
+
+
+@nb.njit(cache=True)
+def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_idx, p, nslots,
+                obs, out, flags):
+    """The batched step (see the comment above); fills ``obs`` (B, N, D), ``out`` (B, N, 9) and
+    ``flags`` (B, N, 2) of the envs whose mode is not 0."""
+    n_env, N = states.shape[0], states.shape[1]
+    K = feats.shape[1]
+    n_nb, n_ob = nslots[0], nslots[1]
+    o_nb = 1 + 8 * K
+    o_ob = o_nb + 5 * n_nb
+    ua = np.zeros((N, 2))
+    cs = np.empty((N, 2))
+    vel = np.empty((N, 2))
+    dist = np.empty(max(N, 1))
+    order = np.empty(max(n_nb, n_ob, 1), np.int64)
+    npoly = max(verts.shape[0], 1)
+    odist, oqx, oqy = np.empty(npoly), np.empty(npoly), np.empty(npoly)
+    lim, alim, vlim = p[_P_POS], p[_P_AXIS], p[_P_VEL]
+    inv_L, inv_v = 1.0 / p[_P_L], 1.0 / p[_P_VMAX]
+    d1, d2 = p[_P_D1], p[_P_D2]
+    for b in range(n_env):
+        if mode[b] == 0:
+            continue
+        x = states[b]
+        stepping = mode[b] == 1
+        if stepping:
+            _advance(x, actions[b], p, ua)
+        r = rows[b]
+        sx, sy, salpha, sa, sb = struct[r, 0], struct[r, 1], struct[r, 3], struct[r, 5], struct[r, 6]
+        ct, st = feats[r, 0, 2], feats[r, 0, 3]
+        for i in range(N):
+            cs[i, 0], cs[i, 1] = np.cos(x[i, 3]), np.sin(x[i, 3])
+            vel[i, 0], vel[i, 1] = x[i, 2] * cs[i, 0], x[i, 2] * cs[i, 1]
+        for i in range(N):
+            px, py, v = x[i, 0], x[i, 1], x[i, 2]
+            c, s = cs[i, 0], cs[i, 1]
+            ob = obs[b, i]
+            # Facts: Mahalanobis distance (eq. 16), the others (squared distances for the order).
+            dx, dy = px - sx, py - sy
+            mu, mv = (ct * dx + st * dy) / sa, (-st * dx + ct * dy) / sb
+            d_M = np.sqrt(mu * mu + mv * mv)
+            m = 0
+            nearest, col = np.inf, 0.0
+            for j in range(N):
+                if j != i:
+                    d2j = (x[j, 0] - px) ** 2 + (x[j, 1] - py) ** 2
+                    dist[m] = d2j
+                    m += 1
+                    dj = np.sqrt(d2j)
+                    nearest = min(nearest, dj)
+                    col += _blend(dj, d1, d2)
+            # Observation: own speed, structure blocks, neighbours, obstacles.
+            ob[0] = _clip(v * inv_v, 0.0, 1.0)
+            for k in range(K):
+                ddx, ddy = feats[r, k, 0] - px, feats[r, k, 1] - py
+                q = 1 + 8 * k
+                ob[q] = _clip((c * ddx + s * ddy) * inv_L, -lim, lim)
+                ob[q + 1] = _clip((c * ddy - s * ddx) * inv_L, -lim, lim)
+                ob[q + 2] = feats[r, k, 2] * c + feats[r, k, 3] * s
+                ob[q + 3] = feats[r, k, 3] * c - feats[r, k, 2] * s
+                ob[q + 4] = _clip(feats[r, k, 4], 0.0, alim)
+                ob[q + 5] = _clip(feats[r, k, 5], 0.0, alim)
+                ob[q + 6] = feats[r, k, 6] * c + feats[r, k, 7] * s
+                ob[q + 7] = feats[r, k, 7] * c - feats[r, k, 6] * s
+            kept = _nearest_first(dist, N - 1, n_nb, order)
+            for j in range(n_nb):
+                q = o_nb + 5 * j
+                if j < kept:
+                    oj = order[j] if order[j] < i else order[j] + 1  # slot index -> agent index
+                    ddx, ddy = x[oj, 0] - px, x[oj, 1] - py
+                    dvx, dvy = vel[oj, 0] - vel[i, 0], vel[oj, 1] - vel[i, 1]
+                    ob[q] = _clip((c * ddx + s * ddy) * inv_L, -lim, lim)
+                    ob[q + 1] = _clip((c * ddy - s * ddx) * inv_L, -lim, lim)
+                    ob[q + 2] = _clip((c * dvx + s * dvy) * inv_v, -vlim, vlim)
+                    ob[q + 3] = _clip((c * dvy - s * dvx) * inv_v, -vlim, vlim)
+                    ob[q + 4] = 1.0
+                else:
+                    for z in range(5):
+                        ob[q + z] = 0.0
+            n_poly = poly_idx[b, 1]
+            in_obs = _closest_points(px, py, verts, nverts, poly_idx[b, 0], n_poly, odist, oqx, oqy)
+            kept = _nearest_first(odist, n_poly, n_ob, order)
+            for j in range(n_ob):
+                q = o_ob + 3 * j
+                if j < kept:
+                    ddx, ddy = oqx[order[j]] - px, oqy[order[j]] - py
+                    ob[q] = _clip((c * ddx + s * ddy) * inv_L, -lim, lim)
+                    ob[q + 1] = _clip((c * ddy - s * ddx) * inv_L, -lim, lim)
+                    ob[q + 2] = 1.0
+                else:
+                    ob[q] = ob[q + 1] = ob[q + 2] = 0.0
+            # J_d terms (eq. 17 to 24 with H = 1 and unit time weights), cost, reward.
+            o = out[b, i]
+            if stepping:
+                g = d_M if d_M > 1.0 else d_M - 1.0
+                herr = _wrap(x[i, 3] - salpha)
+                o[0] = p[_P_WT] * g
+                o[1] = p[_P_WCOL] * col
+                o[2] = p[_P_WN1] * (v - p[_P_V0]) ** 2
+                o[3] = p[_P_WN2] * (_blend(d_M, p[_P_L3], p[_P_L4]) * herr**2)
+                o[4] = (ua[i, 0] ** 2 + ua[i, 1] ** 2) / p[_P_HC]
+                o[5] = (1.0 if nearest < d1 else 0.0) + (1.0 if in_obs else 0.0)
+                o[8] = -(p[_P_SCALE] * ((((o[0] + o[1]) + o[2]) + o[3]) + o[4]))
+            else:
+                for z in range(6):
+                    o[z] = 0.0
+                o[8] = 0.0
+            o[6], o[7] = d_M, nearest
+            flags[b, i, 0], flags[b, i, 1] = d_M <= 1.0, in_obs
+
+
+# --------------------------------------------------------------------------
+# The simulator: B envs' UAVs, their structure plans and obstacles, stepped by the kernel
+# --------------------------------------------------------------------------
+
+#: Layouts kept in the tables before the ones no env uses are dropped.
+TABLE_ENTRIES = 64
+
+
+def structure_blocks(plan: StructurePlan, t: int, horizon: int) -> FloatArray:
+    """The structure state at step t and its ``horizon`` predicted states, ``(horizon + 1, 7)``
+    (at the plan's last state, where nothing was predicted at t, the prediction made at t-1 shifted)."""
+    pred = plan.predicted(t, horizon) if t < plan.T else plan.predicted(plan.T - 1, horizon + 1)[1:]
+    return np.concatenate([plan.states[t][None], pred], 0)
+
+
+def block_features(blocks: FloatArray, cfg: FormationConfig) -> FloatArray:
+    """``(..., K, 8)`` per block ``x_c, y_c, cos theta, sin theta, a / L, b / L, cos alpha_c, sin alpha_c``."""
+    L = cfg.a0
+    th, ac = blocks[..., THETA], blocks[..., ALPHA_C]
+    return np.stack([blocks[..., XC], blocks[..., YC], np.cos(th), np.sin(th), blocks[..., A] / L,
+                     blocks[..., B] / L, np.cos(ac), np.sin(ac)], -1)
+
+
+@dataclass(frozen=True)
+class _Entry:
+    plan: StructurePlan  # held so that its id is not reused while the entry lives
+    first: int  # table row of step 0
+    first_poly: int
+    num_polys: int
+
+
+class PlanTable:
+    """The structure rows of every plan in use and their obstacles, stacked for :func:`step_kernel`."""
+
+    def __init__(self, cfg: FormationConfig) -> None:
+        self.cfg = cfg
+        self.K = cfg.HP_uav + 1
+        self.struct = np.zeros((0, 7))
+        self.feats = np.zeros((0, self.K, 8))
+        self.verts = np.zeros((0, 3, 2))
+        self.nverts = np.zeros(0, np.int64)
+        self._entries: dict[tuple, _Entry] = {}
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    @staticmethod
+    def key(plan: StructurePlan, obstacles: Sequence[FloatArray]) -> tuple:
+        return (id(plan), tuple(np.asarray(o, float).tobytes() for o in obstacles))
+
+    def entry(self, key: tuple, plan: StructurePlan, obstacles: Sequence[FloatArray]) -> _Entry:
+        """The entry of a layout, added to the tables if new."""
+        e = self._entries.get(key)
+        if e is not None and e.plan is plan:
+            return e
+        blocks = np.stack([structure_blocks(plan, t, self.cfg.HP_uav) for t in range(plan.T + 1)])
+        polys = [np.asarray(o, float) for o in obstacles]
+        e = _Entry(plan, len(self.struct), len(self.nverts), len(polys))
+        self.struct = np.concatenate([self.struct, blocks[:, 0]])
+        self.feats = np.concatenate([self.feats, block_features(blocks, self.cfg)])
+        if polys:
+            vmax = max(self.verts.shape[1], *(len(q) for q in polys))
+            self.verts = np.concatenate([_pad(self.verts, vmax), np.stack([_pad(q[None], vmax)[0] for q in polys])])
+            self.nverts = np.concatenate([self.nverts, [len(q) for q in polys]]).astype(np.int64)
+        self._entries[key] = e
+        return e
+
+    def compact(self, keep: set[tuple]) -> None:
+        """Drop every entry not in ``keep`` (the caller looks its entries up again)."""
+        kept = [(k, e) for k, e in self._entries.items() if k in keep]
+        polys = {k: [self.verts[e.first_poly + m, : self.nverts[e.first_poly + m]] for m in range(e.num_polys)]
+                 for k, e in kept}
+        self.__init__(self.cfg)  # type: ignore[misc]
+        for k, e in kept:
+            self.entry(k, e.plan, polys[k])
+
+
+def _pad(polys: FloatArray, vmax: int) -> FloatArray:
+    """Polygons ``(P, V, 2)`` padded to ``vmax`` vertices by repeating the last one (the kernel reads only
+    the true vertex counts)."""
+    if polys.shape[1] >= vmax:
+        return polys
+    tail = np.repeat(polys[:, -1:], vmax - polys.shape[1], 1)
+    return np.concatenate([polys, tail], 1)
+
+
+class Simulator:
+    """The UAVs of ``num_envs`` envs, each replaying its own structure plan among its own obstacles.
+
+    Arrays (``B = num_envs``): :attr:`states` (B, N, 4), :attr:`obs` (B, N, D) float32,
+    :attr:`out` (B, N, 9) with columns :data:`OUT_COLUMNS` and :attr:`flags` (B, N, 2) bool
+    with :data:`FLAG_COLUMNS`; :attr:`mode` (B,) says what the next :meth:`run` does to each env
+    (0 nothing, 1 step, 2 observe after :meth:`load`); :attr:`rows` (B,) is each env's current
+    plan step as a table row (:attr:`t` is the step itself).  ``dtype`` is the dtype of the
+    states (float32 halves their memory; the arithmetic stays float64).
+    """
+
+    def __init__(self, cfg: FormationConfig, num_uavs: int, num_envs: int = 1,
+                 dtype: type = np.float64) -> None:
+        from .observation import observation_size
+
+        self.cfg, self.num_uavs, self.num_envs = cfg, num_uavs, num_envs
+        B, N, D = num_envs, num_uavs, observation_size(cfg)
+        self.states = np.zeros((B, N, 4), dtype)
+        self.mode = np.zeros(B, np.int8)
+        self.rows = np.zeros(B, np.int64)
+        self.first = np.zeros(B, np.int64)
+        self.poly_idx = np.zeros((B, 2), np.int64)
+        self.obs = np.zeros((B, N, D), np.float32)
+        self.out = np.zeros((B, N, len(OUT_COLUMNS)))
+        self.flags = np.zeros((B, N, len(FLAG_COLUMNS)), bool)
+        self.params = kernel_params(cfg)
+        self.nslots = np.array([cfg.neighbours, cfg.obstacle_slots], np.int64)
+        self.table = PlanTable(cfg)
+        self._keys: list[tuple | None] = [None] * B
+        self._no_actions = np.zeros((B, N, 2), dtype)
+
+    @property
+    def t(self) -> NDArray[np.int64]:
+        """Each env's step in its plan (B,)."""
+        return self.rows - self.first
+
+    def load(self, b: int, plan: StructurePlan, obstacles: Sequence[FloatArray], uav_states: FloatArray) -> None:
+        """Start an episode in env ``b``: its plan, its obstacles (convex CCW vertex arrays), its
+        UAV states (N, 4).  The next :meth:`run` observes it (mode 2)."""
+        key = PlanTable.key(plan, obstacles)
+        self._keys[b] = None  # env b no longer holds its old layout
+        if key not in self.table._entries and len(self.table) >= TABLE_ENTRIES:
+            self.table.compact({k for k in self._keys if k is not None})
+            self._relink()
+        self._keys[b] = key
+        self._link(b, self.table.entry(key, plan, obstacles), t=0)
+        self.states[b] = uav_states
+        self.mode[b] = 2
+
+    def _link(self, b: int, e: _Entry, t: int) -> None:
+        self.first[b], self.rows[b] = e.first, e.first + t
+        self.poly_idx[b] = e.first_poly, e.num_polys
+
+    def _relink(self) -> None:
+        """After a compaction: point every env at its entry's new rows, at the same step."""
+        t = self.t.copy()
+        for b, k in enumerate(self._keys):
+            if k is not None:
+                e = self.table._entries[k]
+                self._link(b, e, int(t[b]))
+
+    def run(self, actions: FloatArray | None = None) -> None:
+        """Advance the rows of the stepping envs (mode 1) and run the kernel on ``actions`` (B, N, 2)."""
+        np.add(self.rows, self.mode == 1, out=self.rows)
+        tab = self.table
+        step_kernel(self.states, self._no_actions if actions is None else actions, self.mode, self.rows,
+                    tab.struct, tab.feats, tab.verts, tab.nverts, self.poly_idx, self.params, self.nslots,
+                    self.obs, self.out, self.flags)

@@ -1,0 +1,210 @@
+"""The compiled simulator step against the numpy reference functions (the oracle).
+
+Tolerances: with float64 states every output is within 1e-12 (relative and absolute) of the
+reference, the float32 observations within one float32 rounding step (rtol 1e-6); with
+float32 states (arithmetic still float64, results stored as float32) the outputs are within
+``F32_RTOL`` / ``F32_ATOL`` of the float64 reference flown from the same initial states.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from typing import Any
+
+import numpy as np
+import pytest
+
+from formation_env import simulator as simmod
+from formation_env.config import FormationConfig
+from formation_env.costs import UAV_TERMS
+from formation_env.dynamics import clip_uav_input, uav_step
+from formation_env.geometry import as_convex_polygon, pack_polygons
+from formation_env.observation import encode_observations
+from formation_env.simulator import (
+    OUT_COLUMNS,
+    Simulator,
+    safety_cost,
+    step_cost_terms,
+    structure_blocks,
+    uav_facts,
+)
+
+F32_RTOL, F32_ATOL = 1e-5, 1e-4
+
+
+class FakePlan:
+    """What the simulator reads of a StructurePlan: ``T``, ``states`` (T + 1, 7), ``predicted``."""
+
+    def __init__(self, rng: np.random.Generator, T: int, horizon: int) -> None:
+        self.T = T
+        self.states = _random_structures(rng, T + 1)
+        self.predictions = [_random_structures(rng, horizon) for _ in range(T)]
+
+    def predicted(self, t: int, horizon: int) -> np.ndarray:
+        p = self.predictions[min(t, self.T - 1)]
+        return p[:horizon] if horizon <= len(p) else np.concatenate([p, np.repeat(p[-1:], horizon - len(p), 0)])
+
+
+def _random_structures(rng: np.random.Generator, n: int) -> np.ndarray:
+    return np.column_stack([rng.uniform(-150, 150, (n, 2)), rng.uniform(2, 5, n), rng.uniform(-4, 4, (n, 2)),
+                            rng.uniform(20, 200, (n, 2))])
+
+
+def _random_polygons(rng: np.random.Generator, count: int) -> list[np.ndarray]:
+    out = []
+    for _ in range(count):
+        k = int(rng.integers(3, 7))
+        ang = np.sort(rng.uniform(0, 2 * np.pi, k))
+        r = rng.uniform(20, 80)
+        pts = rng.uniform(-250, 250, 2) + r * np.column_stack([np.cos(ang), np.sin(ang)])
+        try:
+            out.append(as_convex_polygon(pts))
+        except ValueError:  # a degenerate draw
+            continue
+    return out
+
+
+def _random_uavs(rng: np.random.Generator, n: int, polys: list[np.ndarray]) -> np.ndarray:
+    x = np.column_stack([rng.uniform(-300, 300, (n, 2)), rng.uniform(2, 6, n), rng.uniform(-4, 4, n)])
+    if n >= 4:  # ties: two at the same point, two others at the same distance (5 m) from UAV 0
+        x[1, :2] = x[0, :2]
+        x[2, :2] = x[0, :2] + [3.0, -4.0]
+        x[3, :2] = x[0, :2] + [-4.0, 3.0]
+    if n >= 5:
+        x[4, :2] = 1e5  # far away: observation entries are clipped
+    if n >= 6 and polys:
+        x[5, :2] = polys[0][0]  # on an obstacle vertex (inside, on the edge)
+    if n >= 7 and polys:
+        x[6, :2] = polys[0].mean(0)  # inside an obstacle
+    return x
+
+
+def _reference(x: np.ndarray, u: np.ndarray | None, plan: FakePlan, t: int, polys: list[np.ndarray],
+               cfg: FormationConfig) -> dict[str, Any]:
+    """One env's step (or, with ``u`` None, its observation after a reset) by the reference functions."""
+    structure = plan.states[t][None]
+    packed = pack_polygons(polys)
+    if u is None:
+        new = x[None]
+        terms = dict.fromkeys(UAV_TERMS, np.zeros((1, len(x))))
+    else:
+        applied = clip_uav_input(u, cfg)[None]
+        new = uav_step(x[None], applied, cfg)
+        terms = step_cost_terms(new, applied, structure, cfg)
+    facts = uav_facts(new, structure, packed)
+    cost = safety_cost(facts, cfg) if u is not None else np.zeros((1, len(x)))
+    total = sum(terms[k] for k in UAV_TERMS)
+    out = np.stack([*(terms[k] for k in UAV_TERMS), cost, facts.d_M, facts.nearest_distance,
+                    -cfg.reward_scale * total], -1)[0]
+    obs = encode_observations(new, structure_blocks(plan, t, cfg.HP_uav)[None], cfg, packed)[0]
+    flags = np.stack([facts.inside, facts.in_obstacle], -1)[0]
+    return {"states": new[0], "out": out, "obs": obs, "flags": flags}
+
+
+def _check(sim: Simulator, b: int, want: dict[str, Any], rtol: float = 1e-12, atol: float = 1e-12,
+           obs_atol: float = 1e-6) -> None:
+    np.testing.assert_allclose(sim.states[b], want["states"], rtol=rtol, atol=atol)
+    for c, name in enumerate(OUT_COLUMNS):
+        np.testing.assert_allclose(sim.out[b, :, c], want["out"][:, c], rtol=rtol, atol=atol, err_msg=name)
+    assert np.array_equal(sim.flags[b], want["flags"])
+    np.testing.assert_allclose(sim.obs[b], want["obs"], rtol=1e-6, atol=obs_atol)
+
+
+CASES = [
+    (1, {}), (2, {"neighbours": 3}), (4, {"neighbours": 2, "obstacle_slots": 1}), (8, {}),
+    (8, {"dt": 0.4, "reward_scale": 0.01}), (12, {"neighbours": 10, "obstacle_slots": 6}),
+    (5, {"neighbours": 0, "obstacle_slots": 0, "HP_uav": 6, "HC_uav": 3}),
+]
+
+
+@pytest.mark.parametrize(("n", "kw"), CASES, ids=[f"n{n}-{'-'.join(kw) or 'default'}" for n, kw in CASES])
+def test_kernel_equals_reference_float64(n: int, kw: dict[str, Any]) -> None:
+    cfg = FormationConfig(**kw)
+    rng = np.random.default_rng(n)
+    B, T = 5, 6
+    plans = [FakePlan(rng, T, cfg.HP_uav) for _ in range(2)]
+    layouts = [_random_polygons(rng, int(rng.integers(0, 5))) for _ in range(B)]
+    sim = Simulator(cfg, n, B)
+    xs = [_random_uavs(rng, n, layouts[b]) for b in range(B)]
+    for b in range(B):
+        sim.load(b, plans[b % 2], layouts[b], xs[b])
+    sim.mode[-1] = 0  # left alone
+    before = sim.states[-1].copy()
+    sim.run()
+    for b in range(B - 1):
+        _check(sim, b, _reference(xs[b], None, plans[b % 2], 0, layouts[b], cfg))
+    assert np.array_equal(sim.states[-1], before)
+    sim.mode[:] = 1
+    for t in range(1, T + 1):
+        x0 = sim.states.copy()
+        u = rng.uniform(-3, 3, (B, n, 2))  # out of bounds too: clipped
+        sim.run(u)
+        assert np.array_equal(sim.t, [t] * (B - 1) + [t])
+        for b in range(B):
+            _check(sim, b, _reference(x0[b], u[b], plans[b % 2], t, layouts[b], cfg))
+
+
+def test_kernel_float32_states_within_documented_tolerance() -> None:
+    cfg = FormationConfig()
+    rng = np.random.default_rng(3)
+    plan, polys = FakePlan(rng, 8, cfg.HP_uav), _random_polygons(rng, 4)
+    x = _random_uavs(rng, 8, polys)
+    x[4, :2] = 200.0  # float32 positions: keep them at the scale of the scene
+    sim = Simulator(cfg, 8, 1, dtype=np.float32)
+    sim.load(0, plan, polys, x)
+    assert sim.states.dtype == np.float32
+    sim.run()
+    sim.mode[0] = 1
+    ref = x.copy()
+    for t in range(1, 9):
+        u = rng.uniform(-1, 1, (1, 8, 2)).astype(np.float32)
+        sim.run(u)
+        want = _reference(ref, u[0].astype(float), plan, t, polys, cfg)
+        ref = want["states"]
+        _check(sim, 0, want, rtol=F32_RTOL, atol=F32_ATOL, obs_atol=F32_ATOL)
+
+
+def test_tables_compact_and_keep_every_env_in_place(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(simmod, "TABLE_ENTRIES", 3)
+    cfg = FormationConfig()
+    rng = np.random.default_rng(5)
+    B = 3
+    plans = [FakePlan(rng, 8, cfg.HP_uav) for _ in range(6)]
+    layouts = [_random_polygons(rng, 3) for _ in range(6)]
+    sim = Simulator(cfg, 4, B)
+    x = _random_uavs(rng, 4, [])
+    for k in range(6):  # each load adds a layout; beyond 3 the unused ones are dropped
+        sim.load(k % B, plans[k], layouts[k], x)
+        sim.run()
+        sim.mode[:] = 1
+        u = rng.uniform(-1, 1, (B, 4, 2))
+        x0 = sim.states.copy()
+        sim.run(u)
+        assert len(sim.table) <= 3 + 1
+        for b in range(B):
+            k_b = k - ((k - b) % B)
+            if k_b < 0:
+                continue
+            _check(sim, b, _reference(x0[b], u[b], plans[k_b], int(sim.t[b]), layouts[k_b], cfg))
+
+
+def test_kernel_runs_with_numba_disabled() -> None:
+    """NUMBA_DISABLE_JIT=1 runs the same Python code (for debugging): same results."""
+    code = """
+import numpy as np
+from formation_env import parallel_env
+e = parallel_env("paper_passage", max_cycles=5, num_uavs=3)
+obs, _ = e.reset(seed=1)
+out = e.step({a: np.array([0.3, -0.1]) for a in e.agents})
+np.save("RESULT", np.concatenate([out[0]["uav_1"], [out[1]["uav_2"]]]))
+"""
+    res = []
+    for flag in ("0", "1"):
+        path = os.path.join(os.environ.get("TMPDIR", "/tmp"), f"b1_nojit_{flag}_{os.getpid()}.npy")
+        env = {**os.environ, "NUMBA_DISABLE_JIT": flag}
+        subprocess.run([sys.executable, "-c", code.replace("RESULT", path)], check=True, env=env, timeout=300)
+        res.append(np.load(path))
+        os.remove(path)
+    np.testing.assert_allclose(res[0], res[1], rtol=1e-6, atol=1e-6)

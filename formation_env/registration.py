@@ -5,6 +5,9 @@ Gymnasium (single-agent views, :mod:`formation_env.gym_views`)::
     import formation_env, gymnasium
     env = gymnasium.make("formation_env/FormationJoint-v0", scenario="paper_gathering")
     env = gymnasium.make("formation_env/FormationOneLearner-v0", learner=0, others="mpc")  # a baselines name
+    # The native vector env (formation_env.vector.FormationVectorEnv), B envs in one compiled step:
+    vec = gymnasium.make_vec("formation_env/FormationJoint-v0", num_envs=1024,
+                             vectorization_mode="vector_entry_point", scenario="random")
 
 PettingZoo (the ParallelEnv).  PettingZoo >= 1.27 has a registry::
 
@@ -30,6 +33,8 @@ GYM_ENTRY_POINTS: dict[str, str] = {
     # The others fly a baselines policy (keyword ``others``, default "mpc"); a string, so no import here.
     "formation_env/FormationOneLearner-v0": "baselines.policies:one_learner_env",
 }
+#: Native vector envs (``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``).
+GYM_VECTOR_ENTRY_POINTS: dict[str, str] = {"formation_env/FormationJoint-v0": "formation_env.vector:FormationVectorEnv"}
 PARALLEL_ENTRY_POINTS: dict[str, str] = {"formation_env/Formation-v0": "formation_env.formation_v0:parallel_env"}
 AEC_ENTRY_POINTS: dict[str, str] = {"formation_env/Formation-v0": "formation_env.formation_v0:env"}
 #: The id of the ParallelEnv.
@@ -40,7 +45,7 @@ def register_gymnasium() -> None:
     """Register the single-agent views with Gymnasium (skipping ids already there)."""
     for env_id, entry in GYM_ENTRY_POINTS.items():
         if env_id not in gymnasium.registry:
-            gymnasium.register(id=env_id, entry_point=entry)
+            gymnasium.register(id=env_id, entry_point=entry, vector_entry_point=GYM_VECTOR_ENTRY_POINTS.get(env_id))
 
 
 def register_pettingzoo() -> bool:

@@ -160,6 +160,25 @@ def test_limits_are_inclusive():
         Scenario(target=(COORD_LIMIT * 1.000001, 0.0))
 
 
+def test_coordinates_at_the_limit_keep_planning_and_outputs_finite():
+    """7. The coordinate limit is where costs are still finite (1e200 m made them NaN)."""
+    lim = COORD_LIMIT
+
+    def tri(x, y, h):
+        return [[x - h, y - h], [x + h, y - h], [x, y + h]]
+
+    for scen in (Scenario(start=(-lim, -lim), target=(lim, lim), obstacles=(tri(-lim + 150, -lim + 150, 50),),
+                          uav_start="scattered", num_uavs=3, max_cycles=4),
+                 Scenario(start=(lim - 100, lim), target=(-lim, -lim), obstacles=(tri(lim - 300, lim - 10, 1.0),),
+                          num_uavs=2, max_cycles=4)):
+        e = FormationEnv(scen)
+        obs, _ = e.reset(seed=1)
+        assert np.all(np.isfinite(e.plan.costs)) and all(np.isfinite(o).all() for o in obs.values())
+        while e.agents:
+            obs, rewards, *_ = e.step({a: e.action_space(a).high for a in e.agents})
+            assert all(np.isfinite(o).all() for o in obs.values()) and np.isfinite(list(rewards.values())).all()
+
+
 def test_scenario_values_are_normalized():
     s = Scenario(target=np.array([900, 10]), num_uavs=np.int32(3), max_cycles=np.int64(7), heading=np.float32(0.5))
     assert s.target == (900.0, 10.0) and type(s.num_uavs) is int and type(s.max_cycles) is int

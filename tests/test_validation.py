@@ -316,9 +316,10 @@ def test_fuzz_valid_inputs_give_finite_consistent_outputs(kw, scen, data):
     obs, infos = e.reset(seed=data.draw(st.integers(0, 2**31 - 1)))
     assert all(np.all(np.isfinite(o)) and e.observation_space(a).contains(o) for a, o in obs.items())
     assert set(infos[e.agents[0]]) >= set(TERMS)
+    dtype = data.draw(st.sampled_from([np.float64, np.float32]))
     while e.agents:
-        u = data.draw(actions(len(e.agents)))
-        obs, rewards, _, _, infos = e.step({a: np.array(x) for a, x in zip(e.agents, u, strict=True)})
+        u = data.draw(actions(len(e.agents)))  # finite, mostly far outside the bounds: clipped
+        obs, rewards, _, _, infos = e.step({a: np.array(x, dtype) for a, x in zip(e.agents, u, strict=True)})
         _check_outputs(e, obs, rewards, infos)
         assert np.all(np.isfinite(e.state()))
 

@@ -184,7 +184,7 @@ def check_obstacles(value: Any) -> tuple[FloatArray, ...]:
         raise TypeError("obstacles must be a list of convex polygons (vertex lists or shapely Polygons), "
                         f"got {type(value).__name__} {value!r:.80}")
     if len(value) > OBSTACLE_LIMIT:
-        raise ValueError(f"obstacles: at most {OBSTACLE_LIMIT} obstacles, got {len(value)}")
+        raise ValueError(f"obstacles must hold at most {OBSTACLE_LIMIT} polygons, got {len(value)}")
     return tuple(_check_obstacle(o, f"obstacle {i} (obstacles[{i}])") for i, o in enumerate(value))
 
 
@@ -198,7 +198,7 @@ def _check_obstacle(o: Any, name: str) -> FloatArray:
         o = np.asarray(o.exterior.coords)[:-1]
     v = _numeric_array(name, o)
     if v.ndim != 2 or v.shape[1] != 2 or not 3 <= len(v) <= VERTEX_LIMIT:
-        raise ValueError(f"{name}: expected 3 to {VERTEX_LIMIT} vertices of shape (V, 2), got shape {v.shape} "
+        raise ValueError(f"{name} must have 3 to {VERTEX_LIMIT} vertices, shape (V, 2), got shape {v.shape} "
                          "(obstacles is a list of polygons, each a list of (x, y) vertices)")
     _check_coords(name, v)
     poly = np.array(as_convex_polygon(v, name))

@@ -30,7 +30,9 @@ from formation_env.config import (
 )
 from formation_env.scenarios import (
     MAX_CYCLES_LIMIT,
+    OBSTACLE_LIMIT,
     SCATTER_RELAXATIONS,
+    VERTEX_LIMIT,
     Scenario,
     _scattered,
     make_scenario,
@@ -158,6 +160,20 @@ def test_limits_are_inclusive():
     Scenario(start=(-COORD_LIMIT, COORD_LIMIT), target=(COORD_LIMIT, 0.0))
     with pytest.raises(ValueError, match="target"):
         Scenario(target=(COORD_LIMIT * 1.000001, 0.0))
+
+
+def test_obstacle_counts_are_bounded():
+    def polygon(k, x0=0.0):
+        t = 2 * np.pi * np.arange(k) / k
+        return np.column_stack([x0 + 50 * np.cos(t), 50 * np.sin(t)])
+
+    assert len(Scenario(obstacles=[polygon(VERTEX_LIMIT)]).obstacles[0]) == VERTEX_LIMIT
+    with pytest.raises(ValueError, match=rf"obstacle 0 \(obstacles\[0\]\) must have 3 to {VERTEX_LIMIT} vertices"):
+        Scenario(obstacles=[polygon(VERTEX_LIMIT + 1)])
+    many = [polygon(3, 200.0 * i) for i in range(OBSTACLE_LIMIT + 1)]
+    assert len(Scenario(obstacles=many[:-1]).obstacles) == OBSTACLE_LIMIT
+    with pytest.raises(ValueError, match=rf"obstacles must hold at most {OBSTACLE_LIMIT} polygons"):
+        Scenario(obstacles=many)
 
 
 def test_coordinates_at_the_limit_keep_planning_and_outputs_finite():

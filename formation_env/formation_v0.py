@@ -299,7 +299,7 @@ class FormationEnv(ParallelEnv, EzPickle):
         truncated = not reached and t >= min(int(self.max_cycles), self.plan.T)
         agents = self.agents
         obs = self._observe()
-        rewards = dict(zip(agents, self._sim.out[0, :, -1].tolist(), strict=True))
+        rewards = dict(zip(agents, self._sim.out[-1, 0].tolist(), strict=True))
         infos = self._infos()
         terminations = dict.fromkeys(agents, reached)
         truncations = dict.fromkeys(agents, truncated)
@@ -357,7 +357,7 @@ class FormationEnv(ParallelEnv, EzPickle):
     def _facts(self) -> UAVFacts:
         """The current facts (B = 1)."""
         out, flags = self._sim.out, self._sim.flags
-        return UAVFacts(out[:, :, 6].copy(), flags[:, :, 0].copy(), out[:, :, 7].copy(), flags[:, :, 1].copy())
+        return UAVFacts(out[6].copy(), flags[0].copy(), out[7].copy(), flags[1].copy())
 
     def _observe(self) -> dict[str, NDArray[np.float32]]:
         """The simulator's observations, one array per agent (views of a fresh copy)."""
@@ -366,7 +366,7 @@ class FormationEnv(ParallelEnv, EzPickle):
 
     def _infos(self) -> dict[str, dict[str, Any]]:
         """The flat per-agent infos: each J_d term, the safety cost and the facts."""
-        rows, flags = self._sim.out[0].tolist(), self._sim.flags[0].tolist()
+        rows, flags = self._sim.out[:, 0].T.tolist(), self._sim.flags[:, 0].T.tolist()
         return {
             a: {"J_t": r[0], "J_col": r[1], "J_n1": r[2], "J_n2": r[3], "J_u": r[4], "cost": r[5], "inside": f[0],
                 "d_M": r[6], "nearest_distance": r[7], "in_obstacle": f[1]}

@@ -219,8 +219,8 @@ def _closest_points(px, py, verts, nverts, first, count, dist, qx, qy):
 @nb.njit(cache=True)
 def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_idx, p, nslots,
                 obs, out, flags):
-    """The batched step (see the comment above); fills ``obs`` (B, N, D), ``out`` (B, N, 9) and
-    ``flags`` (B, N, 2) of the envs whose mode is not 0."""
+    """The batched step (see the comment above); fills ``obs`` (B, N, D), ``out`` (9, B, N) and
+    ``flags`` (2, B, N) of the envs whose mode is not 0."""
     n_env, N = states.shape[0], states.shape[1]
     K = feats.shape[1]
     n_nb, n_ob = nslots[0], nslots[1]
@@ -230,6 +230,7 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
     cs = np.empty((N, 2))
     vel = np.empty((N, 2))
     dist = np.empty(max(N, 1))
+    pd2, pf = np.empty((N, N)), np.empty((N, N))
     order = np.empty(max(n_nb, n_ob, 1), np.int64)
     npoly = max(verts.shape[0], 1)
     odist, oqx, oqy = np.empty(npoly), np.empty(npoly), np.empty(npoly)
@@ -249,6 +250,12 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
         for i in range(N):
             cs[i, 0], cs[i, 1] = np.cos(x[i, 3]), np.sin(x[i, 3])
             vel[i, 0], vel[i, 1] = x[i, 2] * cs[i, 0], x[i, 2] * cs[i, 1]
+        # Each pair once: squared distance (exactly symmetric) and its blend f(d, d1, d2).
+        for i in range(N):
+            for j in range(i + 1, N):
+                d2j = (x[j, 0] - x[i, 0]) ** 2 + (x[j, 1] - x[i, 1]) ** 2
+                pd2[i, j] = pd2[j, i] = d2j
+                pf[i, j] = pf[j, i] = _blend(np.sqrt(d2j), d1, d2)
         for i in range(N):
             px, py, v = x[i, 0], x[i, 1], x[i, 2]
             c, s = cs[i, 0], cs[i, 1]
@@ -258,15 +265,14 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
             mu, mv = (ct * dx + st * dy) / sa, (-st * dx + ct * dy) / sb
             d_M = np.sqrt(mu * mu + mv * mv)
             m = 0
-            nearest, col = np.inf, 0.0
+            near2, col = np.inf, 0.0
             for j in range(N):
                 if j != i:
-                    d2j = (x[j, 0] - px) ** 2 + (x[j, 1] - py) ** 2
-                    dist[m] = d2j
+                    dist[m] = pd2[i, j]
                     m += 1
-                    dj = np.sqrt(d2j)
-                    nearest = min(nearest, dj)
-                    col += _blend(dj, d1, d2)
+                    near2 = min(near2, pd2[i, j])
+                    col += pf[i, j]
+            nearest = np.sqrt(near2)
             # Observation: own speed, structure blocks, neighbours, obstacles.
             ob[0] = _clip(v * inv_v, 0.0, 1.0)
             for k in range(K):
@@ -308,23 +314,23 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
                 else:
                     ob[q] = ob[q + 1] = ob[q + 2] = 0.0
             # J_d terms (eq. 17 to 24 with H = 1 and unit time weights), cost, reward.
-            o = out[b, i]
             if stepping:
                 g = d_M if d_M > 1.0 else d_M - 1.0
                 herr = _wrap(x[i, 3] - salpha)
-                o[0] = p[_P_WT] * g
-                o[1] = p[_P_WCOL] * col
-                o[2] = p[_P_WN1] * (v - p[_P_V0]) ** 2
-                o[3] = p[_P_WN2] * (_blend(d_M, p[_P_L3], p[_P_L4]) * herr**2)
-                o[4] = (ua[i, 0] ** 2 + ua[i, 1] ** 2) / p[_P_HC]
-                o[5] = (1.0 if nearest < d1 else 0.0) + (1.0 if in_obs else 0.0)
-                o[8] = -(p[_P_SCALE] * ((((o[0] + o[1]) + o[2]) + o[3]) + o[4]))
+                j_t = p[_P_WT] * g
+                j_col = p[_P_WCOL] * col
+                j_n1 = p[_P_WN1] * (v - p[_P_V0]) ** 2
+                j_n2 = p[_P_WN2] * (_blend(d_M, p[_P_L3], p[_P_L4]) * herr**2)
+                j_u = (ua[i, 0] ** 2 + ua[i, 1] ** 2) / p[_P_HC]
+                out[0, b, i], out[1, b, i], out[2, b, i], out[3, b, i], out[4, b, i] = j_t, j_col, j_n1, j_n2, j_u
+                out[5, b, i] = (1.0 if nearest < d1 else 0.0) + (1.0 if in_obs else 0.0)
+                out[8, b, i] = -(p[_P_SCALE] * ((((j_t + j_col) + j_n1) + j_n2) + j_u))
             else:
                 for z in range(6):
-                    o[z] = 0.0
-                o[8] = 0.0
-            o[6], o[7] = d_M, nearest
-            flags[b, i, 0], flags[b, i, 1] = d_M <= 1.0, in_obs
+                    out[z, b, i] = 0.0
+                out[8, b, i] = 0.0
+            out[6, b, i], out[7, b, i] = d_M, nearest
+            flags[0, b, i], flags[1, b, i] = d_M <= 1.0, in_obs
 
 
 # --------------------------------------------------------------------------
@@ -417,8 +423,8 @@ class Simulator:
     """The UAVs of ``num_envs`` envs, each replaying its own structure plan among its own obstacles.
 
     Arrays (``B = num_envs``): :attr:`states` (B, N, 4), :attr:`obs` (B, N, D) float32,
-    :attr:`out` (B, N, 9) with columns :data:`OUT_COLUMNS` and :attr:`flags` (B, N, 2) bool
-    with :data:`FLAG_COLUMNS`; :attr:`mode` (B,) says what the next :meth:`run` does to each env
+    :attr:`out` (9, B, N) with rows :data:`OUT_COLUMNS` and :attr:`flags` (2, B, N) bool
+    with rows :data:`FLAG_COLUMNS`; :attr:`mode` (B,) says what the next :meth:`run` does to each env
     (0 nothing, 1 step, 2 observe after :meth:`load`); :attr:`rows` (B,) is each env's current
     plan step as a table row (:attr:`t` is the step itself).  ``dtype`` is the dtype of the
     states (float32 halves their memory; the arithmetic stays float64).
@@ -436,8 +442,8 @@ class Simulator:
         self.first = np.zeros(B, np.int64)
         self.poly_idx = np.zeros((B, 2), np.int64)
         self.obs = np.zeros((B, N, D), np.float32)
-        self.out = np.zeros((B, N, len(OUT_COLUMNS)))
-        self.flags = np.zeros((B, N, len(FLAG_COLUMNS)), bool)
+        self.out = np.zeros((len(OUT_COLUMNS), B, N))
+        self.flags = np.zeros((len(FLAG_COLUMNS), B, N), bool)
         self.params = kernel_params(cfg)
         self.nslots = np.array([cfg.neighbours, cfg.obstacle_slots], np.int64)
         self.table = PlanTable(cfg)
@@ -474,9 +480,17 @@ class Simulator:
                 e = self.table._entries[k]
                 self._link(b, e, int(t[b]))
 
-    def run(self, actions: FloatArray | None = None) -> None:
-        """Advance the rows of the stepping envs (mode 1) and run the kernel on ``actions`` (B, N, 2)."""
+    def run(self, actions: FloatArray | None = None, fresh: bool = False) -> None:
+        """Advance the rows of the stepping envs (mode 1) and run the kernel on ``actions`` (B, N, 2).
+
+        ``fresh``: write into new :attr:`obs`, :attr:`out` and :attr:`flags` arrays (so that the
+        previous ones can be handed out without a copy); envs in mode 0 keep their values."""
         np.add(self.rows, self.mode == 1, out=self.rows)
+        if fresh:
+            idle = not self.mode.all()
+            self.obs = self.obs.copy() if idle else np.empty_like(self.obs)
+            self.out = self.out.copy() if idle else np.empty_like(self.out)
+            self.flags = self.flags.copy() if idle else np.empty_like(self.flags)
         tab = self.table
         step_kernel(self.states, self._no_actions if actions is None else actions, self.mode, self.rows,
                     tab.struct, tab.feats, tab.verts, tab.nverts, self.poly_idx, self.params, self.nslots,

@@ -109,11 +109,11 @@ class FormationVectorEnv(VectorEnv):
         self._sim.mode[:] = 0
         for b in range(B):
             self._load(b)
-        self._sim.run()
+        self._sim.run(fresh=True)
         self._needs_reset[:] = False
         self._started = True
         self._record_trail()
-        return self._sim.obs.copy(), self._infos()
+        return self._sim.obs, self._infos()
 
     def _load(self, b: int) -> None:
         """Start a new episode in sub-env b (observed by the next kernel run)."""
@@ -134,13 +134,13 @@ class FormationVectorEnv(VectorEnv):
         for b in np.flatnonzero(self._needs_reset).tolist():
             self._load(b)  # mode 2: observed, not stepped
         stepped = sim.mode == 1
-        sim.run(u)
+        sim.run(u, fresh=True)  # the returned arrays are the simulator's new ones: no copies
         t = sim.t
         terminated = stepped & (t >= self._reach)
         truncated = stepped & ~terminated & (t >= self._limit)
         self._needs_reset = terminated | truncated
         self._record_trail()
-        return sim.obs.copy(), sim.out[:, :, _REWARD].copy(), terminated, truncated, self._infos()
+        return sim.obs, sim.out[_REWARD], terminated, truncated, self._infos()
 
     def _check_actions(self, actions: Any) -> FloatArray:
         try:
@@ -161,7 +161,7 @@ class FormationVectorEnv(VectorEnv):
 
     def _infos(self) -> dict[str, NDArray]:
         sources = (self._sim.out, self._sim.flags)
-        return {k: sources[src][:, :, col].copy() for k, (src, col) in _INFO_SOURCES.items()}
+        return {k: sources[src][col] for k, (src, col) in _INFO_SOURCES.items()}
 
     # -------------------------------------------------------------- rendering
     def _record_trail(self) -> None:
@@ -183,7 +183,7 @@ class FormationVectorEnv(VectorEnv):
         e.layout, e.plan = self._layouts[0], self._plans[0]
         e._t = int(sim.t[0])
         e._structure = e.plan.states[e._t]
-        e._sim.states[:], e._sim.out[:], e._sim.flags[:] = sim.states[:1], sim.out[:1], sim.flags[:1]
+        e._sim.states[:], e._sim.out[:], e._sim.flags[:] = sim.states[:1], sim.out[:, :1], sim.flags[:, :1]
         e._trails = self._trails
         e._extent = _extent_of(e)
         e._started = True

@@ -107,8 +107,8 @@ def _check(sim: Simulator, b: int, want: dict[str, Any], rtol: float = 1e-12, at
            obs_atol: float = 1e-6) -> None:
     np.testing.assert_allclose(sim.states[b], want["states"], rtol=rtol, atol=atol)
     for c, name in enumerate(OUT_COLUMNS):
-        np.testing.assert_allclose(sim.out[b, :, c], want["out"][:, c], rtol=rtol, atol=atol, err_msg=name)
-    assert np.array_equal(sim.flags[b], want["flags"])
+        np.testing.assert_allclose(sim.out[c, b], want["out"][:, c], rtol=rtol, atol=atol, err_msg=name)
+    assert np.array_equal(sim.flags[:, b].T, want["flags"])
     np.testing.assert_allclose(sim.obs[b], want["obs"], rtol=1e-6, atol=obs_atol)
 
 

@@ -57,6 +57,8 @@ from formation_env.optim import SamplingOptimizer, SamplingSettings, constant_pr
 
 FloatArray = NDArray[np.float64]
 MODES = ("dmpc", "eq19")
+#: The dmpc's hard constraints (penalties), as named in the terms dicts.
+HARD_TERMS = ("J_sep", "J_obs", "J_cons")
 #: Constant-input levels of the optimizer's primitives (fractions of (u1_max, dalpha_max)).
 PRIMITIVE_LEVELS = ((-1.0, 0.0, 1.0), (-1.0, -0.4, 0.0, 0.4, 1.0))
 
@@ -68,14 +70,20 @@ class UAVMPCSettings:
     optim: SamplingSettings = field(default_factory=lambda: SamplingSettings(
         n_samples=24, n_iters=2, n_elite=6, std0=0.4, std_decay=0.6, n_polish=1, polish_step=0.2,
         keep_best_in_samples=False))
+    #: A second, wider search for the agents whose best plan still violates a hard constraint (dmpc).
+    rescue: SamplingSettings = field(default_factory=lambda: SamplingSettings(
+        n_samples=64, n_iters=3, n_elite=8, std0=0.7, std_decay=0.6, n_polish=2, polish_step=0.2))
     neighbour_margin: float = 20.0  #: [m] added to d1 + d2 for the J_col cutoff (dmpc)
     max_neighbours: int = 10  #: at most this many nearest communicated plans per agent (dmpc)
     separation_margin: float = 4.0  #: [m] hard constraint d >= d1 + margin against the plans (dmpc)
     obstacle_margin: float = 4.0  #: [m] hard constraint: clearance to each obstacle half-plane (dmpc)
+    consistency: float = 3.0  #: [m] hard constraint: own positions within this of the own last plan (dmpc)
+    consistency_steps: int = 2  #: ... over the first this many predicted steps
     w_hard: float = 1e4  #: penalty per violating predicted step of a hard constraint
 
     def __post_init__(self) -> None:
-        bad = [k for k in ("neighbour_margin", "separation_margin", "obstacle_margin", "w_hard")
+        bad = [k for k in ("neighbour_margin", "separation_margin", "obstacle_margin", "consistency",
+                           "consistency_steps", "w_hard")
                if not getattr(self, k) >= 0]
         if self.max_neighbours < 1:
             bad.append("max_neighbours")
@@ -98,14 +106,24 @@ class UAVProblem:
     others: FloatArray
     predicted: bool = False
     obstacle_points: FloatArray | None = None
+    own_plan: FloatArray | None = None  #: (B, HP, 2) own last plan at t+1..t+HP, or None
+
+    def take(self, idx: NDArray) -> UAVProblem:
+        """The sub-batch of problems ``idx``."""
+        def sub(a: FloatArray | None) -> FloatArray | None:
+            return None if a is None else a[idx]
+        return UAVProblem(self.x0[idx], self.structure[idx], self.others[idx], self.predicted,
+                          sub(self.obstacle_points), sub(self.own_plan))
 
 
 @numba.njit(cache=True)
 def _pair_obstacle_kernel(px: FloatArray, py: FloatArray, ox: FloatArray, oy: FloatArray, nx: FloatArray,
-                          ny: FloatArray, r: FloatArray, prm: FloatArray, out: FloatArray) -> None:  # pragma: no cover
+                          ny: FloatArray, r: FloatArray, tw: FloatArray, prm: FloatArray,
+                          out: FloatArray) -> None:  # pragma: no cover
     """J_col, J_sep, J_obs ``out`` (3, B, S) for predicted positions ``px, py`` (B, S, H),
     the others' (B, H, M) and the obstacle half-planes ``nx, ny, r`` (B, L) (normal,
-    distance of the closest point); ``prm`` = (d1, d2, w_col, d_safe, obs_margin, w_hard).
+    distance of the closest point), the constraints' time weights ``tw`` (H,);
+    ``prm`` = (d1, d2, w_col, d_safe, obs_margin, w_hard).
     Equal to the numpy terms of :mod:`formation_env.costs` (only pairs within range are visited)."""
     d1, d2, w_col, d_safe, margin, w_hard = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
     R = max(d1 + d2, d_safe)
@@ -124,14 +142,20 @@ def _pair_obstacle_kernel(px: FloatArray, py: FloatArray, ox: FloatArray, oy: Fl
                         d = math.sqrt(dd)
                         col += 0.5 * (1.0 + math.cos(math.pi * min(max((d - d1) / d2, 0.0), 1.0)))
                         if d < d_safe:
-                            sep += 1.0 + (d_safe - d) / d_safe
+                            sep += tw[k] * (1.0 + (d_safe - d) / d_safe)
                 for m in range(nx.shape[1]):
                     c = x * nx[b, m] + y * ny[b, m] + r[b, m]
                     if c < margin:
-                        obs += 1.0 + (margin - c) / margin
+                        obs += tw[k] * (1.0 + (margin - c) / margin)
             out[0, b, s] = w_col * col
             out[1, b, s] = w_hard * sep
             out[2, b, s] = w_hard * obs
+
+
+def constraint_weights(H: int) -> FloatArray:
+    """((H + 1 - k) / H)^2, k = 1..H: a violation soon outweighs several late ones,
+    which later plans can still resolve."""
+    return ((H + 1 - np.arange(1, H + 1)) / H) ** 2
 
 
 def pair_obstacle_terms(traj: FloatArray, others: FloatArray, points: FloatArray | None, cfg: FormationConfig,
@@ -144,12 +168,13 @@ def pair_obstacle_terms(traj: FloatArray, others: FloatArray, points: FloatArray
     d_safe = cfg.d1 + st.separation_margin
     if points is None:
         points = np.full((len(traj), 0, 2), np.inf)
+    tw = constraint_weights(traj.shape[-2])
     if not use_kernel:
         d_ij = predicted_pair_distances(traj, others[:, None])
         clear = halfplane_clearance(traj, points[:, None])
         return {"J_col": J_col(d_ij, cfg.uav_weights.w_col, cfg.d1, cfg.d2),
-                "J_sep": J_constraint(d_ij, d_safe, st.w_hard),
-                "J_obs": J_constraint(clear, st.obstacle_margin, st.w_hard)}
+                "J_sep": J_constraint(d_ij, d_safe, st.w_hard, tw),
+                "J_obs": J_constraint(clear, st.obstacle_margin, st.w_hard, tw)}
     r = np.hypot(points[..., 0], points[..., 1])
     ok = np.isfinite(r) & (r > 0)
     n = np.where(ok[..., None], -points / np.where(ok, r, 1.0)[..., None], 0.0)
@@ -158,8 +183,18 @@ def pair_obstacle_terms(traj: FloatArray, others: FloatArray, points: FloatArray
     _pair_obstacle_kernel(np.ascontiguousarray(traj[..., 0]), np.ascontiguousarray(traj[..., 1]),
                           np.ascontiguousarray(others[..., 0]), np.ascontiguousarray(others[..., 1]),
                           np.ascontiguousarray(n[..., 0]), np.ascontiguousarray(n[..., 1]),
-                          np.where(ok, r, np.inf), prm, out)
+                          np.where(ok, r, np.inf), tw, prm, out)
     return {"J_col": out[0], "J_sep": out[1], "J_obs": out[2]}
+
+
+def consistency_term(traj: FloatArray, own_plan: FloatArray, settings: UAVMPCSettings) -> FloatArray:
+    """Hard constraint ``|p(t+k) - p_plan(t+k)| <= consistency`` for k <= consistency_steps
+    ``(B, S)``: each agent stays near the plan the others received, so their margin
+    ``separation_margin >= consistency`` covers its deviation (docs/model.md §Distributed UAV MPC)."""
+    k, delta = settings.consistency_steps, settings.consistency
+    dev = np.hypot(traj[..., :k, 0] - own_plan[:, None, :k, 0], traj[..., :k, 1] - own_plan[:, None, :k, 1])
+    tw = constraint_weights(traj.shape[-2])[:k]
+    return J_constraint(2.0 * delta - dev[..., None], delta, settings.w_hard, tw)  # clearance 2d - dev >= d
 
 
 class UAVMPC:
@@ -171,6 +206,7 @@ class UAVMPC:
         self.u_max = np.asarray(cfg.uav_u_max, float)
         prims = constant_primitives(self.u_max, cfg.HC_uav, PRIMITIVE_LEVELS)
         self.optimizer = SamplingOptimizer(self.u_max, cfg.HC_uav, self.settings.optim, prims)
+        self.rescuer = SamplingOptimizer(self.u_max, cfg.HC_uav, self.settings.rescue, prims)
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
@@ -186,6 +222,8 @@ class UAVMPC:
             return uav_cost_terms(traj, structure, p.others[:, None], U, cfg)
         terms = uav_cost_terms(traj, structure, p.others[:, None, 0, :0], U, cfg)
         terms.update(pair_obstacle_terms(traj, p.others, p.obstacle_points, cfg, st, self.use_kernel))
+        if p.own_plan is not None:
+            terms["J_cons"] = consistency_term(traj, p.own_plan, st)
         return terms
 
     def cost(self, p: UAVProblem, U: FloatArray) -> FloatArray:
@@ -197,9 +235,21 @@ class UAVMPC:
         B = len(p.x0)
         if self.U_prev is None or len(self.U_prev) != B:
             self.U_prev = np.zeros((B, self.cfg.HC_uav, 2))
-        res = self.optimizer.solve(lambda U: self.cost(p, U), shift_warm_start(self.U_prev), self.rng)
-        self.U_prev = res.U
-        return res.U
+        res = self.optimizer.solve(lambda U: self._cost_aux(p, U), shift_warm_start(self.U_prev), self.rng)
+        U = res.U
+        bad = np.flatnonzero(res.aux["hard"] > 0)
+        if p.predicted and len(bad):  # infeasible so far: search again, wider, for those agents only
+            sub = p.take(bad)
+            again = self.rescuer.solve(lambda V: self._cost_aux(sub, V), U[bad], self.rng)
+            U = U.copy()
+            U[bad] = again.U
+        self.U_prev = U
+        return U
+
+    def _cost_aux(self, p: UAVProblem, U: FloatArray) -> tuple[FloatArray, dict[str, FloatArray]]:
+        terms = self.terms(p, U)
+        hard = sum((terms[k] for k in HARD_TERMS if k in terms), np.zeros(U.shape[:2]))
+        return total(terms), {"hard": hard}
 
 
 def _rotate(v: FloatArray, angle: FloatArray) -> FloatArray:
@@ -266,6 +316,12 @@ class PlanChannel:
         idx, near = select_neighbours(shifted, shifted, radius, cap)
         sel = from_structure_frame(shifted[idx], block0)  # (N, M, HP, 2)
         return np.where(near[:, :, None, None], sel, np.inf).transpose(0, 2, 1, 3)
+
+    def own_plans(self, block0: FloatArray) -> FloatArray | None:
+        """Each agent's own last plan ``(N, HP, 2)`` at t+1..t+HP in its own frame (what it remembers)."""
+        if self.plans is None or len(self.plans) != len(block0):
+            return None
+        return from_structure_frame(self.plans[:, 1:], block0)
 
 
 def constant_velocity_plans(others: FloatArray, others_vel: FloatArray, v: FloatArray, HP: int,
@@ -338,4 +394,5 @@ class MPCPolicy:
         points = None
         if "obstacle_points" in dec:
             points = np.where(dec["obstacle_mask"][..., None], dec["obstacle_points"], np.inf)
-        return UAVProblem(dec["own"], structure, plans, predicted=True, obstacle_points=points)
+        own_plan = self.channel.own_plans(dec["structure"][:, 0])
+        return UAVProblem(dec["own"], structure, plans, predicted=True, obstacle_points=points, own_plan=own_plan)

@@ -122,12 +122,14 @@ def halfplane_clearance(traj: FloatArray, points: FloatArray) -> FloatArray:
     return dot + np.where(ok, r, np.inf)[..., None, :]
 
 
-def J_constraint(clearance: FloatArray, limit: float, w: float) -> FloatArray:
-    """A hard constraint ``clearance >= limit`` as a penalty: w per violating entry plus
-    w times its relative depth, summed over the last two axes (so any feasible
-    candidate beats any infeasible one, and deeper violations cost more)."""
+def J_constraint(clearance: FloatArray, limit: float, w: float, time_weights: ArrayLike = 1.0) -> FloatArray:
+    """A hard constraint ``clearance >= limit`` ``(..., H, M)`` as a penalty: each violating
+    entry costs ``w * time_weight_k * (1 + relative depth)``, summed over the last two
+    axes (any feasible candidate beats any infeasible one; deeper and earlier
+    violations cost more).  ``time_weights`` broadcasts to ``(H,)``."""
     depth = np.maximum(limit - clearance, 0.0) / max(limit, 1e-9)
-    return w * _sum(np.where(depth > 0, 1.0 + depth, 0.0), axis=(-1, -2))
+    tw = np.asarray(time_weights, float)[..., None]
+    return w * _sum(np.where(depth > 0, tw * (1.0 + depth), 0.0), axis=(-1, -2))
 
 
 def J_n1(v: FloatArray, w_n1: float, v0: float) -> FloatArray:

@@ -13,6 +13,8 @@ from baselines.uav_mpc import (
     PlanChannel,
     UAVMPCSettings,
     UAVProblem,
+    consistency_term,
+    constraint_weights,
     from_structure_frame,
     pair_obstacle_terms,
     to_structure_frame,
@@ -222,3 +224,28 @@ def test_problem_shapes_dmpc_first_step_uses_observed_neighbours() -> None:
     assert isinstance(p, UAVProblem) and p.predicted
     assert p.others.shape == (4, env.cfg.HP_uav, env.cfg.neighbours, 2)
     assert p.obstacle_points is not None and p.obstacle_points.shape == (4, env.cfg.obstacle_slots, 2)
+
+
+def test_consistency_constraint_charges_only_deviations_beyond_delta() -> None:
+    cfg, st = FormationConfig(), UAVMPCSettings()
+    rng = np.random.default_rng(4)
+    plan = rng.uniform(-50, 50, (3, cfg.HP_uav, 2))
+    traj = np.concatenate([np.repeat(plan[:, None], 3, 1), np.zeros((3, 3, cfg.HP_uav, 2))], -1)
+    traj[:, 1, 0, 0] += 0.9 * st.consistency  # within delta
+    traj[:, 2, 1, 1] += 1.5 * st.consistency  # beyond delta, at step 2
+    traj[:, :, st.consistency_steps:, :2] += 100.0  # later steps are free
+    J = consistency_term(traj, plan, st)
+    assert np.all(J[:, :2] == 0) and np.all(J[:, 2] > st.w_hard * constraint_weights(cfg.HP_uav)[1])
+
+
+def test_problem_take_keeps_every_field() -> None:
+    env = parallel_env(SHORT_PASSAGE, num_uavs=4)
+    pol = MPCPolicy(env.cfg, env.num_uavs)
+    obs, _ = env.reset(seed=0)
+    pol.reset(0)
+    obs, *_ = env.step(pol.act(obs))
+    p = pol.problem(decode_observation(_stack(obs), env.cfg))
+    sub = p.take(np.array([2]))
+    assert sub.predicted and sub.own_plan is not None and sub.obstacle_points is not None
+    np.testing.assert_array_equal(sub.others[0], p.others[2])
+    np.testing.assert_array_equal(sub.own_plan[0], p.own_plan[2])

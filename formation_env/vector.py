@@ -94,7 +94,8 @@ class FormationVectorEnv(VectorEnv):
     def reset(self, *, seed: int | Sequence[int] | None = None,
               options: dict[str, Any] | None = None) -> tuple[NDArray[np.float32], dict[str, NDArray]]:
         """Reset every sub-env; sub-env k uses ``np.random.default_rng(seed + k)`` (or ``seed[k]``
-        for a list of seeds).  ``options`` is accepted for API compatibility and unused."""
+        for a list of seeds).  ``options={"reset_mask": m}`` (Gymnasium's) resets only the sub-envs
+        with ``m[b]`` True, reseeding only those when a seed is given; the others are left as they are."""
         B = self.num_envs
         if seed is None:
             seeds: list[int | None] = [None] * B
@@ -104,6 +105,9 @@ class FormationVectorEnv(VectorEnv):
             seeds = list(seed)
             if len(seeds) != B:
                 raise ValueError(f"expected {B} seeds, got {len(seeds)}")
+        mask = (options or {}).get("reset_mask")
+        if mask is not None:
+            return self._reset_masked(np.asarray(mask), seeds)
         if seed is not None or not self._rngs:
             self._rngs = [np.random.default_rng(s) for s in seeds]
         self._sim.mode[:] = 0
@@ -112,6 +116,22 @@ class FormationVectorEnv(VectorEnv):
         self._sim.run(fresh=True)
         self._needs_reset[:] = False
         self._started = True
+        self._record_trail()
+        return self._sim.obs, self._infos()
+
+    def _reset_masked(self, mask: NDArray, seeds: list[int | None]) -> tuple[NDArray[np.float32], dict[str, NDArray]]:
+        if mask.dtype != np.bool_ or mask.shape != (self.num_envs,):
+            raise ValueError(f"options['reset_mask'] must be a bool array of shape ({self.num_envs},), "
+                             f"got dtype {mask.dtype} shape {mask.shape}")
+        if not self._started:
+            raise RuntimeError("call reset() without a reset_mask first")
+        self._sim.mode[:] = 0  # untouched: neither stepped nor observed again
+        for b in np.flatnonzero(mask).tolist():
+            if seeds[b] is not None:
+                self._rngs[b] = np.random.default_rng(seeds[b])
+            self._load(b)
+        self._sim.run(fresh=True)
+        self._needs_reset[mask] = False
         self._record_trail()
         return self._sim.obs, self._infos()
 

@@ -140,7 +140,7 @@ class SB3Policy:
         obs = np.stack([np.asarray(observations[a], np.float32).reshape(-1) for a in agents])
         if obs.shape[1] != self.obs_dim:
             raise ValueError(f"observation size {obs.shape[1]} does not match the model's {self.obs_dim} "
-                             "(trained for another number of UAVs or HP_uav?)")
+                             "(trained with other neighbours, obstacle_slots or HP_uav settings?)")
         a, _ = self.model.predict(obs, deterministic=self.deterministic)
         a = np.asarray(a, np.float64).reshape(len(agents), -1)
         if self._identity:

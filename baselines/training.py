@@ -88,7 +88,7 @@ class PPOSettings:
     ent_coef: float = 0.0
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
-    net_arch: tuple[int, ...] = (128, 128)
+    net_arch: tuple[int, ...] = (64, 64)
     log_std_init: float = -0.5
     normalize_reward: bool = True
 

@@ -147,6 +147,37 @@ def test_adapter_rejects_bad_input():
         SB3VecEnv(StandInVectorEnv(2)).step_wait()
 
 
+def test_adapter_over_vector_env_matches_parallel_envs_across_resets():
+    from formation_env.vector import FormationVectorEnv
+
+    B, T = 2, 10
+    vec = SB3VecEnv(FormationVectorEnv(B, scenario=SCEN, max_cycles=T), cost_penalty=2.0)
+    envs = [FormationEnv(SCEN, max_cycles=T) for _ in range(B)]
+    vec.seed(3)
+    obs = vec.reset()
+    ref = [e.reset(seed=3 + k)[0] for k, e in enumerate(envs)]
+    N = envs[0].num_uavs
+    rng = np.random.default_rng(0)
+    for step in range(2 * T + 3):  # two resets per sub-env
+        for k in range(B):
+            np.testing.assert_array_equal(obs[k * N:(k + 1) * N], np.stack([ref[k][a] for a in envs[k].agents]))
+        a = rng.uniform(-1, 1, (B * N, 2)).astype(np.float32)
+        obs, rew, dones, infos = vec.step(a)
+        for k, e in enumerate(envs):
+            u = vec.scaling.to_env(a[k * N:(k + 1) * N])
+            ref[k], r, term, trunc, inf = e.step({ag: u[i] for i, ag in enumerate(e.agents)})
+            want = [r[ag] - 2.0 * inf[ag]["cost"] for ag in e.possible_agents]
+            np.testing.assert_allclose(rew[k * N:(k + 1) * N], want, rtol=1e-6, atol=1e-6)
+            ended = any(term.values()) or any(trunc.values())
+            assert dones[k * N:(k + 1) * N].tolist() == [ended] * N, step
+            if ended:
+                last = np.stack([ref[k][ag] for ag in e.possible_agents])
+                np.testing.assert_array_equal(np.stack([infos[k * N + i]["terminal_observation"]
+                                                        for i in range(N)]), last)
+                assert infos[k * N]["TimeLimit.truncated"] == (not any(term.values()))
+                ref[k], _ = e.reset()  # no seed: the generator continues, as in the vector env
+
+
 # ---------------------------------------------------------------------------
 # Training
 # ---------------------------------------------------------------------------

@@ -152,6 +152,36 @@ def _pair_obstacle_kernel(px: FloatArray, py: FloatArray, ox: FloatArray, oy: Fl
             out[2, b, s] = w_hard * obs
 
 
+@numba.njit(cache=True)
+def _rollout_kernel(x0: FloatArray, U: FloatArray, H: int, prm: FloatArray,
+                    out: FloatArray) -> None:  # pragma: no cover
+    """Eq. (13) for blocked inputs ``U`` (B, S, HC, 2) from ``x0`` (B, 4) into ``out``
+    (B, S, H, 4), the last input held; ``prm`` = (dt, v_min, v_max).  Equal (to
+    rounding) to :func:`formation_env.dynamics.uav_rollout_blocked`."""
+    dt, v_min, v_max = prm[0], prm[1], prm[2]
+    hc = U.shape[2]
+    for b in range(x0.shape[0]):
+        for s in range(U.shape[1]):
+            x, y, v, a = x0[b, 0], x0[b, 1], x0[b, 2], x0[b, 3]
+            for k in range(H):
+                u = min(k, hc - 1)
+                x += dt * v * math.cos(a)
+                y += dt * v * math.sin(a)
+                v = min(max(v + dt * U[b, s, u, 0], v_min), v_max)
+                a += dt * U[b, s, u, 1]
+                a = math.pi - (math.pi - a) % (2.0 * math.pi)
+                out[b, s, k, 0], out[b, s, k, 1], out[b, s, k, 2], out[b, s, k, 3] = x, y, v, a
+
+
+def rollout(x0: FloatArray, U: FloatArray, H: int, cfg: FormationConfig) -> FloatArray:
+    """Predicted states ``(B, S, H, 4)`` for own states ``x0`` (B, 4) and blocked inputs
+    ``U`` (B, S, HC, 2): :func:`formation_env.dynamics.uav_rollout_blocked` compiled."""
+    out = np.empty(U.shape[:2] + (H, 4))
+    _rollout_kernel(np.ascontiguousarray(x0, dtype=float), np.ascontiguousarray(U, dtype=float), H,
+                    np.array([cfg.dt, cfg.v_min, cfg.v_max]), out)
+    return out
+
+
 def constraint_weights(H: int) -> FloatArray:
     """((H + 1 - k) / H)^2, k = 1..H: a violation soon outweighs several late ones,
     which later plans can still resolve."""
@@ -202,7 +232,7 @@ class UAVMPC:
 
     def __init__(self, cfg: FormationConfig, settings: UAVMPCSettings | None = None) -> None:
         self.cfg, self.settings = cfg, settings or UAVMPCSettings()
-        self.use_kernel = True  #: dmpc terms by the numba kernel (False: the numpy reference)
+        self.use_kernel = True  #: dmpc rollout and terms by the numba kernels (False: the numpy references)
         self.u_max = np.asarray(cfg.uav_u_max, float)
         prims = constant_primitives(self.u_max, cfg.HC_uav, PRIMITIVE_LEVELS)
         self.optimizer = SamplingOptimizer(self.u_max, cfg.HC_uav, self.settings.optim, prims)
@@ -216,10 +246,12 @@ class UAVMPC:
     def terms(self, p: UAVProblem, U: FloatArray) -> dict[str, FloatArray]:
         """Every cost term ``(B, S)`` of candidates ``U`` ``(B, S, HC, 2)``."""
         cfg, st = self.cfg, self.settings
-        traj = uav_rollout_blocked(p.x0[:, None], U, cfg.HP_uav, cfg)
         structure = p.structure[:, None]
-        if not p.predicted:
+        if not p.predicted:  # eq. 19, kept bit-equal to the pre-dmpc solver
+            traj = uav_rollout_blocked(p.x0[:, None], U, cfg.HP_uav, cfg)
             return uav_cost_terms(traj, structure, p.others[:, None], U, cfg)
+        traj = rollout(p.x0, U, cfg.HP_uav, cfg) if self.use_kernel else \
+            uav_rollout_blocked(p.x0[:, None], U, cfg.HP_uav, cfg)
         terms = uav_cost_terms(traj, structure, p.others[:, None, 0, :0], U, cfg)
         terms.update(pair_obstacle_terms(traj, p.others, p.obstacle_points, cfg, st, self.use_kernel))
         if p.own_plan is not None:

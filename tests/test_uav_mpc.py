@@ -17,6 +17,7 @@ from baselines.uav_mpc import (
     constraint_weights,
     from_structure_frame,
     pair_obstacle_terms,
+    rollout,
     to_structure_frame,
 )
 from formation_env import FormationConfig, parallel_env
@@ -249,3 +250,31 @@ def test_problem_take_keeps_every_field() -> None:
     assert sub.predicted and sub.own_plan is not None and sub.obstacle_points is not None
     np.testing.assert_array_equal(sub.others[0], p.others[2])
     np.testing.assert_array_equal(sub.own_plan[0], p.own_plan[2])
+
+
+def test_rollout_kernel_equals_dynamics() -> None:
+    cfg = FormationConfig()
+    rng = np.random.default_rng(6)
+    x0 = np.column_stack([rng.uniform(-50, 50, (4, 2)), rng.uniform(2, 6, 4), rng.uniform(-3.1, 3.1, 4)])
+    U = rng.uniform(-1.2, 1.2, (4, 9, cfg.HC_uav, 2)) * np.asarray(cfg.uav_u_max)
+    ref = uav_rollout_blocked(x0[:, None], U, cfg.HP_uav + 1, cfg)
+    got = rollout(x0, U, cfg.HP_uav + 1, cfg)
+    np.testing.assert_allclose(got[..., :3], ref[..., :3], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.cos(got[..., 3] - ref[..., 3]), 1.0, atol=1e-12)  # headings mod 2 pi
+
+
+def test_dmpc_kernels_equal_numpy_references_in_the_solver() -> None:
+    env = parallel_env(SHORT_PASSAGE, num_uavs=6)
+    pol = MPCPolicy(env.cfg, env.num_uavs)
+    obs, _ = env.reset(seed=0)
+    pol.reset(0)
+    for _ in range(3):
+        obs, *_ = env.step(pol.act(obs))
+    p = pol.problem(decode_observation(_stack(obs), env.cfg))
+    U = np.random.default_rng(7).uniform(-1, 1, (6, 20, env.cfg.HC_uav, 2)) * pol.mpc.u_max
+    fast = pol.mpc.terms(p, U)
+    pol.mpc.use_kernel = False
+    ref = pol.mpc.terms(p, U)
+    assert set(fast) == set(ref)
+    for k in ref:
+        np.testing.assert_allclose(fast[k], ref[k], rtol=1e-9, atol=1e-9)

@@ -81,6 +81,8 @@ class Scenario:
         for key in ("target", "start"):
             set_(self, key, check_point(key, getattr(self, key)))
         set_(self, "obstacles", check_obstacles(self.obstacles))
+        for key in ("start", "target"):
+            _check_outside(key, getattr(self, key), self.obstacles)
         set_(self, "uav_start", _check_uav_start(self.uav_start, self.num_uavs))
         for key in ("heading", "theta0"):
             if getattr(self, key) is not None:
@@ -204,6 +206,16 @@ def _check_obstacle(o: Any, name: str) -> FloatArray:
     poly = np.array(as_convex_polygon(v, name))
     poly.flags.writeable = False
     return poly
+
+
+def _check_outside(key: str, point: tuple[float, float], obstacles: tuple[FloatArray, ...]) -> None:
+    """The structure's start and its target must not lie strictly inside an obstacle
+    (no free path starts or ends there; the boundary is allowed)."""
+    p = np.asarray(point)
+    for i, v in enumerate(obstacles):
+        e, r = np.roll(v, -1, axis=0) - v, p - v
+        if np.all(e[:, 0] * r[:, 1] - e[:, 1] * r[:, 0] > 0):  # left of every edge of a CCW polygon
+            raise ValueError(f"{key} must lie outside every obstacle, got {key}={point} inside obstacle {i}")
 
 
 def _check_uav_start(value: Any, n: int) -> Any:

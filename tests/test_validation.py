@@ -162,10 +162,20 @@ def test_limits_are_inclusive():
         Scenario(target=(COORD_LIMIT * 1.000001, 0.0))
 
 
+@pytest.mark.parametrize("key", ["start", "target"])
+def test_start_and_target_outside_obstacles(key):
+    """The guidance crashed (argmin of an empty sequence) with the start inside a small triangle."""
+    with pytest.raises(ValueError, match=rf"{key} must lie outside every obstacle, got {key}=\(450.0, 0.0\) inside "
+                                         "obstacle 1"):
+        FormationEnv({key: (450.0, 0.0), "obstacles": [[[0, 0], [1, 0], [0, 1]], SQUARE]})
+    on_edge = Scenario(**{key: (400.0, 0.0)}, obstacles=[SQUARE])
+    assert getattr(on_edge, key) == (400.0, 0.0)
+
+
 def test_obstacle_counts_are_bounded():
     def polygon(k, x0=0.0):
         t = 2 * np.pi * np.arange(k) / k
-        return np.column_stack([x0 + 50 * np.cos(t), 50 * np.sin(t)])
+        return np.column_stack([x0 + 50 * np.cos(t), 500 + 50 * np.sin(t)])
 
     assert len(Scenario(obstacles=[polygon(VERTEX_LIMIT)]).obstacles[0]) == VERTEX_LIMIT
     with pytest.raises(ValueError, match=rf"obstacle 0 \(obstacles\[0\]\) must have 3 to {VERTEX_LIMIT} vertices"):
@@ -292,14 +302,16 @@ def scenarios(draw):
     kind = draw(st.sampled_from(["paper_passage", "paper_gathering", "random", "custom"]))
     if kind != "custom":
         return make_scenario(kind, num_uavs=n, max_cycles=cycles)
-    obstacles = []
+    start, target, obstacles = (draw(coord), draw(coord)), (draw(coord), draw(coord)), []
     for _ in range(draw(st.integers(0, 3))):
         cx, cy, h = draw(coord), draw(coord), draw(st.floats(1.0, 300.0))
-        obstacles.append([[cx - h, cy - h], [cx + h, cy - h], [cx, cy + h]])
+        tri = [[cx - h, cy - h], [cx + h, cy - h], [cx, cy + h]]
+        if not any(shapely.Polygon(tri).contains(shapely.Point(p)) for p in (start, target)):
+            obstacles.append(tri)  # start and target inside an obstacle are rejected (tested above)
     mode = draw(st.sampled_from(["line", "scattered", "array"]))
     uav_start = mode if mode != "array" else draw(st.lists(
         st.tuples(coord, coord, st.floats(0.0, 20.0), st.floats(-10.0, 10.0)), min_size=n, max_size=n))
-    return Scenario(target=(draw(coord), draw(coord)), start=(draw(coord), draw(coord)), obstacles=tuple(obstacles),
+    return Scenario(target=target, start=start, obstacles=tuple(obstacles),
                     num_uavs=n, uav_start=uav_start, heading=draw(st.none() | st.floats(-10, 10)),
                     theta0=draw(st.none() | st.floats(-10, 10)), v_c0=draw(st.floats(0.0, 10.0)),
                     scatter=draw(st.floats(1.0, 500.0)), goal_radius=draw(st.floats(1.0, 500.0)), max_cycles=cycles)

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from .config import FormationConfig
 from .costs import UAV_TERMS, uav_cost_terms, uav_geometry
 from .dynamics import ALPHA_C, THETA, XC, YC, A, B
-from .observation import others_index
+from .observation import AXIS_LIMIT, POSITION_LIMIT, VELOCITY_LIMIT, observation_size, others_index
 from .observation import points_in_convex_polygons as _in_each_polygon
 from .structure_mpc import StructurePlan
 
@@ -117,20 +117,18 @@ _P_DT, _P_U1, _P_U2, _P_VMIN, _P_VMAX, _P_V0, _P_WT, _P_WCOL, _P_WN1, _P_WN2, _P
 
 def kernel_params(cfg: FormationConfig) -> FloatArray:
     """The float parameters of :func:`step_kernel` (index names ``_P_*``)."""
-    from .observation import AXIS_LIMIT, POSITION_LIMIT, VELOCITY_LIMIT
-
     w = cfg.uav_weights
     return np.array([cfg.dt, cfg.u1_max, cfg.dalpha_max, cfg.v_min, cfg.v_max, cfg.v0, w.w_t, w.w_col, w.w_n1,
                      w.w_n2 / cfg.HP_uav, cfg.d1, cfg.d2, cfg.l3, cfg.l4, cfg.HC_uav, cfg.a0, cfg.reward_scale,
                      POSITION_LIMIT, AXIS_LIMIT, VELOCITY_LIMIT], dtype=np.float64)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _clip(x: float, lo: float, hi: float) -> float:
     return min(max(x, lo), hi)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _blend(x: float, start: float, width: float) -> float:
     """f of Fig. 2 (:func:`formation_env.geometry.f_blend`); 1 and 0 outside the blend are exact."""
     s = (x - start) / width
@@ -141,13 +139,13 @@ def _blend(x: float, start: float, width: float) -> float:
     return 0.5 * (1.0 + np.cos(np.pi * s))
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _wrap(x: float) -> float:
     """(-pi, pi] (:func:`formation_env.dynamics.wrap_angle`; Python's float % is numpy's mod)."""
     return np.pi - (np.pi - x) % (2.0 * np.pi)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _advance(x, u, p, ua):
     """Clip the actions of one env (N, 2) into ``ua`` and advance its UAVs ``x`` (N, 4) by eq. (13)."""
     dt = p[_P_DT]
@@ -162,7 +160,7 @@ def _advance(x, u, p, ua):
         x[i, 3] = _wrap(a + dt * u2)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _nearest_first(dist, n, k, order):
     """Indices of the ``min(k, n)`` smallest of ``dist[:n]`` into ``order``, ascending, ties by index
     (what a stable argsort keeps); returns their count."""
@@ -183,7 +181,7 @@ def _nearest_first(dist, n, k, order):
     return kept
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _closest_points(px, py, verts, nverts, first, count, dist, qx, qy):
     """Closest point of each of the env's obstacles to ``(px, py)`` (squared distance in ``dist``,
     the point in ``qx, qy``; inside: the point itself); returns whether it is inside any."""
@@ -216,7 +214,7 @@ def _closest_points(px, py, verts, nverts, first, count, dist, qx, qy):
     return inside_any
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_idx, p, nslots,
                 obs, out, flags):
     """The batched step (see the comment above); fills ``obs`` (B, N, D), ``out`` (9, B, N) and
@@ -432,8 +430,6 @@ class Simulator:
 
     def __init__(self, cfg: FormationConfig, num_uavs: int, num_envs: int = 1,
                  dtype: type = np.float64) -> None:
-        from .observation import observation_size
-
         self.cfg, self.num_uavs, self.num_envs = cfg, num_uavs, num_envs
         B, N, D = num_envs, num_uavs, observation_size(cfg)
         self.states = np.zeros((B, N, 4), dtype)

@@ -209,8 +209,8 @@ def _check_obstacle(o: Any, name: str) -> FloatArray:
 
 
 def _check_outside(key: str, point: tuple[float, float], obstacles: tuple[FloatArray, ...]) -> None:
-    """The structure's start and its target must not lie strictly inside an obstacle
-    (no free path starts or ends there; the boundary is allowed)."""
+    """The structure's start and its target must not lie strictly inside an obstacle (it would
+    start in collision, or aim where it cannot be clear); the boundary is allowed."""
     p = np.asarray(point)
     for i, v in enumerate(obstacles):
         e, r = np.roll(v, -1, axis=0) - v, p - v

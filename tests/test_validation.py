@@ -164,7 +164,7 @@ def test_limits_are_inclusive():
 
 @pytest.mark.parametrize("key", ["start", "target"])
 def test_start_and_target_outside_obstacles(key):
-    """The guidance crashed (argmin of an empty sequence) with the start inside a small triangle."""
+    """A structure starting inside an obstacle, or aiming inside one, is a scenario error."""
     with pytest.raises(ValueError, match=rf"{key} must lie outside every obstacle, got {key}=\(450.0, 0.0\) inside "
                                          "obstacle 1"):
         FormationEnv({key: (450.0, 0.0), "obstacles": [[[0, 0], [1, 0], [0, 1]], SQUARE]})

@@ -76,7 +76,7 @@ class UAVMPCSettings:
     neighbour_margin: float = 20.0  #: [m] added to d1 + d2 for the J_col cutoff (dmpc)
     max_neighbours: int = 10  #: at most this many nearest communicated plans per agent (dmpc)
     separation_margin: float = 4.0  #: [m] hard constraint d >= d1 + margin against the plans (dmpc)
-    obstacle_margin: float = 4.0  #: [m] hard constraint: clearance to each obstacle half-plane (dmpc)
+    obstacle_margin: float = 2.0  #: [m] hard constraint: clearance to each obstacle half-plane (dmpc)
     consistency: float = 3.0  #: [m] hard constraint: own positions within this of the own last plan (dmpc)
     consistency_steps: int = 2  #: ... over the first this many predicted steps
     w_hard: float = 1e4  #: penalty per violating predicted step of a hard constraint

@@ -33,8 +33,10 @@ if str(ROOT) not in sys.path:  # run from a checkout without installing
 from baselines.rllib_policy import CHECKPOINT_PREFIX, MODULE_ID, write_settings  # noqa: E402
 
 ENV_NAME = "formation_v0"
-#: J_d is ~600 per UAV-step for random actions and ~40 for the MPC: scaled to O(1) for PPO's value function.
-DEFAULT_REWARD_SCALE = 1e-3
+#: Per-UAV-step rewards are ~-600 for random actions and ~+40 for the MPC.  1e-4 keeps the value
+#: targets (gamma 0.99) within PPO's default vf_clip_param = 10: measured explained variance 0.5-0.8
+#: in 10 iterations; at 1 or 1e-3 the clipped value loss sits at 10 and the explained variance near 0.
+DEFAULT_REWARD_SCALE = 1e-4
 
 
 def make_env(env_config: dict[str, Any]) -> Any:
@@ -132,7 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.address:
         ray.init(address=args.address, log_to_driver=False)
     else:
-        ray.init(num_cpus=args.num_cpus, include_dashboard=False, log_to_driver=False)
+        # "local": a fresh instance even where a `ray start` left its address behind.
+        ray.init(address="local", num_cpus=args.num_cpus, include_dashboard=False, log_to_driver=False)
     register_env(ENV_NAME, make_env)
     config = build_config(args, env_kwargs)
     write_settings(out, env_kwargs, config.normalize_actions, config.clip_actions)

@@ -41,7 +41,7 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_training_writes_checkpoint_settings_and_progress(trained: Path) -> None:
     assert (trained / "checkpoint_000001" / "learner_group").is_dir()
     settings = json.loads((trained / SETTINGS_FILE).read_text())
-    assert settings["env"] == {"scenario": SCENARIO, "weights": "default", "reward_scale": 1e-3, "max_cycles": 50}
+    assert settings["env"] == {"scenario": SCENARIO, "weights": "default", "reward_scale": 1e-4, "max_cycles": 50}
     rows = [json.loads(line) for line in (trained / "progress.jsonl").read_text().splitlines()]
     assert len(rows) == 1 and rows[0]["iteration"] == 1
     assert rows[0]["env_steps"] >= 200 and np.isfinite(rows[0]["vf_loss"])

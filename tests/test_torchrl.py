@@ -139,7 +139,7 @@ def test_benchmarl_mappo_trains_two_iterations(tmp_path) -> None:
     cfg.on_policy_minibatch_size, cfg.on_policy_n_minibatch_iters = 50, 1
     cfg.loggers, cfg.create_json, cfg.evaluation, cfg.render = [], False, False, False
     cfg.checkpoint_interval, cfg.checkpoint_at_end, cfg.save_folder = 0, False, str(tmp_path)
-    task = FormationTask("formation", {"scenario": SCENARIO, "max_cycles": 50, "reward_scale": 1e-3})
+    task = FormationTask("formation", {"scenario": SCENARIO, "max_cycles": 50, "reward_scale": 1e-4})
     experiment = Experiment(task=task, algorithm_config=MappoConfig.get_from_yaml(),
                             model_config=MlpConfig.get_from_yaml(), critic_model_config=MlpConfig.get_from_yaml(),
                             seed=0, config=cfg)

@@ -108,6 +108,8 @@ def step_cost_terms(
 # Angles relative to the agent use cos(x - a) = cos x cos a + sin x sin a (and the sine
 # likewise), so no trig call per block: equal to the reference up to rounding.
 
+#: LLVM flags that keep inf/NaN semantics: fused multiply-adds, reciprocal division, no signed zeros.
+_FASTMATH = {"contract", "arcp", "nsz"}
 #: Columns of :attr:`Simulator.out`, then of :attr:`Simulator.flags`.
 OUT_COLUMNS = (*UAV_TERMS, "cost", "d_M", "nearest_distance", "reward")
 FLAG_COLUMNS = ("inside", "in_obstacle")
@@ -123,12 +125,12 @@ def kernel_params(cfg: FormationConfig) -> FloatArray:
                      POSITION_LIMIT, AXIS_LIMIT, VELOCITY_LIMIT], dtype=np.float64)
 
 
-@nb.njit(cache=True, inline="always", error_model="numpy")
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
 def _clip(x: float, lo: float, hi: float) -> float:
     return min(max(x, lo), hi)
 
 
-@nb.njit(cache=True, inline="always", error_model="numpy")
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
 def _blend(x: float, start: float, width: float) -> float:
     """f of Fig. 2 (:func:`formation_env.geometry.f_blend`); 1 and 0 outside the blend are exact."""
     s = (x - start) / width
@@ -139,13 +141,13 @@ def _blend(x: float, start: float, width: float) -> float:
     return 0.5 * (1.0 + np.cos(np.pi * s))
 
 
-@nb.njit(cache=True, inline="always", error_model="numpy")
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
 def _wrap(x: float) -> float:
     """(-pi, pi] (:func:`formation_env.dynamics.wrap_angle`; Python's float % is numpy's mod)."""
     return np.pi - (np.pi - x) % (2.0 * np.pi)
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
 def _advance(x, u, p, ua):
     """Clip the actions of one env (N, 2) into ``ua`` and advance its UAVs ``x`` (N, 4) by eq. (13)."""
     dt = p[_P_DT]
@@ -160,7 +162,7 @@ def _advance(x, u, p, ua):
         x[i, 3] = _wrap(a + dt * u2)
 
 
-@nb.njit(cache=True, inline="always", error_model="numpy")
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
 def _nearest_first(dist, n, k, order):
     """Indices of the ``min(k, n)`` smallest of ``dist[:n]`` into ``order``, ascending, ties by index
     (what a stable argsort keeps); returns their count."""
@@ -181,7 +183,7 @@ def _nearest_first(dist, n, k, order):
     return kept
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
 def _closest_points(px, py, verts, nverts, first, count, dist, qx, qy):
     """Closest point of each of the env's obstacles to ``(px, py)`` (squared distance in ``dist``,
     the point in ``qx, qy``; inside: the point itself); returns whether it is inside any."""
@@ -214,7 +216,7 @@ def _closest_points(px, py, verts, nverts, first, count, dist, qx, qy):
     return inside_any
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
 def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_idx, p, nslots,
                 obs, out, flags):
     """The batched step (see the comment above); fills ``obs`` (B, N, D), ``out`` (9, B, N) and

@@ -108,8 +108,9 @@ def step_cost_terms(
 # Angles relative to the agent use cos(x - a) = cos x cos a + sin x sin a (and the sine
 # likewise), so no trig call per block: equal to the reference up to rounding.
 
-#: LLVM flags that keep inf/NaN semantics: fused multiply-adds, reciprocal division, no signed zeros.
-_FASTMATH = {"contract", "arcp", "nsz"}
+#: LLVM flags that keep inf/NaN semantics: reciprocal division, no signed zeros (no fused multiply-adds:
+#: the reward must be exactly -reward_scale times the sum of the stored terms).
+_FASTMATH = {"arcp", "nsz"}
 #: Columns of :attr:`Simulator.out`, then of :attr:`Simulator.flags`.
 OUT_COLUMNS = (*UAV_TERMS, "cost", "d_M", "nearest_distance", "reward")
 FLAG_COLUMNS = ("inside", "in_obstacle")

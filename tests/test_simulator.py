@@ -109,6 +109,8 @@ def _check(sim: Simulator, b: int, want: dict[str, Any], rtol: float = 1e-12, at
     for c, name in enumerate(OUT_COLUMNS):
         np.testing.assert_allclose(sim.out[c, b], want["out"][:, c], rtol=rtol, atol=atol, err_msg=name)
     assert np.array_equal(sim.flags[:, b].T, want["flags"])
+    o = sim.out[:, b]  # the reward is exactly -reward_scale times the sum of the stored terms
+    assert np.array_equal(o[8], -sim.cfg.reward_scale * (o[0] + o[1] + o[2] + o[3] + o[4]))
     np.testing.assert_allclose(sim.obs[b], want["obs"], rtol=1e-6, atol=obs_atol)
 
 

@@ -9,11 +9,13 @@ from .observation import decode_observation, encode_observations
 from .policy import Policy, as_policy
 from .registration import make_parallel
 from .scenarios import Scenario, load_scenario, make_scenario
+from .vector import FormationVectorEnv
 
 __all__ = [
     "WEIGHT_PRESETS",
     "FormationConfig",
     "FormationEnv",
+    "FormationVectorEnv",
     "JointControlEnv",
     "OneLearnerEnv",
     "Policy",

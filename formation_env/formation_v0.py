@@ -56,7 +56,10 @@ class FormationEnv(ParallelEnv, EzPickle):
     closed-loop trajectory is planned once per scenario
     (:func:`formation_env.structure_mpc.plan_structure`, cached) and replayed
     inside :meth:`step`.  Agents are ``uav_0 ... uav_{N-1}``; all stay alive
-    until the episode ends.
+    until the episode ends.  The UAVs are the B = 1 case of the compiled
+    simulator (:class:`formation_env.simulator.Simulator`);
+    :class:`formation_env.vector.FormationVectorEnv` runs B of these envs in
+    one call.
 
     ## Action Space
 

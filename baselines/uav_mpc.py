@@ -67,8 +67,9 @@ PRIMITIVE_LEVELS = ((-1.0, 0.0, 1.0), (-1.0, -0.4, 0.0, 0.4, 1.0))
 class UAVMPCSettings:
     """Optimizer and distributed-MPC settings (ours, not the paper's)."""
 
+    #: The main search (dmpc default: two compass iterations, median gap to a high-effort solve < 2 %).
     optim: SamplingSettings = field(default_factory=lambda: SamplingSettings(
-        n_samples=24, n_iters=2, n_elite=6, std0=0.4, std_decay=0.6, n_polish=1, polish_step=0.2,
+        n_samples=24, n_iters=2, n_elite=6, std0=0.4, std_decay=0.6, n_polish=2, polish_step=0.2,
         keep_best_in_samples=False))
     #: A second, wider search for the agents whose best plan still violates a hard constraint (dmpc).
     rescue: SamplingSettings = field(default_factory=lambda: SamplingSettings(
@@ -89,6 +90,12 @@ class UAVMPCSettings:
             bad.append("max_neighbours")
         if bad:
             raise ValueError(f"invalid UAVMPCSettings value(s) for: {', '.join(bad)}")
+
+
+#: The eq19 mode's defaults: the pre-dmpc search (one compass iteration), unchanged.
+EQ19_SETTINGS = UAVMPCSettings(optim=SamplingSettings(
+    n_samples=24, n_iters=2, n_elite=6, std0=0.4, std_decay=0.6, n_polish=1, polish_step=0.2,
+    keep_best_in_samples=False))
 
 
 @dataclass
@@ -370,7 +377,8 @@ class MPCPolicy:
 
     ``mode="dmpc"`` (default): distributed MPC over communicated plans, this
     object being the channel; ``mode="eq19"``: the paper's J_col against the
-    others' current positions.  Observations are decoded by
+    others' current positions.  ``settings=None``: :class:`UAVMPCSettings` for
+    dmpc, :data:`EQ19_SETTINGS` (the pre-dmpc search) for eq19.  Observations are decoded by
     :func:`formation_env.observation.decode_observation`.
     """
 
@@ -379,7 +387,7 @@ class MPCPolicy:
         if mode not in MODES:
             raise ValueError(f"unknown MPC mode {mode!r}; choose one of {MODES}")
         self.cfg, self.num_uavs, self.mode = cfg, num_uavs, mode
-        self.mpc = UAVMPC(cfg, settings)
+        self.mpc = UAVMPC(cfg, settings or (EQ19_SETTINGS if mode == "eq19" else UAVMPCSettings()))
         self.channel = PlanChannel()
         self._keys: list[str] = []
 

@@ -329,7 +329,7 @@ def _check_outputs(e, obs, rewards, infos):
     for a, r in rewards.items():
         terms = [infos[a][k] for k in TERMS]
         assert all(math.isfinite(t) for t in terms) and math.isfinite(r), (a, terms, r)
-        assert -r == pytest.approx(scale * sum(terms), rel=1e-9, abs=1e-12)
+        assert -r == scale * sum(terms), (r, scale, terms)  # exact: the simulator sums in this order
     for info in infos.values():
         # A lone UAV has no nearest other UAV: its nearest_distance is +inf, never NaN.
         lone = e.num_uavs == 1 and info["nearest_distance"] == INF

@@ -19,11 +19,14 @@ Two modes (:class:`MPCPolicy`):
   one step.  J_col is charged over predicted pairs (own position at t+k against
   the other's communicated position at t+k), only for the neighbours whose plans
   come within ``d1 + d2 + neighbour_margin`` of the agent's own previous plan
-  (at most ``max_neighbours``, so the cost is about linear in N).  Two hard
-  constraints, as penalties of ``w_hard`` per violating step: predicted
-  separation ``>= d1 + separation_margin`` against those plans, and predicted
-  positions at least ``obstacle_margin`` inside the half-planes that separate the
-  agent from each observed obstacle.
+  (at most ``max_neighbours``, so the cost is about linear in N).  Three hard
+  constraints, as penalties of ``w_hard`` per violating step (earlier steps
+  weigh more): predicted separation ``>= d1 + separation_margin`` against those
+  plans; predicted positions at least ``obstacle_margin`` inside the half-planes
+  that separate the agent from each observed obstacle; and consistency, the
+  agent's first ``consistency_steps`` positions within ``consistency`` of the plan
+  the others received.  Agents whose best plan still violates one get a second,
+  wider search (``rescue``).
 
 Messages need no world frame: every agent sees the structure's centre and first
 axis in its own frame, and the structure's prediction for t+1 made at t (block

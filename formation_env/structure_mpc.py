@@ -25,17 +25,35 @@ and caches the result.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import os
+import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .config import FormationConfig
 from .costs import STRUCTURE_TERMS, structure_cost_terms, total
-from .dynamics import XC, YC, structure_rollout_blocked, structure_step
+from .dynamics import VC, XC, YC, structure_rollout_blocked, structure_step
+from .guidance import ReferencePath, reference_path
 from .optim import SamplingOptimizer, SamplingSettings, constant_primitives, shift_warm_start
 from .scenarios import Scenario
+from .structure_kernel import evaluate_candidates, kernel_available, kernel_params, solve_structure
+
+BACKENDS = ("auto", "numba", "numpy")
+
+
+def _backend(name: str) -> str:
+    """``"auto"``: the compiled kernel unless numba's JIT is disabled; ``"numpy"``: the reference."""
+    if name not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {name!r}")
+    if name == "auto":
+        return "numba" if kernel_available() else "numpy"
+    return name
 
 FloatArray = NDArray[np.float64]
 
@@ -64,9 +82,15 @@ class StructureMPC:
         obstacles: FloatArray,
         target: ArrayLike,
         settings: SamplingSettings = SamplingSettings(),
+        path: FloatArray | None = None,
+        backend: str = "auto",
     ) -> None:
         self.cfg, self.obstacles, self.settings = cfg, np.asarray(obstacles, float), settings
         self.target = np.asarray(target, float)
+        #: With a reference path, J_target aims at its look-ahead point (docs/model.md §Guidance).
+        self.path = None if path is None else ReferencePath(path)
+        self.backend = _backend(backend)
+        self._params = kernel_params(cfg)
         self.u_max = np.asarray(cfg.structure_u_max, float)
         self.active = np.flatnonzero(self.u_max > 0)
         self.optimizer = SamplingOptimizer(self.u_max, cfg.HC_ell, settings,
@@ -76,17 +100,50 @@ class StructureMPC:
     def reset(self) -> None:
         self.rng = np.random.default_rng(self.settings.seed)
         self.U_prev = np.zeros((self.cfg.HC_ell, 5))
+        self.progress = 0.0  # arc length of the centre's projection on the path [m]
+        self.goal = np.tile(self.target, (self.cfg.HP_ell, 1))
+
+    def aim(self, s0: FloatArray) -> FloatArray:
+        """The J_target points ``(HP, 2)`` for a centre at ``s0``: the target (eq. 7), or on the
+        reference path ``lookahead`` m ahead of the centre's projection, then ``v_c * dt``
+        further per predicted step (docs/model.md §Guidance)."""
+        if self.path is not None:
+            self.goal, self.progress = self.path.carrots(s0[XC : YC + 1], self.progress, self.cfg.lookahead,
+                                                         s0[VC] * self.cfg.dt, self.cfg.HP_ell)
+        return self.goal
 
     # --- cost -------------------------------------------------------------
     def evaluate(self, s0: FloatArray, U: FloatArray) -> tuple[FloatArray, dict[str, FloatArray], FloatArray]:
         """J_z ``(S,)``, its terms and the predictions ``(S, HP, 7)`` for inputs ``(S, HC, 5)``."""
+        if self.backend == "numba":
+            traj, T = evaluate_candidates(s0, np.ascontiguousarray(U), self.cfg.HP_ell, self._params,
+                                          self.obstacles, self.goal)
+            terms = {k: T[:, i] for i, k in enumerate(STRUCTURE_TERMS)}
+            return T.sum(1), terms, traj
         traj = structure_rollout_blocked(s0, U, self.cfg.HP_ell, self.cfg)
-        terms = structure_cost_terms(traj, self.obstacles, self.target, self.cfg)
+        terms = structure_cost_terms(traj, self.obstacles, self.goal, self.cfg)
         return total(terms), terms, traj
 
     # --- solve ----------------------------------------------------------------
+    def _solve_compiled(self, s0: FloatArray) -> StructureSolution:
+        """The same search as :meth:`SamplingOptimizer.solve`, as one compiled call."""
+        st, opt = self.settings, self.optimizer
+        noise = self.rng.standard_normal((st.n_iters, st.n_samples, self.cfg.HC_ell, 5))
+        prims = opt.primitives if st.primitives else opt.primitives[:0]
+        flags = np.array([st.n_elite, st.std0, st.std_decay, st.n_polish, st.polish_step, st.keep_best_in_samples],
+                         float)
+        U, J, pred, T = solve_structure(s0, shift_warm_start(self.U_prev), prims, noise, flags, self.active,
+                                        self.u_max, self.cfg.HP_ell, self._params, self.obstacles,
+                                        self.goal)
+        self.U_prev = U
+        terms = {k: float(T[i]) for i, k in enumerate(STRUCTURE_TERMS)}
+        return StructureSolution(u=U[0].copy(), U=U, prediction=pred, cost=float(J), terms=terms)
+
     def solve(self, s0: ArrayLike) -> StructureSolution:
         s0 = np.asarray(s0, float)
+        self.aim(s0)
+        if self.backend == "numba":
+            return self._solve_compiled(s0)
 
         def cost(U: FloatArray) -> tuple[FloatArray, dict[str, FloatArray]]:
             J, terms, traj = self.evaluate(s0, U[0])
@@ -133,29 +190,45 @@ class StructurePlan:
         return np.concatenate([p, np.repeat(p[-1:], horizon - len(p), 0)], 0)
 
 
-_CACHE: OrderedDict[tuple, StructurePlan] = OrderedDict()
-_CACHE_SIZE = 64
-
-
 def plan_structure(
     scenario: Scenario,
     cfg: FormationConfig,
     settings: StructureMPCSettings = StructureMPCSettings(),
     use_cache: bool = True,
+    backend: str = "auto",
 ) -> StructurePlan:
-    """Run the structure MPC in closed loop for a scenario (cached)."""
-    import time
+    """Run the structure MPC in closed loop for a scenario.
 
-    key = (scenario.structure_key(), _structure_cfg_key(cfg), settings)
-    if use_cache and key in _CACHE:
-        _CACHE.move_to_end(key)
-        return _CACHE[key]
-    mpc = StructureMPC(cfg, scenario.packed_obstacles, scenario.target, settings)
+    Cached in memory (least recently used, at most :data:`CACHE_BYTES` bytes) and,
+    when the environment variable ``FORMATION_ENV_PLAN_CACHE`` names a directory,
+    on disk there, shared by every process: the key hashes the scenario, every
+    config field the structure reads, the settings, the backend and the source of
+    the structure layer's modules (:data:`CODE_VERSION`), so a changed input or
+    code never reuses a stale plan.  With ``guidance="path"`` it raises
+    ValueError when no gap is wide enough (:func:`formation_env.guidance.reference_path`).
+    """
+    backend = _backend(backend)
+    key = plan_key(scenario, cfg, settings, backend)
+    plan = _CACHE.get(key) if use_cache else None
+    if plan is None and use_cache:
+        plan = _disk_load(key)
+        if plan is not None:
+            _CACHE.put(key, plan)
+    if plan is None:
+        plan = _closed_loop(scenario, cfg, settings, backend)
+        if use_cache:
+            _CACHE.put(key, plan)
+            _disk_store(key, plan)
+    return plan
+
+
+def _closed_loop(scenario: Scenario, cfg: FormationConfig, settings: SamplingSettings, backend: str) -> StructurePlan:
+    path = reference_path(scenario, cfg) if cfg.guidance == "path" else None
+    mpc = StructureMPC(cfg, scenario.packed_obstacles, scenario.target, settings, path, backend)
     s = scenario.structure_state0(cfg)
-    T = scenario.max_cycles
     states, inputs, preds, costs, ms = [s], [], [], [], []
     reached = None  # checked after each step: a start inside goal_radius still flies one step
-    for t in range(T):
+    for t in range(scenario.max_cycles):
         t0 = time.perf_counter()
         sol = mpc.solve(s)
         ms.append(1e3 * (time.perf_counter() - t0))
@@ -167,21 +240,109 @@ def plan_structure(
         if _within(s, scenario):
             reached = t + 1
             break
-    plan = StructurePlan(np.array(states), np.array(inputs), np.array(preds), np.array(costs), reached, np.array(ms))
-    if use_cache:
-        _CACHE[key] = plan
-        if len(_CACHE) > _CACHE_SIZE:
-            _CACHE.popitem(last=False)
-    return plan
+    return StructurePlan(np.array(states), np.array(inputs), np.array(preds), np.array(costs), reached, np.array(ms))
+
+
+# --------------------------------------------------------------------------
+# Plan cache
+# --------------------------------------------------------------------------
+
+CACHE_BYTES = 256 * 2**20  #: in-memory plan cache limit [bytes]
+CACHE_ENV = "FORMATION_ENV_PLAN_CACHE"  #: names the on-disk cache directory (off when unset)
+_SOURCES = ("structure_mpc", "optim", "guidance", "structure_kernel", "dynamics", "costs", "geometry", "config")
+
+
+def _code_version() -> str:
+    h = hashlib.sha256()
+    for name in _SOURCES:
+        h.update((Path(__file__).parent / f"{name}.py").read_bytes())
+    return h.hexdigest()[:16]
+
+
+#: Hash of the structure layer's source files: part of every cache key.
+CODE_VERSION = _code_version()
+
+
+def plan_key(scenario: Scenario, cfg: FormationConfig, settings: SamplingSettings, backend: str = "auto") -> str:
+    """Cache key: a hash of everything the plan depends on."""
+    parts = (scenario.structure_key(), _structure_cfg_key(cfg), settings, _backend(backend), CODE_VERSION)
+    return hashlib.sha256(repr(parts).encode()).hexdigest()[:32]
+
+
+class _ByteCache:
+    """Least-recently-used plans, evicted beyond :data:`CACHE_BYTES` bytes."""
+
+    def __init__(self) -> None:
+        self.plans: OrderedDict[str, StructurePlan] = OrderedDict()
+        self.nbytes = 0
+
+    def get(self, key: str) -> StructurePlan | None:
+        if key in self.plans:
+            self.plans.move_to_end(key)
+            return self.plans[key]
+        return None
+
+    def put(self, key: str, plan: StructurePlan) -> None:
+        if key in self.plans:
+            return
+        self.plans[key] = plan
+        self.nbytes += _plan_bytes(plan)
+        while self.nbytes > CACHE_BYTES and len(self.plans) > 1:
+            self.nbytes -= _plan_bytes(self.plans.popitem(last=False)[1])
+
+    def clear(self) -> None:
+        self.plans.clear()
+        self.nbytes = 0
+
+
+def _plan_bytes(plan: StructurePlan) -> int:
+    return sum(a.nbytes for a in (plan.states, plan.inputs, plan.predictions, plan.costs, plan.solve_ms))
+
+
+_CACHE = _ByteCache()
+
+
+def _disk_path(key: str) -> Path | None:
+    root = os.environ.get(CACHE_ENV)
+    return Path(root) / f"plan-{key}.npz" if root else None
+
+
+def _disk_load(key: str) -> StructurePlan | None:
+    path = _disk_path(key)
+    if path is None or not path.exists():
+        return None
+    try:
+        with np.load(path) as z:
+            reached = int(z["reached"])
+            return StructurePlan(z["states"], z["inputs"], z["predictions"], z["costs"],
+                                 None if reached < 0 else reached, z["solve_ms"])
+    except (OSError, ValueError, KeyError):  # a torn or foreign file: plan again and overwrite it
+        return None
+
+
+def _disk_store(key: str, plan: StructurePlan) -> None:
+    path = _disk_path(key)
+    if path is None:
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+    np.savez(tmp, states=plan.states, inputs=plan.inputs, predictions=plan.predictions, costs=plan.costs,
+             reached=-1 if plan.reached_step is None else plan.reached_step, solve_ms=plan.solve_ms)
+    os.replace(tmp, path)  # atomic: concurrent workers never read a half-written plan
 
 
 def _within(s: FloatArray, scenario: Scenario) -> bool:
     return bool(np.hypot(s[XC] - scenario.target[0], s[YC] - scenario.target[1]) <= scenario.goal_radius)
 
 
+#: Config fields the structure layer never reads (UAV layer, observation, reward).  Every
+#: other field, including any added later, is part of the plan cache key.
+UAV_ONLY_FIELDS = frozenset({"HP_uav", "HC_uav", "v0", "v_min", "v_max", "dalpha_max", "u1_max", "d1", "d2",
+                             "l3", "l4", "neighbours", "obstacle_slots", "reward_scale", "uav_weights"})
+
+
 def _structure_cfg_key(cfg: FormationConfig) -> tuple:
-    keys = ("dt", "HP_ell", "HC_ell", "a0", "b0", "l1", "l2", "v_c_min", "v_c_max", "axis_min")
-    return tuple(getattr(cfg, k) for k in keys) + cfg.structure_u_max + tuple(vars(cfg.structure_weights).values())
+    return tuple((f.name, getattr(cfg, f.name)) for f in dataclasses.fields(cfg) if f.name not in UAV_ONLY_FIELDS)
 
 
 def clear_plan_cache() -> None:

@@ -1,0 +1,365 @@
+"""Guidance of the structure layer: a reference path through free space and the
+look-ahead point J_target aims at (``cfg.guidance = "path"``, docs/model.md §Guidance).
+
+Eq. (7) pulls the centre straight at the target, so a gap off the straight line
+is found only if J_c happens to push the ellipse into it; usually the ellipse
+slides along the wall instead.  Here a path is planned once per scenario:
+
+- free space is a grid (``GRID_STEP`` m, coarser for huge layouts) over the
+  layout's bounding box plus a margin; a cell is free when its clearance
+  (distance to the nearest obstacle) is at least ``r_min = cfg.l1``, the
+  half-width below which J_abmin is at its maximum: the obstacles are inflated
+  by the structure's smallest reasonable half-width, so a usable gap is at
+  least ``2 * l1`` wide (140 m by default).  Cells within ``r_min`` of the
+  start or the target are free unless inside an obstacle, so obstacles near
+  them do not block;
+- a shortest path over 16-connected cells whose length is weighted by
+  ``1 + CLEARANCE_WEIGHT * max(0, 1 - clearance / cfg.a0)^2`` keeps to the
+  middle of gaps and well clear of corners (Dijkstra, compiled with numba);
+- the grid path is shortened into a polyline by string pulling: straight
+  segments replace runs of it wherever they keep its clearance.
+
+:class:`ReferencePath` projects the centre onto the path (monotone progress,
+searched in a window after the previous projection) and returns the point
+``cfg.lookahead`` m further along it, clamped at the target.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections import OrderedDict
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from .config import FormationConfig
+from .scenarios import Scenario
+
+FloatArray = NDArray[np.float64]
+
+GRID_STEP = 10.0  #: grid cell size [m]
+MAX_CELLS = 400_000  #: the cell size grows beyond this many cells
+CLEARANCE_WEIGHT = 4.0  #: extra cost per metre where clearance is 0 (falls to 0 at clearance a0)
+LEAD = 150.0  #: straight lead-in and lead-out at each bottleneck [m]
+MAX_LEG_ANGLE = math.radians(35.0)  #: steepest leg between leads, to the bottleneck's axis
+_SEARCH_BACK, _SEARCH_AHEAD = 20.0, 300.0  # projection window around the previous progress [m]
+
+
+class ReferencePath:
+    """A polyline ``points`` ``(P, 2)`` from the start to the target, with arc length."""
+
+    def __init__(self, points: FloatArray) -> None:
+        self.points = np.asarray(points, float)
+        seg = np.diff(self.points, axis=0)
+        self.seg_len = np.hypot(seg[:, 0], seg[:, 1])
+        self.cum = np.concatenate([[0.0], np.cumsum(self.seg_len)])
+        self.length = float(self.cum[-1])
+
+    def point_at(self, s: float) -> FloatArray:
+        """The point at arc length ``s`` [m] (clamped to the ends)."""
+        if s >= self.length:
+            return self.points[-1].copy()
+        i = int(np.searchsorted(self.cum, max(s, 0.0), side="right")) - 1
+        f = (max(s, 0.0) - self.cum[i]) / self.seg_len[i]
+        return self.points[i] + f * (self.points[i + 1] - self.points[i])
+
+    def project(self, p: FloatArray, s_prev: float = 0.0) -> float:
+        """Arc length of the closest point to ``p`` among the segments within
+        ``[s_prev - 20, s_prev + 300]`` m (so progress never jumps to another branch)."""
+        lo = int(np.searchsorted(self.cum, s_prev - _SEARCH_BACK, side="right")) - 1
+        hi = int(np.searchsorted(self.cum, s_prev + _SEARCH_AHEAD, side="left"))
+        lo, hi = max(lo, 0), min(max(hi, lo + 1), len(self.seg_len))
+        a, d, L = self.points[lo:hi], np.diff(self.points[lo : hi + 1], axis=0), self.seg_len[lo:hi]
+        t = np.clip(np.einsum("ij,ij->i", p - a, d) / np.maximum(L * L, 1e-12), 0.0, 1.0)
+        q = a + t[:, None] * d
+        k = int(np.argmin(np.hypot(q[:, 0] - p[0], q[:, 1] - p[1])))
+        return float(max(self.cum[lo + k] + t[k] * L[k], s_prev - _SEARCH_BACK))
+
+    def lookahead(self, p: FloatArray, s_prev: float, distance: float) -> tuple[FloatArray, float]:
+        """The look-ahead point and the new progress for a centre at ``p``."""
+        s = self.project(p, s_prev)
+        return self.point_at(s + distance), s
+
+    def carrots(self, p: FloatArray, s_prev: float, distance: float, spacing: float,
+                n: int) -> tuple[FloatArray, float]:
+        """Points ``(n, 2)`` at ``distance + k * spacing`` (k = 1..n) ahead of the projection
+        of ``p``, clamped at the end, and the new progress."""
+        s = self.project(p, s_prev)
+        arc = np.clip(s + distance + spacing * np.arange(1, n + 1), 0.0, self.length)
+        i = np.clip(np.searchsorted(self.cum, arc, side="right") - 1, 0, len(self.seg_len) - 1)
+        f = ((arc - self.cum[i]) / np.maximum(self.seg_len[i], 1e-12))[:, None]
+        return self.points[i] + f * (self.points[i + 1] - self.points[i]), s
+
+
+# --------------------------------------------------------------------------
+# Planning
+# --------------------------------------------------------------------------
+
+def reference_path(scenario: Scenario, cfg: FormationConfig) -> FloatArray:
+    """The reference path ``(P, 2)`` [m] from the start to the target.
+
+    Raises ValueError naming the blocking obstacles when no gap is at least
+    ``2 * cfg.l1`` wide.  Deterministic; cached per scenario and config.
+    """
+    key = (scenario.structure_key()[:3], cfg.l1, cfg.a0)
+    if key not in _PATHS:
+        _PATHS[key] = _plan(scenario, cfg)
+        if len(_PATHS) > 256:
+            _PATHS.popitem(last=False)
+    return _PATHS[key].copy()
+
+
+_PATHS: OrderedDict[tuple, FloatArray] = OrderedDict()
+
+
+def _plan(scenario: Scenario, cfg: FormationConfig) -> FloatArray:
+    start, target = np.asarray(scenario.start), np.asarray(scenario.target)
+    if not scenario.obstacles:
+        return np.stack([start, target])
+    r_min = cfg.l1
+    grid = _Grid(scenario, margin=2 * cfg.a0 + r_min)
+    clear, owner = grid.clearance(scenario.obstacles)
+    near_ends = (grid.dist_to(start) <= r_min) | (grid.dist_to(target) <= r_min)
+    free = (clear >= r_min) | (near_ends & (clear > 0))
+    weight = 1.0 + CLEARANCE_WEIGHT * np.maximum(0.0, 1.0 - clear / cfg.a0) ** 2
+    i0, i1 = grid.index(start), grid.index(target)
+    free.flat[[i0, i1]] = True
+    dist, parent = _dijkstra(free.ravel(), weight.ravel(), grid.nx, grid.ny, i0, i1)
+    if not np.isfinite(dist[i1]):
+        raise ValueError(_blocked_message(scenario, grid, free, np.isfinite(dist), owner, r_min, i0, i1))
+    cells = [i1]
+    while cells[-1] != i0:
+        cells.append(int(parent[cells[-1]]))
+    pts = grid.centre(np.array(cells[::-1]))
+    pts[0], pts[-1] = start, target
+    return _with_lead_ins(pts, scenario.obstacles, cfg, grid.h)
+
+
+def _bottlenecks(clear: FloatArray, a0: float, window: int) -> list[tuple[int, int]]:
+    """Runs ``(first, last)`` of grid-path indices at a local clearance minimum below ``a0``
+    (within 2 m of it): the places where the structure must deform to pass."""
+    n, out = len(clear), []
+    for i in range(1, n - 1):
+        c = clear[i]
+        if c >= a0 or c > clear[max(0, i - window) : i + window + 1].min() or (out and i <= out[-1][1]):
+            continue
+        lo, hi = i, i
+        while lo > 0 and clear[lo - 1] <= c + 2.0:
+            lo -= 1
+        while hi < n - 1 and clear[hi + 1] <= c + 2.0:
+            hi += 1
+        out.append((lo, hi))
+    return out
+
+
+def _with_lead_ins(pts: FloatArray, obstacles: tuple[FloatArray, ...], cfg: FormationConfig, h: float) -> FloatArray:
+    """The string-pulled path, straight through each bottleneck and for up to
+    ``LEAD`` m before and after it, so the structure arrives aligned with the gap."""
+    clear = _clearance_at(pts, obstacles)
+    necks = _bottlenecks(clear, cfg.a0, max(1, int(LEAD / h)))
+    axes = [_axis(pts, e, x) for e, x in necks]
+    room = _lead_room(pts, necks, axes)
+    out, prev_pt, prev_i = [], pts[0], 0
+    for k, (e, x) in enumerate(necks):
+        d = axes[k]
+        d_in = _lead(pts[e], -d, room[k], obstacles, cfg.l1)
+        d_out = _lead(pts[x], d, room[k + 1], obstacles, cfg.l1)
+        lead_in, lead_out = pts[e] - d_in * d, pts[x] + d_out * d
+        j = prev_i + int(np.argmin(np.hypot(*(pts[prev_i : e + 1] - lead_in).T)))
+        out += _piece(prev_pt, pts[prev_i + 1 : j], lead_in, clear[prev_i + 1 : j], obstacles, cfg.a0, h)[:-1]
+        out += [lead_in, pts[e]] + ([pts[x]] if x > e else [])
+        prev_pt = lead_out
+        prev_i = x + int(np.argmin(np.hypot(*(pts[x:] - lead_out).T)))
+    out += _piece(prev_pt, pts[prev_i + 1 : -1], pts[-1], clear[prev_i + 1 : -1], obstacles, cfg.a0, h)
+    P = np.array(out)
+    keep = np.concatenate([[True], np.hypot(*np.diff(P, axis=0).T) > 1e-6])
+    return P[keep]
+
+
+def _lead_room(pts: FloatArray, necks: list[tuple[int, int]], axes: list[FloatArray]) -> list[float]:
+    """Lead lengths before neck 0, between consecutive necks (shared) and after the last.
+
+    Between two necks the leads leave a connecting leg no steeper than ``MAX_LEG_ANGLE``
+    to the axis: a gate offset sideways from the previous one needs room to turn."""
+    ends = [(0, None)] + [(e, x) for e, x in necks] + [(len(pts) - 1, None)]
+    room = []
+    for k in range(len(necks) + 1):
+        p = pts[ends[k][1] if ends[k][1] is not None else ends[k][0]]
+        q = pts[ends[k + 1][0]]
+        d = axes[0] if k == 0 else axes[k - 1]
+        along, across = _split_along(q - p, d)
+        share = 0.5 if 0 < k < len(necks) else 1.0
+        room.append(min(LEAD, share * max(0.0, along - across / math.tan(MAX_LEG_ANGLE))))
+    return room
+
+
+def _split_along(w: FloatArray, d: FloatArray) -> tuple[float, float]:
+    return float(w @ d), float(abs(w[0] * d[1] - w[1] * d[0]))
+
+
+def _axis(pts: FloatArray, e: int, x: int) -> FloatArray:
+    """Unit direction of the path through a bottleneck (over at least 2 cells each side)."""
+    a, b = pts[max(e - 2, 0)], pts[min(x + 2, len(pts) - 1)]
+    d = b - a
+    return d / np.hypot(*d)
+
+
+def _lead(p: FloatArray, d: FloatArray, length: float, obstacles: tuple[FloatArray, ...], r_min: float) -> float:
+    """The longest of ``length``, halved up to 4 times, whose segment from ``p`` along ``d``
+    keeps ``r_min`` clearance (0 if none does)."""
+    for _ in range(5):
+        if length <= 0:
+            return 0.0
+        if _segment_ok(p, p + length * d, r_min, obstacles, 5.0):
+            return length
+        length *= 0.5
+    return 0.0
+
+
+def _piece(p: FloatArray, mid: FloatArray, q: FloatArray, mid_clear: FloatArray, obstacles: tuple[FloatArray, ...],
+           r_pref: float, h: float) -> list[FloatArray]:
+    """String-pulled polyline from ``p`` to ``q`` along the grid points ``mid``."""
+    pts = np.concatenate([p[None], mid, q[None]])
+    clear = np.concatenate([_clearance_at(p[None], obstacles), mid_clear, _clearance_at(q[None], obstacles)])
+    return list(_pull_string(pts, clear, obstacles, r_pref, h))
+
+
+class _Grid:
+    """Cell centres over the layout's bounding box plus ``margin``."""
+
+    def __init__(self, scenario: Scenario, margin: float) -> None:
+        pts = np.concatenate([np.array([scenario.start, scenario.target]), *scenario.obstacles])
+        lo, hi = pts.min(0) - margin, pts.max(0) + margin
+        area = float(np.prod(hi - lo))
+        self.h = max(GRID_STEP, math.sqrt(area / MAX_CELLS))
+        self.nx, self.ny = (np.ceil((hi - lo) / self.h).astype(int) + 1).tolist()
+        self.lo = lo
+        gx, gy = np.meshgrid(lo[0] + self.h * np.arange(self.nx), lo[1] + self.h * np.arange(self.ny), indexing="ij")
+        self.x, self.y = gx, gy
+
+    def index(self, p: FloatArray) -> int:
+        i, j = np.clip(np.rint((p - self.lo) / self.h).astype(int), 0, [self.nx - 1, self.ny - 1])
+        return int(i * self.ny + j)
+
+    def centre(self, idx: NDArray[np.intp]) -> FloatArray:
+        i, j = np.divmod(idx, self.ny)
+        return np.column_stack([self.lo[0] + self.h * i, self.lo[1] + self.h * j])
+
+    def dist_to(self, p: FloatArray) -> FloatArray:
+        return np.hypot(self.x - p[0], self.y - p[1])
+
+    def clearance(self, obstacles: tuple[FloatArray, ...]) -> tuple[FloatArray, NDArray[np.intp]]:
+        """Distance [m] of each cell to the nearest obstacle (0 inside), and that obstacle."""
+        d = np.stack([_polygon_distance(self.x, self.y, o) for o in obstacles])
+        return d.min(0), d.argmin(0)
+
+
+def _polygon_distance(x: FloatArray, y: FloatArray, poly: FloatArray) -> FloatArray:
+    """Distance of points to a convex counter-clockwise polygon (0 inside)."""
+    out = np.full(x.shape, np.inf)
+    inside = np.ones(x.shape, bool)
+    for a, b in zip(poly, np.roll(poly, -1, 0), strict=True):
+        e = b - a
+        px, py = x - a[0], y - a[1]
+        inside &= e[0] * py - e[1] * px >= 0
+        t = np.clip((px * e[0] + py * e[1]) / max(e @ e, 1e-12), 0.0, 1.0)
+        out = np.minimum(out, np.hypot(px - t * e[0], py - t * e[1]))
+    return np.where(inside, 0.0, out)
+
+
+_MOVES = np.array([(di, dj) for di in range(-2, 3) for dj in range(-2, 3)
+                   if (di, dj) != (0, 0) and math.gcd(abs(di), abs(dj)) == 1], dtype=np.int64)
+
+
+@numba.njit(cache=True)
+def _dijkstra_kernel(free, weight, nx, ny, src, dst, moves):  # pragma: no cover - compiled
+    n = nx * ny
+    dist = np.full(n, np.inf)
+    parent = np.full(n, -1, np.int64)
+    dist[src] = 0.0
+    heap = [(0.0, src)]
+    while heap:
+        d, u = heapq.heappop(heap)
+        if d > dist[u]:
+            continue
+        if u == dst:
+            break
+        ui, uj = u // ny, u % ny
+        for m in range(moves.shape[0]):
+            vi, vj = ui + moves[m, 0], uj + moves[m, 1]
+            if vi < 0 or vj < 0 or vi >= nx or vj >= ny:
+                continue
+            v = vi * ny + vj
+            # A knight move must not jump a blocked corner: its two halves' cells must be free.
+            if not free[v] or not free[(ui + moves[m, 0] // 2) * ny + uj + moves[m, 1] // 2]:
+                continue
+            nd = d + math.hypot(moves[m, 0], moves[m, 1]) * 0.5 * (weight[u] + weight[v])
+            if nd < dist[v]:
+                dist[v] = nd
+                parent[v] = u
+                heapq.heappush(heap, (nd, v))
+    return dist, parent
+
+
+def _dijkstra(free: NDArray[np.bool_], weight: FloatArray, nx: int, ny: int,
+              src: int, dst: int) -> tuple[FloatArray, NDArray[np.int64]]:
+    return _dijkstra_kernel(free, weight, nx, ny, np.int64(src), np.int64(dst), _MOVES)
+
+
+def _clearance_at(p: FloatArray, obstacles: tuple[FloatArray, ...]) -> FloatArray:
+    return np.min([_polygon_distance(p[:, 0], p[:, 1], o) for o in obstacles], axis=0)
+
+
+def _pull_string(pts: FloatArray, clear: FloatArray, obstacles: tuple[FloatArray, ...], r_pref: float,
+                 h: float) -> FloatArray:
+    """Replace runs of the grid path by straight segments that keep its clearance.
+
+    From each kept point, jump to the farthest later point (binary search) whose
+    straight segment is nowhere closer to an obstacle than the grid path between
+    them is (less 1 m), capped at ``r_pref``: gaps stay centred, corners are cut
+    only where free space is wide.
+    """
+    out, i, n = [pts[0]], 0, len(pts)
+    while i < n - 1:
+        lo, hi = i + 1, n - 1
+        floor = np.minimum.accumulate(clear[i:])  # floor[j - i] = min clearance of the grid path i..j
+        while lo < hi:
+            j = (lo + hi + 1) // 2
+            if _segment_ok(pts[i], pts[j], min(floor[j - i] - 1.0, r_pref), obstacles, h):
+                lo = j
+            else:
+                hi = j - 1
+        i = lo
+        out.append(pts[i])
+    return np.array(out)
+
+
+def _segment_ok(p: FloatArray, q: FloatArray, need: float, obstacles: tuple[FloatArray, ...], h: float) -> bool:
+    n = max(2, int(np.hypot(*(q - p)) / (0.5 * h)) + 1)
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    return bool(_clearance_at(p + t * (q - p), obstacles).min() >= need)
+
+
+def _blocked_message(scenario: Scenario, grid: _Grid, free: NDArray[np.bool_], from_start: NDArray[np.bool_],
+                     owner: NDArray[np.intp], r_min: float, i0: int, i1: int) -> str:
+    """Name the obstacles whose surroundings (closer than ``r_min``) border both the region
+    reachable from the start and the region reachable from the target."""
+    from_target = np.isfinite(_dijkstra(free.ravel(), np.ones(free.size), grid.nx, grid.ny, i1, i0)[0])
+    near_s, near_t = (_dilate(r.reshape(free.shape)) & ~free for r in (from_start, from_target))
+    blocking = sorted(set(np.unique(owner[near_s]).tolist()) & set(np.unique(owner[near_t]).tolist()))
+    names = ", ".join(f"obstacle {i}" for i in blocking) or "the obstacles"
+    return (f"scenario {scenario.name!r}: no passage from the start to the target at least {2 * r_min:g} m wide "
+            f"(2 * l1, the structure's smallest half-width doubled); blocked by {names}")
+
+
+def _dilate(r: NDArray[np.bool_], k: int = 1) -> NDArray[np.bool_]:
+    for _ in range(k):
+        d = r.copy()
+        d[1:] |= r[:-1]
+        d[:-1] |= r[1:]
+        d[:, 1:] |= r[:, :-1]
+        d[:, :-1] |= r[:, 1:]
+        r = d
+    return r

@@ -1,0 +1,369 @@
+"""Compiled candidate evaluation of the structure MPC (numba, ``cache=True``).
+
+One call evaluates ``S`` candidate input sequences from one state: the blocked
+rollout (:func:`formation_env.dynamics.structure_rollout_blocked`, the held tail
+in the same closed form), the five J_z terms
+(:func:`formation_env.costs.structure_cost_terms`) and the exact ellipse ∩
+polygon areas (:func:`formation_env.geometry.ellipse_polygon_intersection_areas`).
+Those numpy functions stay the reference: ``tests/test_structure_kernel.py``
+checks equality to 1e-9 relative.  The arithmetic follows them operation by
+operation; only the libm (cos, sin, atan2) and the summation order differ.
+
+With ``NUMBA_DISABLE_JIT=1`` the kernel still runs, as slow Python;
+:func:`kernel_available` tells the structure MPC to use numpy then.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from .config import FormationConfig
+
+FloatArray = NDArray[np.float64]
+
+
+def kernel_available() -> bool:
+    """False when numba's JIT is disabled (the kernel would run as Python)."""
+    return not numba.config.DISABLE_JIT
+
+
+def kernel_params(cfg: FormationConfig) -> FloatArray:
+    """The scalars the kernel reads, in its order."""
+    w = cfg.structure_weights
+    return np.array([cfg.dt, cfg.v_c_min, cfg.v_c_max, cfg.axis_min, cfg.A0, cfg.a0, cfg.b0, cfg.l1, cfg.l2,
+                     w.w_target, w.w_v, w.w_ab, w.w_abmin, w.w_c], dtype=np.float64)
+
+
+@numba.njit(cache=True)
+def _rollout(s0, U, HP, p, traj):  # pragma: no cover - compiled
+    dt, vmin, vmax, amin = p[0], p[1], p[2], p[3]
+    S, HC = U.shape[0], U.shape[1]
+    hc = min(HC, HP)
+    for i in range(S):
+        x, y, v, al, th, a, b = s0[0], s0[1], s0[2], s0[3], s0[4], s0[5], s0[6]
+        for k in range(hc):
+            u = U[i, k]
+            nx, ny = x + dt * v * math.cos(al), y + dt * v * math.sin(al)
+            v = min(max(v + dt * u[0], vmin), vmax)
+            al, th = al + dt * u[1], th + dt * u[2]
+            a, b = max(a + dt * u[3], amin), max(b + dt * u[4], amin)
+            x, y = nx, ny
+            traj[i, k, 0], traj[i, k, 1], traj[i, k, 2], traj[i, k, 3] = x, y, v, al
+            traj[i, k, 4], traj[i, k, 5], traj[i, k, 6] = th, a, b
+        # Held tail in closed form, as structure_rollout_blocked computes it.
+        u = U[i, hc - 1]
+        cx, cy, v_prev, al_prev = 0.0, 0.0, v, al
+        for k in range(hc, HP):
+            j = (k - hc + 1) * dt
+            cx += v_prev * math.cos(al_prev)
+            cy += v_prev * math.sin(al_prev)
+            v_prev = min(max(v + j * u[0], vmin), vmax)
+            al_prev = al + j * u[1]
+            traj[i, k, 0], traj[i, k, 1] = x + dt * cx, y + dt * cy
+            traj[i, k, 2], traj[i, k, 3], traj[i, k, 4] = v_prev, al_prev, th + j * u[2]
+            traj[i, k, 5], traj[i, k, 6] = max(a + j * u[3], amin), max(b + j * u[4], amin)
+
+
+@numba.njit(cache=True)
+def _sector(px, py, qx, qy):  # pragma: no cover - compiled
+    return 0.5 * math.atan2(px * qy - py * qx, px * qx + py * qy)
+
+
+@numba.njit(cache=True)
+def _area(cx, cy, a, b, c, s, polys, j, orient, uv, ev):  # pragma: no cover - compiled
+    """Exact area of one ellipse ∩ convex polygon, as ``geometry._unit_disc_area_xy``.
+
+    The polygon is ``polys[j]``, ``orient[j]`` the sign of its area; ``uv`` and ``ev``
+    are scratch space (V, 2) and (2V, 3); the caller has checked that the bounding boxes
+    meet.  Exits without arctangents: the unit disc entirely outside one edge's line (0),
+    no edge meeting the disc (0 or pi).  Otherwise the circular part is summed per arc
+    of the intersection's boundary (one arctangent each) instead of per edge; the
+    results differ from the reference's by rounding only (about 1e-16 of a * b)."""
+    V = polys.shape[1]
+    ia, ib = 1.0 / a, 1.0 / b
+    for m in range(V):  # in the unit-disc frame, counter-clockwise
+        q = m if orient[j] > 0 else V - 1 - m
+        px, py = polys[j, q, 0] - cx, polys[j, q, 1] - cy
+        uv[m, 0], uv[m, 1] = (c * px + s * py) * ia, (c * py - s * px) * ib
+    inside = True
+    for m in range(V):
+        n = (m + 1) % V
+        dx, dy = uv[n, 0] - uv[m, 0], uv[n, 1] - uv[m, 1]
+        # signed distance (times the edge length) of the centre to the edge's line, positive inside
+        dist = dy * uv[m, 0] - dx * uv[m, 1]
+        if dist < -1.000001 * math.sqrt(dx * dx + dy * dy):
+            return 0.0
+        inside = inside and dist >= 0
+    if not _touches(uv):
+        return math.pi * a * b if inside else 0.0
+    return a * b * abs(_disc_area_by_arcs(uv, ev))
+
+
+@numba.njit(cache=True)
+def _disc_area_by_arcs(uv, ev):  # pragma: no cover - compiled
+    """Area of unit disc ∩ counter-clockwise convex polygon ``uv``: the pieces of edges
+    inside the disc as triangles with the centre, plus one sector per boundary arc
+    (from where the boundary leaves the disc to where it enters again)."""
+    V = uv.shape[0]
+    # ev (2V, 3): events along the boundary, (kind: 0 entry / 1 exit, x, y)
+    ne, total = 0, 0.0
+    for m in range(V):
+        n = (m + 1) % V
+        ax, ay, bx, by = uv[m, 0], uv[m, 1], uv[n, 0], uv[n, 1]
+        dx, dy = bx - ax, by - ay
+        dd = dx * dx + dy * dy
+        ad = ax * dx + ay * dy
+        disc = ad * ad - dd * (ax * ax + ay * ay - 1.0)
+        if not (disc > 0 and dd > 0):
+            continue
+        sq = math.sqrt(disc)
+        t1 = min(max((-ad - sq) / dd, 0.0), 1.0)
+        t2 = min(max((-ad + sq) / dd, 0.0), 1.0)
+        if t1 >= t2:
+            continue
+        p1x, p1y = ax + t1 * dx, ay + t1 * dy
+        if t2 >= 1:
+            p2x, p2y = bx, by
+        else:
+            p2x, p2y = ax + t2 * dx, ay + t2 * dy
+        total += 0.5 * (p1x * p2y - p1y * p2x)
+        if t1 > 0:
+            ev[ne, 0], ev[ne, 1], ev[ne, 2] = 0.0, p1x, p1y
+            ne += 1
+        if t2 < 1:
+            ev[ne, 0], ev[ne, 1], ev[ne, 2] = 1.0, p2x, p2y
+            ne += 1
+    for e in range(ne):
+        if ev[e, 0] == 1.0:
+            f = (e + 1) % ne
+            xx, xy, ex, ey = ev[e, 1], ev[e, 2], ev[f, 1], ev[f, 2]
+            ang = math.atan2(xx * ey - xy * ex, xx * ex + xy * ey)
+            if abs(ang) < 1e-9 or ev[f, 0] != 0.0:
+                return _disc_area_by_edges(uv)  # ambiguous (0 or 2 pi) or odd events: the reference sum
+            total += 0.5 * (ang if ang > 0 else ang + 2 * math.pi)
+    return total
+
+
+@numba.njit(cache=True)
+def _disc_area_by_edges(uv):  # pragma: no cover - compiled
+    """``geometry._unit_disc_area_xy`` for one polygon, edge by edge."""
+    V = uv.shape[0]
+    total = 0.0
+    for m in range(V):
+        n = (m + 1) % V
+        ax, ay, bx, by = uv[m, 0], uv[m, 1], uv[n, 0], uv[n, 1]
+        dx, dy = bx - ax, by - ay
+        dd = dx * dx + dy * dy
+        ad = ax * dx + ay * dy
+        disc = ad * ad - dd * (ax * ax + ay * ay - 1.0)
+        sq = math.sqrt(max(disc, 0.0))
+        inv = 1.0 / dd if (disc > 0 and dd > 0) else 0.0
+        t1 = min(max((-ad - sq) * inv, 0.0), 1.0)
+        t2 = min(max((-ad + sq) * inv, 0.0), 1.0)
+        p1x, p1y = ax + t1 * dx, ay + t1 * dy
+        if t2 >= 1:
+            p2x, p2y = bx, by
+        else:
+            p2x, p2y = ax + t2 * dx, ay + t2 * dy
+        s2 = _sector(p2x, p2y, bx, by) if (t2 < 1 and dd > 0) else 0.0
+        s1 = _sector(ax, ay, p1x, p1y) if t1 > 0 else 0.0  # t1 = 0: p1 = a, a zero sector
+        total += s1 + 0.5 * (p1x * p2y - p1y * p2x) + s2
+    return total
+
+
+@numba.njit(cache=True)
+def ellipse_polygon_area(cx, cy, a, b, theta, poly):  # pragma: no cover - compiled
+    """The kernel's area of one ellipse ∩ convex polygon ``(V, 2)`` (for tests)."""
+    polys = poly.reshape((1,) + poly.shape)
+    box, orient = _boxes(polys)
+    c, s = math.cos(theta), math.sin(theta)
+    hx, hy = math.sqrt((a * c) ** 2 + (b * s) ** 2), math.sqrt((a * s) ** 2 + (b * c) ** 2)
+    if not (cx + hx > box[0, 0] and cx - hx < box[0, 1] and cy + hy > box[0, 2] and cy - hy < box[0, 3]):
+        return 0.0
+    return _area(cx, cy, a, b, c, s, polys, 0, orient,
+                 np.empty((poly.shape[0], 2)), np.empty((2 * poly.shape[0], 3)))
+
+
+@numba.njit(cache=True)
+def _boxes(obstacles):  # pragma: no cover - compiled
+    """Bounding boxes (L, 4) and orientation signs (L,) of packed polygons."""
+    L, V = obstacles.shape[0], obstacles.shape[1]
+    box = np.empty((L, 4))
+    orient = np.empty(L)
+    for m in range(L):
+        box[m, 0], box[m, 1] = obstacles[m, :, 0].min(), obstacles[m, :, 0].max()
+        box[m, 2], box[m, 3] = obstacles[m, :, 1].min(), obstacles[m, :, 1].max()
+        area2 = 0.0
+        for q in range(V):
+            r = (q + 1) % V
+            area2 += obstacles[m, q, 0] * obstacles[m, r, 1] - obstacles[m, q, 1] * obstacles[m, r, 0]
+        orient[m] = 1.0 if area2 > 0 else -1.0
+    return box, orient
+
+
+@numba.njit(cache=True)
+def _touches(uv):  # pragma: no cover - compiled
+    """Whether some edge of the polygon ``uv`` has a piece inside the unit disc."""
+    V = uv.shape[0]
+    for m in range(V):
+        n = (m + 1) % V
+        ax, ay = uv[m, 0], uv[m, 1]
+        dx, dy = uv[n, 0] - ax, uv[n, 1] - ay
+        dd = dx * dx + dy * dy
+        ad = ax * dx + ay * dy
+        disc = ad * ad - dd * (ax * ax + ay * ay - 1.0)
+        if disc > 0 and dd > 0:
+            sq = math.sqrt(disc)
+            if min(max((-ad - sq) / dd, 0.0), 1.0) < min(max((-ad + sq) / dd, 0.0), 1.0):
+                return True
+    return False
+
+
+@numba.njit(cache=True)
+def _blend(x, l1, l2):  # pragma: no cover - compiled
+    t = min(max((x - l1) / l2, 0.0), 1.0)
+    if t <= 0.0:  # the values the formula gives there, without the cosine
+        return 1.0
+    if t >= 1.0:
+        return 0.0
+    return 0.5 * (1.0 + math.cos(math.pi * t))
+
+
+@numba.njit(cache=True)
+def _terms(traj, obstacles, goal, p, terms):  # pragma: no cover - compiled
+    A0, a0, b0, l1, l2 = p[4], p[5], p[6], p[7], p[8]
+    S, HP, L, V = traj.shape[0], traj.shape[1], obstacles.shape[0], obstacles.shape[1]
+    box, orient = _boxes(obstacles)
+    uv, ev = np.empty((V, 2)), np.empty((2 * V, 3))
+    th_prev, c, s = np.nan, 1.0, 0.0
+    for i in range(S):
+        jt, jv, jab, jmin, jc = 0.0, 0.0, 0.0, 0.0, 0.0
+        for k in range(HP):
+            x, y, th, a, b = traj[i, k, 0], traj[i, k, 1], traj[i, k, 4], traj[i, k, 5], traj[i, k, 6]
+            gx, gy = x - goal[k, 0], y - goal[k, 1]
+            jt += math.sqrt(gx * gx + gy * gy)
+            jv += abs(math.pi * a * b - A0)
+            jab += abs(a - a0) / a0 + abs(b - b0) / b0
+            jmin += _blend(a, l1, l2) + _blend(b, l1, l2)
+            hw = (HP - (k + 1)) / HP
+            if hw > 0 and L > 0:
+                if th != th_prev:  # theta is often constant (u_theta = 0): skip the trigonometry
+                    c, s, th_prev = math.cos(th), math.sin(th), th
+                ac, bs, as_, bc = a * c, b * s, a * s, b * c
+                hx, hy = math.sqrt(ac * ac + bs * bs), math.sqrt(as_ * as_ + bc * bc)
+                ov = 0.0
+                for m in range(L):
+                    # Bounding boxes apart: area 0, as the reference skips.  Tested here, not in
+                    # _area: a call with array arguments costs more than the test (reference counts).
+                    if x + hx > box[m, 0] and x - hx < box[m, 1] and y + hy > box[m, 2] and y - hy < box[m, 3]:
+                        ov += _area(x, y, a, b, c, s, obstacles, m, orient, uv, ev)
+                jc += hw * ov
+        terms[i, 0], terms[i, 1], terms[i, 2] = p[9] * jt, p[10] * jv, p[11] * jab
+        terms[i, 3], terms[i, 4] = p[12] * jmin, p[13] * jc
+
+
+@numba.njit(cache=True)
+def evaluate_candidates(s0, U, HP, p, obstacles, goal):  # pragma: no cover - compiled
+    """Predictions ``(S, HP, 7)`` and terms ``(S, 5)`` (J_target, J_v, J_ab, J_abmin, J_c)
+    of candidates ``U`` ``(S, HC, 5)`` from ``s0`` ``(7,)``; ``p`` from :func:`kernel_params`,
+    ``goal`` ``(HP, 2)`` the J_target point of each predicted step."""
+    traj = np.empty((U.shape[0], HP, 7))
+    terms = np.empty((U.shape[0], 5))
+    _rollout(s0, U, HP, p, traj)
+    _terms(traj, obstacles, goal, p, terms)
+    return traj, terms
+
+
+# --------------------------------------------------------------------------
+# One whole solve, compiled: formation_env.optim.SamplingOptimizer for B = 1
+# --------------------------------------------------------------------------
+
+@numba.njit(cache=True)
+def _costs(s0, U, HP, p, obstacles, goal, traj, terms, J):  # pragma: no cover - compiled
+    _rollout(s0, U, HP, p, traj)
+    _terms(traj, obstacles, goal, p, terms)
+    for i in range(U.shape[0]):
+        J[i] = terms[i, 0] + terms[i, 1] + terms[i, 2] + terms[i, 3] + terms[i, 4]
+
+
+@numba.njit(cache=True)
+def _keep(S, J, traj, terms, bU, bJ, btraj, bterms, first):  # pragma: no cover - compiled
+    """The incumbent becomes the batch's first best candidate if it is strictly better."""
+    i = np.argmin(J)
+    if first or J[i] < bJ[0]:
+        bU[:] = S[i]
+        bJ[0] = J[i]
+        btraj[:] = traj[i]
+        bterms[:] = terms[i]
+        return True
+    return False
+
+
+@numba.njit(cache=True)
+def solve_structure(s0, warm, prims, noise, st, active, u_max, HP, p, obstacles, goal):  # pragma: no cover
+    """:meth:`formation_env.optim.SamplingOptimizer.solve` for one structure problem with
+    :func:`evaluate_candidates` as the cost, in one compiled call.
+
+    ``noise`` ``(n_iters, n_samples, HC, 5)`` are the optimizer's standard normal draws
+    (the same stream), ``st`` = (n_elite, std0, std_decay, n_polish, polish_step,
+    keep_best_in_samples).  Returns the best inputs, its cost, prediction and terms."""
+    HC, m = warm.shape
+    n_elite, std0, decay, n_polish, step = int(st[0]), st[1], st[2], int(st[3]), st[4]
+    bU, bJ = np.empty((HC, m)), np.empty(1)
+    btraj, bterms = np.empty((HP, 7)), np.empty(5)
+    # 1. warm start, zero, primitives
+    S = np.zeros((2 + prims.shape[0], HC, m))
+    S[0] = warm
+    S[2:] = prims
+    traj, terms, J = np.empty((S.shape[0], HP, 7)), np.empty((S.shape[0], 5)), np.empty(S.shape[0])
+    _costs(s0, S, HP, p, obstacles, goal, traj, terms, J)
+    _keep(S, J, traj, terms, bU, bJ, btraj, bterms, True)
+    # 2. cross-entropy
+    n_iters, n_samples = noise.shape[0], noise.shape[1]
+    mean, std = bU.copy(), np.zeros((HC, m))
+    for q in active:
+        std[:, q] = std0 * u_max[q]
+    S = np.empty((n_samples, HC, m))
+    traj, terms, J = np.empty((n_samples, HP, 7)), np.empty((n_samples, 5)), np.empty(n_samples)
+    for it in range(n_iters):
+        for i in range(n_samples):
+            for k in range(HC):
+                for q in range(m):
+                    S[i, k, q] = min(max(mean[k, q] + noise[it, i, k, q] * std[k, q], -u_max[q]), u_max[q])
+        if st[5] > 0:
+            S[0] = bU
+        _costs(s0, S, HP, p, obstacles, goal, traj, terms, J)
+        order = np.argsort(J)[:n_elite]
+        _keep(S, J, traj, terms, bU, bJ, btraj, bterms, False)
+        for k in range(HC):
+            for q in range(m):
+                acc = 0.0
+                for e in order:
+                    acc += S[e, k, q]
+                mu = acc / n_elite
+                var = 0.0
+                for e in order:
+                    var += (S[e, k, q] - mu) * (S[e, k, q] - mu)
+                mean[k, q] = 0.5 * (mu + bU[k, q])
+                std[k, q] = (0.5 * math.sqrt(var / n_elite) + 0.5 * std[k, q]) * decay
+    # 3. compass polish
+    na = active.shape[0]
+    n = na * HC
+    S = np.empty((2 * n, HC, m))
+    traj, terms, J = np.empty((2 * n, HP, 7)), np.empty((2 * n, 5)), np.empty(2 * n)
+    for _ in range(n_polish):
+        for i in range(n):
+            k, q = i // na, active[i % na]
+            S[i] = bU
+            S[n + i] = bU
+            d = step * u_max[q]
+            S[i, k, q] = min(max(bU[k, q] + d, -u_max[q]), u_max[q])
+            S[n + i, k, q] = min(max(bU[k, q] + -d, -u_max[q]), u_max[q])
+        _costs(s0, S, HP, p, obstacles, goal, traj, terms, J)
+        if not _keep(S, J, traj, terms, bU, bJ, btraj, bterms, False):
+            step *= 0.5
+    return bU, bJ[0], btraj, bterms

@@ -1,0 +1,130 @@
+"""Guidance: the reference path through free space, and the structure passing gaps on it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from formation_env import FormationConfig, Scenario
+from formation_env.costs import structure_obstacle_areas
+from formation_env.dynamics import A, B
+from formation_env.guidance import ReferencePath, reference_path
+from formation_env.structure_mpc import plan_structure
+
+CFG = FormationConfig()
+
+
+def _rot(P: np.ndarray, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.asarray(P, float) @ np.array([[c, -s], [s, c]]).T
+
+
+def shifted_passage(dy: float) -> Scenario:
+    """The paper's passage with its gap moved by ``dy`` (the target by ``dy / 2``)."""
+    obs = [[[900, 120 + dy], [1100, 120 + dy], [1100, 520 + dy], [900, 520 + dy]],
+           [[900, -520 + dy], [1100, -520 + dy], [1100, -120 + dy], [900, -120 + dy]]]
+    return Scenario(target=(2000, dy / 2), obstacles=obs, max_cycles=700)
+
+
+def gates(offsets: list[float], spacing: float = 600.0, angle: float = 0.0, half_wall: float = 1500.0) -> Scenario:
+    """Gates of two long walls (240 m gap, 150 m deep) every ``spacing`` m, the gap centres at
+    ``offsets``; the whole layout rotated by ``angle`` about the origin."""
+    obs = []
+    for i, dy in enumerate(offsets):
+        x = 700 + i * spacing
+        obs += [[[x, 120 + dy], [x + 150, 120 + dy], [x + 150, half_wall], [x, half_wall]],
+                [[x, -half_wall], [x + 150, -half_wall], [x + 150, -120 + dy], [x, -120 + dy]]]
+    target = [[700 + len(offsets) * spacing + 300, 0.0]]
+    return Scenario(start=tuple(_rot([[100.0, 0.0]], angle)[0]), target=tuple(_rot(target, angle)[0]),
+                    obstacles=[_rot(o, angle) for o in obs], max_cycles=int(500 + len(offsets) * spacing / 3))
+
+
+def rotated_polygons() -> Scenario:
+    """Gates of rotated quadrilaterals, a pentagon pair and triangles on a diagonal route."""
+    obs = [_rot([[-80, 120], [80, 140], [60, 600], [-100, 560]], 0.3) + [700, 0],
+           _rot([[-80, -120], [80, -100], [100, -560], [-60, -600]], 0.3) + [700, 0],
+           [[1300, 130], [1400, 120], [1480, 180], [1450, 600], [1320, 580]],
+           [[1300, -130], [1400, -120], [1480, -180], [1450, -600], [1320, -580]],
+           [[1900, 140], [2050, 160], [1950, 600]], [[1900, -140], [1950, -600], [2050, -160]]]
+    R = 0.4
+    return Scenario(start=tuple(_rot([[100.0, 0.0]], R)[0]), target=tuple(_rot([[2500.0, 0.0]], R)[0]),
+                    obstacles=[_rot(o, R) for o in obs], max_cycles=800)
+
+
+def _check_closed_loop(scen: Scenario, cfg: FormationConfig = CFG) -> None:
+    plan = plan_structure(scen, cfg, use_cache=False)
+    S = plan.states
+    area = np.pi * S[:, A] * S[:, B]
+    overlap = structure_obstacle_areas(S[:, None], scen.packed_obstacles)[:, 0].sum(-1) / area
+    assert plan.reached_step is not None, "the structure did not reach the target"
+    assert overlap.max() <= 0.005
+    assert np.max(np.abs(area - cfg.A0)) / cfg.A0 <= 0.15
+
+
+# --- the path itself ------------------------------------------------------------
+
+def _clearance(P: np.ndarray, scen: Scenario) -> float:
+    import shapely
+
+    line = shapely.LineString(P)
+    return min(line.distance(shapely.Polygon(o)) for o in scen.obstacles)
+
+
+@pytest.mark.parametrize("dy", [-150, -60, -25, 25, 60, 150])
+def test_path_runs_through_the_middle_of_a_shifted_gap(dy: float) -> None:
+    scen = shifted_passage(dy)
+    P = reference_path(scen, CFG)
+    np.testing.assert_array_equal(P[0], scen.start)
+    np.testing.assert_array_equal(P[-1], scen.target)
+    through = ReferencePath(P)
+    ys = [through.point_at(through.project(np.array([x, dy]), 0.0))[1] for x in (900.0, 1000.0, 1100.0)]
+    np.testing.assert_allclose(ys, dy, atol=10.0)
+    assert _clearance(P, scen) >= 0.9 * 120
+    np.testing.assert_array_equal(P, reference_path(scen, CFG))  # deterministic
+
+
+def test_path_keeps_the_smallest_half_width_from_polygons_and_near_obstacles() -> None:
+    scen = rotated_polygons()
+    assert _clearance(reference_path(scen, CFG), scen) >= CFG.l1 - 10.0  # grid cells of 10 m
+    near = Scenario(start=(0, 0), target=(1500, 0), obstacles=[[[-50, 40], [300, 40], [300, 200], [-50, 200]],
+                                                               [[1450, -300], [1600, -300], [1600, -40], [1450, -40]]])
+    P = reference_path(near, CFG)
+    assert len(P) >= 2 and np.allclose(P[[0, -1]], [near.start, near.target])
+
+
+def test_blocked_layout_is_rejected_naming_the_blocking_obstacles() -> None:
+    """The target walled in by four blocks with 100 m gaps (less than 2 * l1); obstacle 4 is elsewhere."""
+    ring = [[[1700, 250], [2250, 250], [2250, 400], [1700, 400]],
+            [[2300, -250], [2450, -250], [2450, 250], [2300, 250]],
+            [[1750, -400], [2300, -400], [2300, -250], [1750, -250]],
+            [[1550, -200], [1700, -200], [1700, 300], [1550, 300]]]
+    scen = Scenario(obstacles=ring + [[[600, -900], [700, -900], [700, -800], [600, -800]]])
+    with pytest.raises(ValueError, match=r"140 m wide.*blocked by obstacle 0, obstacle 1, obstacle 2, obstacle 3$"):
+        reference_path(scen, CFG)
+    with pytest.raises(ValueError, match="obstacle 3"):
+        plan_structure(scen, CFG)
+    plan_structure(scen.with_(max_cycles=3), FormationConfig(guidance="literal"))  # eq. 7 plans without a path
+    open_ring = Scenario(obstacles=ring[:3] + [[[1550, -200], [1700, -200], [1700, 100], [1550, 100]]])
+    assert reference_path(open_ring, CFG)[-1].tolist() == [2000.0, 0.0]  # a 150 m gap is enough
+
+
+def test_lookahead_moves_monotonically_and_ends_at_the_target() -> None:
+    path = ReferencePath(np.array([[0.0, 0.0], [100.0, 0.0], [100.0, 100.0], [0.0, 100.0]]))
+    goal, s = path.lookahead(np.array([50.0, 10.0]), 0.0, 30.0)
+    assert s == pytest.approx(50.0) and np.allclose(goal, [80.0, 0.0])
+    # Near the start of the last leg, the first leg (closer) is outside the window behind.
+    assert path.project(np.array([40.0, 60.0]), 250.0) >= 230.0
+    np.testing.assert_array_equal(path.point_at(1e9), [0.0, 100.0])
+
+
+# --- closed loops ------------------------------------------------------------------
+
+@pytest.mark.parametrize("dy", [-150, -60, -25, 25, 60, 150])
+def test_structure_passes_a_shifted_gap(dy: float) -> None:
+    _check_closed_loop(shifted_passage(dy))
+
+
+@pytest.mark.parametrize("scen", [gates([90, -90, 90]), gates([60], angle=3 * np.pi / 4), rotated_polygons()],
+                         ids=["three_alternating_gates", "north_west", "rotated_polygons"])
+def test_structure_passes_gates(scen: Scenario) -> None:
+    _check_closed_loop(scen)

@@ -13,6 +13,7 @@ terms (the oracle; the J_d terms themselves come from
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -448,6 +449,7 @@ class Simulator:
         self.table = PlanTable(cfg)
         self._keys: list[tuple | None] = [None] * B
         self._no_actions = np.zeros((B, N, 2), dtype)
+        self._pool: dict[tuple, list[NDArray]] = {}
 
     @property
     def t(self) -> NDArray[np.int64]:
@@ -479,6 +481,26 @@ class Simulator:
                 e = self.table._entries[k]
                 self._link(b, e, int(t[b]))
 
+    def _fresh(self, current: NDArray, keep_values: bool) -> NDArray:
+        """An array like ``current`` that nobody else holds: a pooled one whose every outside
+        reference (returned arrays, their views) is gone, else a new one.  Reuse spares the page
+        faults of a fresh large allocation on every step."""
+        pool = self._pool.setdefault((current.shape, current.dtype.str), [])
+        new = None
+        for arr in pool:
+            # References: the pool's list, this loop's name and getrefcount's argument.
+            if arr is not current and sys.getrefcount(arr) <= 3:
+                new = arr
+                break
+        if new is None:
+            new = np.empty_like(current)
+            if len(pool) >= 3:
+                pool.pop(0)  # held outside for good: forget it
+            pool.append(new)
+        if keep_values:
+            np.copyto(new, current)
+        return new
+
     def run(self, actions: FloatArray | None = None, fresh: bool = False) -> None:
         """Advance the rows of the stepping envs (mode 1) and run the kernel on ``actions`` (B, N, 2).
 
@@ -487,9 +509,7 @@ class Simulator:
         np.add(self.rows, self.mode == 1, out=self.rows)
         if fresh:
             idle = not self.mode.all()
-            self.obs = self.obs.copy() if idle else np.empty_like(self.obs)
-            self.out = self.out.copy() if idle else np.empty_like(self.out)
-            self.flags = self.flags.copy() if idle else np.empty_like(self.flags)
+            self.obs, self.out, self.flags = (self._fresh(a, idle) for a in (self.obs, self.out, self.flags))
         tab = self.table
         step_kernel(self.states, self._no_actions if actions is None else actions, self.mode, self.rows,
                     tab.struct, tab.feats, tab.verts, tab.nverts, self.poly_idx, self.params, self.nslots,

@@ -210,3 +210,26 @@ np.save("RESULT", np.concatenate([out[0]["uav_1"], [out[1]["uav_2"]]]))
         res.append(np.load(path))
         os.remove(path)
     np.testing.assert_allclose(res[0], res[1], rtol=1e-6, atol=1e-6)
+
+
+def test_fresh_outputs_never_overwrite_arrays_still_held() -> None:
+    """run(fresh=True) reuses an output array only once nothing outside holds it (or a view of it)."""
+    cfg = FormationConfig()
+    rng = np.random.default_rng(2)
+    sim = Simulator(cfg, 3, 2)
+    for b in range(2):
+        sim.load(b, FakePlan(rng, 12, cfg.HP_uav), [], _random_uavs(rng, 3, []))
+    sim.run(fresh=True)
+    sim.mode[:] = 1
+    held, views = [], []
+    for t in range(10):
+        sim.run(rng.uniform(-1, 1, (2, 3, 2)), fresh=True)
+        if t < 5:
+            held.append((sim.obs, sim.obs.copy()))
+            views.append((sim.out[8], sim.out[8].copy()))
+    ids = {id(sim.obs)}
+    for _ in range(4):
+        sim.run(rng.uniform(-1, 1, (2, 3, 2)), fresh=True)
+        ids.add(id(sim.obs))
+    assert all(np.array_equal(a, copy) for a, copy in held + views)
+    assert len(ids) <= 3  # after the first steps, unreferenced arrays are reused

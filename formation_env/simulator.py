@@ -429,7 +429,13 @@ class Simulator:
     with rows :data:`FLAG_COLUMNS`; :attr:`mode` (B,) says what the next :meth:`run` does to each env
     (0 nothing, 1 step, 2 observe after :meth:`load`); :attr:`rows` (B,) is each env's current
     plan step as a table row (:attr:`t` is the step itself).  ``dtype`` is the dtype of the
-    states (float32 halves their memory; the arithmetic stays float64).
+    states (float32 halves their memory; the arithmetic stays float64, and the outputs stay
+    within rtol 1e-5, atol 1e-4 of the float64 reference: tests/test_simulator.py).
+
+    With float64 states the kernel equals the numpy reference functions
+    (:func:`formation_env.dynamics.uav_step`, :func:`formation_env.costs.uav_cost_terms`,
+    :func:`formation_env.observation.encode_observations` and the facts above) to 1e-12;
+    ``NUMBA_DISABLE_JIT=1`` runs the same code as plain Python, for debugging.
     """
 
     def __init__(self, cfg: FormationConfig, num_uavs: int, num_envs: int = 1,

@@ -673,7 +673,7 @@ def _moving_mean(y: np.ndarray, window: int) -> tuple[np.ndarray, int]:
     return np.convolve(y, np.ones(w) / w, mode="valid"), w
 
 
-def plot_training_curve(run_dir: str | Path, path: str | Path, window: int = 50) -> Path:
+def plot_training_curve(run_dir: str | Path, path: str | Path, window: int = 400) -> Path:
     """Episode return (per agent, the env's reward) and, when logged, the summed cost vs agent-steps."""
     import matplotlib
 
@@ -699,6 +699,10 @@ def plot_training_curve(run_dir: str | Path, path: str | Path, window: int = 50)
                 label="evaluation return_mean (deterministic, fixed seed)")
     ax.set_ylabel("episode return  (sum of -J_d terms)")
     ax.set_yscale("symlog", linthresh=1e3)
+    lo, hi = ret.min(), ret.max()
+    decades = [10.0**k for k in range(3, 10)]
+    ticks = [0.0] + [-d for d in decades if -d >= 10 * min(lo, 0)] + [d for d in decades if d <= 10 * max(hi, 0)]
+    ax.set_yticks(sorted(ticks))
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
     ax.set_title("PPO (shared policy) training curve")

@@ -86,3 +86,13 @@ def test_mismatched_env_and_bad_folders_are_named(trained: Path, tmp_path: Path)
     shutil.copytree(trained / "checkpoint_000001", bare / "checkpoint_000001")
     with pytest.raises(FileNotFoundError, match=SETTINGS_FILE):
         RLlibPolicy(bare, env)
+
+
+def test_rllib_wrapper_renders() -> None:
+    from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+
+    wrapped = ParallelPettingZooEnv(formation_env.parallel_env(SCENARIO, render_mode="rgb_array"))
+    wrapped.reset(seed=0)
+    frame = wrapped.render()  # RLlib passes its own render_mode positionally
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+    wrapped.close()

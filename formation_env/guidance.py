@@ -183,6 +183,8 @@ def _lead_room(pts: FloatArray, necks: list[tuple[int, int]], axes: list[FloatAr
 
     Between two necks the leads leave a connecting leg no steeper than ``MAX_LEG_ANGLE``
     to the axis: a gate offset sideways from the previous one needs room to turn."""
+    if not necks:
+        return []
     ends = [(0, None)] + [(e, x) for e, x in necks] + [(len(pts) - 1, None)]
     room = []
     for k in range(len(necks) + 1):

@@ -298,39 +298,17 @@ def paper_gathering(**overrides: Any) -> Scenario:
     return Scenario(name="paper_gathering", obstacles=(), uav_start="scattered", scatter=250.0).with_(**overrides)
 
 
-def random_layout(seed: int, num_uavs: int = 8) -> Scenario:
-    """One random layout: 1 to 3 gates of two random convex blocks along the route."""
-    rng = np.random.default_rng(seed)
-    obstacles = []
-    xs = np.sort(rng.uniform(600.0, 1700.0, rng.integers(1, 4)))
-    for x in xs:
-        if obstacles and x - obstacles[-1][0][0] < 350:
-            continue
-        gap = rng.uniform(240.0, 360.0)
-        yc = rng.uniform(-80.0, 80.0)
-        depth = rng.uniform(80.0, 200.0)
-        for side in (1, -1):
-            inner = yc + side * gap / 2
-            box = np.array([[x, inner], [x + depth, inner + side * 350.0]])
-            obstacles.append(_random_convex_in(rng, box))
-    return Scenario(name=f"random[{seed}]", obstacles=tuple(obstacles), num_uavs=num_uavs, uav_start="scattered",
-                    scatter=200.0)
+def random_layout(seed: int, num_uavs: int = 8, **options: Any) -> Scenario:
+    """One passable layout of the ``random`` family: see :func:`formation_env.layouts.random_layout`."""
+    from .layouts import random_layout as draw  # layouts imports this module
 
-
-def _random_convex_in(rng: np.random.Generator, box: FloatArray) -> FloatArray:
-    """A random convex polygon touching the inner edge of the box (the gap side)."""
-    lo, hi = box.min(0), box.max(0)
-    n = int(rng.integers(4, 8))
-    t = np.sort(rng.uniform(0, 2 * np.pi, n))
-    r = rng.uniform(0.8, 1.0, n)
-    pts = 0.5 * (lo + hi) + 0.5 * (hi - lo) * np.column_stack([r * np.cos(t), r * np.sin(t)])
-    import shapely
-
-    return np.asarray(shapely.MultiPoint(pts).convex_hull.exterior.coords)[:-1]
+    return draw(seed, num_uavs, **options)
 
 
 def random_family(num_uavs: int = 8, pool: Sequence[int] = tuple(range(16))) -> Scenario:
-    """The ``random`` family: each reset draws one layout of ``pool`` (by seed)."""
+    """The ``random`` family: each reset draws one layout of ``pool`` (by seed; any number
+    of seeds, each a different layout; the env takes the drawn layout's route and obstacles,
+    :func:`formation_env.layouts.apply_layout`)."""
     return dataclasses.replace(random_layout(pool[0], num_uavs), name="random", random_pool=tuple(pool))
 
 

@@ -90,3 +90,50 @@ def test_individual_weights_apply_over_given_weight_dataclasses() -> None:
 
     cfg = FormationConfig.from_kwargs(structure_weights=StructureWeights(w_ab=2.0), w_c=5.0)
     assert cfg.structure_weights.w_c == 5.0 and cfg.structure_weights.w_ab == 2.0
+
+
+def test_cache_key_covers_every_structure_field_and_no_uav_field() -> None:
+    import dataclasses
+
+    from formation_env.structure_mpc import UAV_ONLY_FIELDS, plan_key
+
+    scen, cfg, st = make_scenario("paper_passage"), FormationConfig(), StructureMPCSettings()
+    base = plan_key(scen, cfg, st)
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue
+        changed = plan_key(scen, dataclasses.replace(cfg, **{f.name: value + 1}), st)
+        assert (changed == base) == (f.name in UAV_ONLY_FIELDS), f.name
+    assert plan_key(scen, FormationConfig(guidance="literal"), st) != base
+    assert plan_key(scen, FormationConfig.from_kwargs(w_c=1.0), st) != base
+    assert plan_key(scen, FormationConfig.from_kwargs(w_t=1.0), st) == base
+    assert plan_key(scen.with_(goal_radius=31.0), cfg, st) != base
+    assert plan_key(scen, cfg, StructureMPCSettings(n_iters=2)) != base
+
+
+def test_disk_cache_serves_other_processes_and_memory_cache_is_capped_in_bytes(tmp_path, monkeypatch) -> None:
+    import formation_env.structure_mpc as sm
+
+    scen, cfg = make_scenario("paper_gathering", max_cycles=30), FormationConfig()
+    monkeypatch.setenv(sm.CACHE_ENV, str(tmp_path))
+    clear_plan_cache()
+    p1 = plan_structure(scen, cfg)
+    files = list(tmp_path.glob("plan-*.npz"))
+    assert len(files) == 1
+    clear_plan_cache()  # as a fresh process: only the disk holds the plan
+    p2 = plan_structure(scen, cfg)
+    assert p2 is not p1 and p2.reached_step == p1.reached_step
+    np.testing.assert_array_equal(p2.states, p1.states)
+    np.testing.assert_array_equal(p2.predictions, p1.predictions)
+    files[0].write_bytes(b"torn")  # a broken file is planned again and replaced
+    clear_plan_cache()
+    np.testing.assert_array_equal(plan_structure(scen, cfg).states, p1.states)
+    one = sm._plan_bytes(p1)
+    monkeypatch.setattr(sm, "CACHE_BYTES", int(2.5 * one))
+    monkeypatch.delenv(sm.CACHE_ENV)
+    clear_plan_cache()
+    for goal in (30.0, 31.0, 32.0, 33.0):
+        plan_structure(scen.with_(goal_radius=goal), cfg)
+    assert len(sm._CACHE.plans) == 2 and sm._CACHE.nbytes <= 2.5 * one
+    clear_plan_cache()

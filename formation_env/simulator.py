@@ -403,13 +403,19 @@ class PlanTable:
         return e
 
     def compact(self, keep: set[tuple]) -> None:
-        """Drop every entry not in ``keep`` (the caller looks its entries up again)."""
+        """Drop every entry not in ``keep``, moving the kept rows down (the caller looks its
+        entries up again)."""
         kept = [(k, e) for k, e in self._entries.items() if k in keep]
-        polys = {k: [self.verts[e.first_poly + m, : self.nverts[e.first_poly + m]] for m in range(e.num_polys)]
-                 for k, e in kept}
-        self.__init__(self.cfg)  # type: ignore[misc]
+        rows = [np.arange(e.first, e.first + e.plan.T + 1) for _, e in kept]
+        polys = [np.arange(e.first_poly, e.first_poly + e.num_polys) for _, e in kept]
+        r = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+        q = np.concatenate(polys) if polys else np.zeros(0, np.int64)
+        self.struct, self.feats = self.struct[r], self.feats[r]
+        self.verts, self.nverts = self.verts[q], self.nverts[q]
+        self._entries, first, first_poly = {}, 0, 0
         for k, e in kept:
-            self.entry(k, e.plan, polys[k])
+            self._entries[k] = _Entry(e.plan, first, first_poly, e.num_polys)
+            first, first_poly = first + e.plan.T + 1, first_poly + e.num_polys
 
 
 def _pad(polys: FloatArray, vmax: int) -> FloatArray:
@@ -468,8 +474,10 @@ class Simulator:
         key = PlanTable.key(plan, obstacles)
         self._keys[b] = None  # env b no longer holds its old layout
         if key not in self.table._entries and len(self.table) >= TABLE_ENTRIES:
-            self.table.compact({k for k in self._keys if k is not None})
-            self._relink()
+            in_use = {k for k in self._keys if k is not None}
+            if len(self.table) >= 2 * len(in_use):  # else most entries are in use: grow instead
+                self.table.compact(in_use)
+                self._relink()
         self._keys[b] = key
         self._link(b, self.table.entry(key, plan, obstacles), t=0)
         self.states[b] = uav_states

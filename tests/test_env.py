@@ -187,7 +187,7 @@ def test_cost_counts_close_pairs_and_obstacle_hits() -> None:
     # Two UAVs 3 m apart inside a square obstacle: cost 1 + 1 each; a third one far and free: 0.
     scen = make_scenario("paper_gathering", obstacles=[[(-50, -50), (50, -50), (50, 50), (-50, 50)]], num_uavs=3,
                          uav_start=[(0.0, 0.0, 4.0, 0.0), (0.0, 3.0, 4.0, 0.0), (100.0, 300.0, 4.0, 0.0)])
-    e = parallel_env(scen, max_cycles=SHORT)
+    e = parallel_env(scen, max_cycles=SHORT, guidance="literal")  # the structure's guidance plays no part here
     _, infos = e.reset(seed=0)
     _, _, _, _, infos = e.step(zero_actions(e))
     assert [infos[a]["cost"] for a in e.possible_agents] == [2.0, 2.0, 0.0]

@@ -79,9 +79,9 @@ class UAVMPCSettings:
         n_samples=64, n_iters=3, n_elite=8, std0=0.7, std_decay=0.6, n_polish=2, polish_step=0.2))
     neighbour_margin: float = 20.0  #: [m] added to d1 + d2 for the J_col cutoff (dmpc)
     max_neighbours: int = 10  #: at most this many nearest communicated plans per agent (dmpc)
-    separation_margin: float = 4.0  #: [m] hard constraint d >= d1 + margin against the plans (dmpc)
+    separation_margin: float = 3.0  #: [m] hard constraint d >= d1 + margin against the plans (dmpc)
     obstacle_margin: float = 2.0  #: [m] hard constraint: clearance to each obstacle half-plane (dmpc)
-    consistency: float = 3.0  #: [m] hard constraint: own positions within this of the own last plan (dmpc)
+    consistency: float = 2.5  #: [m] hard constraint: own positions within this of the own last plan (dmpc)
     consistency_steps: int = 2  #: ... over the first this many predicted steps
     w_hard: float = 1e4  #: penalty per violating predicted step of a hard constraint
 

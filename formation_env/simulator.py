@@ -236,7 +236,7 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
     order = np.empty(max(n_nb, n_ob, 1), np.int64)
     npoly = max(verts.shape[0], 1)
     odist, oqx, oqy = np.empty(npoly), np.empty(npoly), np.empty(npoly)
-    lim, alim, vlim = p[_P_POS], p[_P_AXIS], p[_P_VEL]
+    lim, vlim = p[_P_POS], p[_P_VEL]
     inv_L, inv_v = 1.0 / p[_P_L], 1.0 / p[_P_VMAX]
     d1, d2 = p[_P_D1], p[_P_D2]
     for b in range(n_env):
@@ -284,8 +284,8 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
                 ob[q + 1] = _clip((c * ddy - s * ddx) * inv_L, -lim, lim)
                 ob[q + 2] = feats[r, k, 2] * c + feats[r, k, 3] * s
                 ob[q + 3] = feats[r, k, 3] * c - feats[r, k, 2] * s
-                ob[q + 4] = _clip(feats[r, k, 4], 0.0, alim)
-                ob[q + 5] = _clip(feats[r, k, 5], 0.0, alim)
+                ob[q + 4] = feats[r, k, 4]
+                ob[q + 5] = feats[r, k, 5]
                 ob[q + 6] = feats[r, k, 6] * c + feats[r, k, 7] * s
                 ob[q + 7] = feats[r, k, 7] * c - feats[r, k, 6] * s
             kept = _nearest_first(dist, N - 1, n_nb, order)
@@ -351,11 +351,12 @@ def structure_blocks(plan: StructurePlan, t: int, horizon: int) -> FloatArray:
 
 
 def block_features(blocks: FloatArray, cfg: FormationConfig) -> FloatArray:
-    """``(..., K, 8)`` per block ``x_c, y_c, cos theta, sin theta, a / L, b / L, cos alpha_c, sin alpha_c``."""
+    """``(..., K, 8)`` per block ``x_c, y_c, cos theta, sin theta, a / L, b / L, cos alpha_c, sin alpha_c``
+    (the semi-axes already clipped to their observation bounds: they are the same for every agent)."""
     L = cfg.a0
     th, ac = blocks[..., THETA], blocks[..., ALPHA_C]
-    return np.stack([blocks[..., XC], blocks[..., YC], np.cos(th), np.sin(th), blocks[..., A] / L,
-                     blocks[..., B] / L, np.cos(ac), np.sin(ac)], -1)
+    a, b = (np.clip(blocks[..., k] / L, 0.0, AXIS_LIMIT) for k in (A, B))
+    return np.stack([blocks[..., XC], blocks[..., YC], np.cos(th), np.sin(th), a, b, np.cos(ac), np.sin(ac)], -1)
 
 
 @dataclass(frozen=True)

@@ -200,16 +200,19 @@ def _closest_points(px, py, verts, nverts, first, count, dist, qx, qy):
             wx, wy = verts[poly, kn, 0], verts[poly, kn, 1]
             ex, ey = wx - vx, wy - vy
             rx, ry = px - vx, py - vy
-            if ex * ry - ey * rx < 0.0:
-                inside = False
-            ee = ex * ex + ey * ey
-            # clip(proj / ee, 0, 1), dividing only when the projection falls inside the edge.
-            proj = rx * ex + ry * ey
-            t = 0.0 if (proj <= 0.0 or ee <= 0.0) else (1.0 if proj >= ee else proj / ee)
-            cx, cy = vx + t * ex, vy + t * ey
-            d = (px - cx) ** 2 + (py - cy) ** 2
-            if d < best:
-                best, bx, by = d, cx, cy
+            # Outside a convex polygon the closest point lies on an edge the point is outside
+            # of (or on the line of): the edges it is strictly inside of are skipped.
+            if ex * ry - ey * rx <= 0.0:
+                if ex * ry - ey * rx < 0.0:
+                    inside = False
+                ee = ex * ex + ey * ey
+                # clip(proj / ee, 0, 1), dividing only when the projection falls inside the edge.
+                proj = rx * ex + ry * ey
+                t = 0.0 if (proj <= 0.0 or ee <= 0.0) else (1.0 if proj >= ee else proj / ee)
+                cx, cy = vx + t * ex, vy + t * ey
+                d = (px - cx) ** 2 + (py - cy) ** 2
+                if d < best:
+                    best, bx, by = d, cx, cy
             vx, vy = wx, wy
         if inside:
             best, bx, by = 0.0, px, py
@@ -239,6 +242,7 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
     lim, vlim = p[_P_POS], p[_P_VEL]
     inv_L, inv_v = 1.0 / p[_P_L], 1.0 / p[_P_VMAX]
     d1, d2 = p[_P_D1], p[_P_D2]
+    far2 = (d1 + d2) * (d1 + d2) * (1.0 + 1e-12)  # beyond: f(d, d1, d2) = 0 (the margin covers rounding)
     for b in range(n_env):
         if mode[b] == 0:
             continue
@@ -257,7 +261,7 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
             for j in range(i + 1, N):
                 d2j = (x[j, 0] - x[i, 0]) ** 2 + (x[j, 1] - x[i, 1]) ** 2
                 pd2[i, j] = pd2[j, i] = d2j
-                pf[i, j] = pf[j, i] = _blend(np.sqrt(d2j), d1, d2)
+                pf[i, j] = pf[j, i] = 0.0 if d2j >= far2 else _blend(np.sqrt(d2j), d1, d2)
         for i in range(N):
             px, py, v = x[i, 0], x[i, 1], x[i, 2]
             c, s = cs[i, 0], cs[i, 1]

@@ -3,8 +3,8 @@
 
 Each layout is a pure function of its seed (and the options): a route heading
 drawn from the full circle, 1 to 4 gates 500 to 700 m apart, each two convex
-blocks (3 to 8 vertices) around a gap 220 to 360 m wide whose centre is offset
-up to 150 m from the straight route, the gate turned by up to 0.35 rad, and
+blocks (3 to 8 vertices) around a gap 240 to 360 m wide whose centre is offset
+up to 150 m from the straight route, the gate turned by up to 0.25 rad, and
 sometimes a block near the start or the target.  Consecutive gap centres differ
 by at most ``max_jump * spacing`` sideways, so the structure, whose heading turns
 at most ``u_alpha_max``, has room to swing between them.  Every layout is
@@ -42,12 +42,12 @@ class LayoutOptions:
     spacing: tuple[float, float] = (500.0, 700.0)  #: between consecutive gates
     first_gate: tuple[float, float] = (600.0, 900.0)  #: start to the first gate
     after_last: tuple[float, float] = (500.0, 800.0)  #: last gate to the target
-    gap: tuple[float, float] = (220.0, 360.0)  #: gap width
+    gap: tuple[float, float] = (240.0, 360.0)  #: gap width
     offset: float = 150.0  #: largest offset of a gap centre from the straight route
     max_jump: float = 0.35  #: largest sideways step between consecutive gap centres, per m of spacing
     depth: tuple[float, float] = (80.0, 200.0)  #: block extent along the route
     length: tuple[float, float] = (250.0, 450.0)  #: block extent across the route
-    tilt: float = 0.35  #: largest rotation of a gate
+    tilt: float = 0.25  #: largest rotation of a gate (the ellipse does not rotate: u_theta_max = 0)
     near_end_block: float = 0.3  #: probability of an extra block near the start, and again near the target
     heading: tuple[float, float] = (-math.pi, math.pi)  #: route heading range
     max_redraws: int = 50  #: attempts before giving up on a seed (never needed so far)

@@ -21,11 +21,11 @@ from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
-from .config import CONFIG_KEYS, FormationConfig, check_known_keys
+from .config import CONFIG_KEYS, FormationConfig, check_int, check_known_keys
 from .costs import UAV_TERMS
 from .dynamics import A, B
 from .observation import observation_bounds, observation_size
-from .scenarios import Scenario, check_obstacles, make_scenario, random_layout
+from .scenarios import MAX_CYCLES_LIMIT, Scenario, check_obstacles, make_scenario, random_layout
 from .simulator import Simulator, UAVFacts, structure_blocks
 from .structure_mpc import StructurePlan, plan_structure
 
@@ -249,6 +249,10 @@ class FormationEnv(ParallelEnv, EzPickle):
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, NDArray[np.float32]], dict[str, dict[str, Any]]]:
         """Start an episode.  ``options`` is accepted for API compatibility and unused."""
+        if seed is not None:
+            check_int("seed", seed, 0, 2**63 - 1)
+        # max_cycles is a public attribute (PettingZoo's tests set it): check it where it is used.
+        check_int("max_cycles", self.max_cycles, 1, MAX_CYCLES_LIMIT, "steps")
         if seed is not None or self._rng is None:
             self._rng = np.random.default_rng(seed)
         self.layout, self.plan, x0 = self._new_episode(self._rng)
@@ -285,7 +289,7 @@ class FormationEnv(ParallelEnv, EzPickle):
             scen = dataclasses.replace(scen, name=drawn.name, obstacles=drawn.obstacles, random_pool=())
             scen = scen.with_(**self._layout_overrides)
         if scen.max_cycles != self.max_cycles:
-            scen = scen.with_(max_cycles=int(self.max_cycles))
+            scen = scen.with_(max_cycles=self.max_cycles)
         return scen
 
     # -------------------------------------------------------------------- step

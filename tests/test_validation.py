@@ -423,3 +423,18 @@ def test_fuzz_rejected_step_changes_nothing(n, steps, kinds, u):
         np.testing.assert_array_equal(state, e.state())
     obs, rewards, _, _, infos = e.step({a: np.zeros(2) for a in e.agents})
     _check_outputs(e, obs, rewards, infos)
+
+
+@pytest.mark.parametrize("seed", [2.5, -1, True, "0"])
+def test_reset_seed_must_be_a_non_negative_integer(seed):
+    e = FormationEnv("paper_gathering", num_uavs=2, max_cycles=5)
+    with pytest.raises((TypeError, ValueError), match="seed"):
+        e.reset(seed=seed)
+    e.reset(seed=np.int64(3))  # numpy integers are integers
+
+
+def test_max_cycles_attribute_is_checked_at_reset():
+    e = FormationEnv("paper_gathering", num_uavs=2, max_cycles=5)
+    e.max_cycles = 2.5  # a public attribute (PettingZoo's tests set it); was silently truncated
+    with pytest.raises(TypeError, match="max_cycles"):
+        e.reset(seed=0)

@@ -159,7 +159,7 @@ def _with_lead_ins(pts: FloatArray, obstacles: tuple[FloatArray, ...], cfg: Form
     ``LEAD`` m before and after it, so the structure arrives aligned with the gap."""
     clear = _clearance_at(pts, obstacles)
     necks = _bottlenecks(clear, cfg.a0, max(1, int(LEAD / h)))
-    axes = [_axis(pts, e, x) for e, x in necks]
+    axes = [_axis(pts, e, x, obstacles, h) for e, x in necks]
     room = _lead_room(pts, necks, axes)
     out, prev_pt, prev_i = [], pts[0], 0
     for k, (e, x) in enumerate(necks):
@@ -201,11 +201,31 @@ def _split_along(w: FloatArray, d: FloatArray) -> tuple[float, float]:
     return float(w @ d), float(abs(w[0] * d[1] - w[1] * d[0]))
 
 
-def _axis(pts: FloatArray, e: int, x: int) -> FloatArray:
-    """Unit direction of the path through a bottleneck (over at least 2 cells each side)."""
-    a, b = pts[max(e - 2, 0)], pts[min(x + 2, len(pts) - 1)]
-    d = b - a
-    return d / np.hypot(*d)
+def _axis(pts: FloatArray, e: int, x: int, obstacles: tuple[FloatArray, ...], h: float) -> FloatArray:
+    """Unit direction through a bottleneck: across the line joining the closest points of the
+    two nearest obstacles (the gap's own axis, free of grid artefacts), oriented along the
+    path; along the path over ``LEAD`` m each side when only one obstacle is near."""
+    w = max(2, int(LEAD / h))
+    along = pts[min(x + w, len(pts) - 1)] - pts[max(e - w, 0)]
+    along = along / max(np.hypot(*along), 1e-12)
+    mid = 0.5 * (pts[e] + pts[x])
+    near = sorted((float(np.hypot(*(q - mid))), i, q) for i, q in enumerate(_closest_points(mid, obstacles)))
+    if len(near) < 2 or near[1][0] > 1.5 * near[0][0] + h:
+        return along
+    cross = near[1][2] - near[0][2]
+    d = np.array([-cross[1], cross[0]]) / max(np.hypot(*cross), 1e-12)
+    return d if d @ along >= 0 else -d
+
+
+def _closest_points(p: FloatArray, obstacles: tuple[FloatArray, ...]) -> list[FloatArray]:
+    """The closest point of each convex polygon to ``p`` (``p`` outside them)."""
+    out = []
+    for poly in obstacles:
+        a, e = poly, np.roll(poly, -1, 0) - poly
+        t = np.clip(np.einsum("ij,ij->i", p - a, e) / np.maximum(np.einsum("ij,ij->i", e, e), 1e-12), 0.0, 1.0)
+        q = a + t[:, None] * e
+        out.append(q[np.argmin(np.hypot(q[:, 0] - p[0], q[:, 1] - p[1]))])
+    return out
 
 
 def _lead(p: FloatArray, d: FloatArray, length: float, obstacles: tuple[FloatArray, ...], r_min: float) -> float:

@@ -64,7 +64,8 @@ def _side_by_side(ours: Callable[[], float], ref: Callable[[], float], rounds: i
 
 
 def _ratio_line(r: dict[str, float]) -> str:
-    return f"{r['ratio']:.2f}x (rounds {r['ratio_min']:.2f}-{r['ratio_max']:.2f}x)"
+    return (f"{r['ratio']:.2f}x (median of rounds; range {r['ratio_min']:.2f}-{r['ratio_max']:.2f}x; "
+            f"ratio of median rates {r['ours'] / r['ref']:.2f}x)")
 
 
 def bench_area(quick: bool) -> None:
@@ -251,11 +252,11 @@ def bench_train(quick: bool) -> None:
         cb = EnvTimeCallback(timers[name])
         m = models[name]
         n0, t0 = m.num_timesteps, time.perf_counter()
-        m.learn((2 if quick else 4) * rollout, callback=cb, reset_num_timesteps=False)
+        m.learn((2 if quick else 3) * rollout, callback=cb, reset_num_timesteps=False)
         splits[name].append(cb)
         return (m.num_timesteps - n0) / (time.perf_counter() - t0)
 
-    r = _side_by_side(lambda: learn("ours"), lambda: learn("dummy"), 2 if quick else 3)
+    r = _side_by_side(lambda: learn("ours"), lambda: learn("dummy"), 2 if quick else 5)
     ours = splits["ours"]
     share = statistics.median(c.env_s / c.wall_s for c in ours)
     p = s.ppo

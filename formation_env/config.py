@@ -224,6 +224,21 @@ class FormationConfig:
         return math.pi * self.a0 * self.b0
 
     @property
+    def max_uavs(self) -> int:
+        """Largest team the nominal ellipse holds at the spacing where J_col vanishes
+        (hexagonal packing of discs of diameter d1 + d2 in area A0; docs/model.md §Distributed UAV MPC)."""
+        return int(self.A0 / (math.sqrt(3) / 2 * (self.d1 + self.d2) ** 2))
+
+    def check_team_size(self, num_uavs: int) -> None:
+        """Reject a team that cannot fit inside the nominal ellipse without crowding (ValueError with the numbers)."""
+        if num_uavs > self.max_uavs:
+            raise ValueError(
+                f"num_uavs={num_uavs} does not fit the ellipse: at most pi*a0*b0 / ((sqrt(3)/2) (d1 + d2)^2) = "
+                f"{self.max_uavs} UAVs for a0={self.a0} m, b0={self.b0} m, d1 + d2={self.d1 + self.d2} m; "
+                "grow a0/b0 or shrink d1/d2"
+            )
+
+    @property
     def structure_u_max(self) -> tuple[float, float, float, float, float]:
         """Bounds of (u_v, u_alpha, u_theta, u_a, u_b)."""
         return (self.u_v_max, self.u_alpha_max, self.u_theta_max, self.u_a_max, self.u_b_max)

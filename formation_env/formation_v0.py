@@ -210,6 +210,7 @@ class FormationEnv(ParallelEnv, EzPickle):
                                   for k, v in given.items() if v is not None}
         extra = {} if num_uavs is None else {"num_uavs": num_uavs}
         self.scenario = make_scenario(scenario, **extra, **self._layout_overrides)
+        self.cfg.check_team_size(self.scenario.num_uavs)
         self.max_cycles = self.scenario.max_cycles
         n = self.scenario.num_uavs
         self.possible_agents = [f"uav_{i}" for i in range(n)]

@@ -24,6 +24,7 @@ from formation_env import FormationEnv
 from formation_env.config import (
     COORD_LIMIT,
     FIELD_RULES,
+    LENGTH_LIMIT,
     FormationConfig,
     StructureWeights,
     UAVWeights,
@@ -284,6 +285,15 @@ def config_overrides(draw):
     d1, d2 = kw.get("d1", cfg.d1), kw.get("d2", cfg.d2)
     if d1 >= d2:
         kw["d1"] = d2 / 2
+    # The ellipse must hold the scenarios' 5 UAVs at the J_col spacing (FormationConfig.check_team_size).
+    spacing = math.sqrt(math.pi * kw["a0"] * kw["b0"] / (math.sqrt(3) / 2 * 5.5))
+    d1, d2 = kw.get("d1", cfg.d1), kw.get("d2", cfg.d2)
+    if d1 + d2 > spacing:  # grow the ellipse (within its limit), else shrink the spacing
+        grow = min((d1 + d2) / spacing, LENGTH_LIMIT / max(kw["a0"], kw["b0"]))
+        kw["a0"], kw["b0"] = kw["a0"] * grow, kw["b0"] * grow
+        spacing *= grow
+        if d1 + d2 > spacing:
+            kw["d1"], kw["d2"] = d1 * spacing / (d1 + d2), d2 * spacing / (d1 + d2)
     if "w_t" not in kw and draw(st.booleans()):
         kw["w_t"] = draw(st.floats(0.0, 1e9))
     if not any(kw.get(k, getattr(cfg, k)) > 0 for k in ("u_v_max", "u_alpha_max", "u_theta_max", "u_a_max",
@@ -438,3 +448,12 @@ def test_max_cycles_attribute_is_checked_at_reset():
     e.max_cycles = 2.5  # a public attribute (PettingZoo's tests set it); was silently truncated
     with pytest.raises(TypeError, match="max_cycles"):
         e.reset(seed=0)
+
+
+def test_team_too_large_for_the_ellipse_is_rejected_with_the_numbers():
+    cfg = FormationConfig()
+    assert cfg.max_uavs == 34  # pi * 200 * 100 / ((sqrt(3)/2) * 46^2)
+    FormationEnv("paper_gathering", num_uavs=cfg.max_uavs)
+    with pytest.raises(ValueError, match=r"num_uavs=35 .* at most .* 34 UAVs .*a0=200"):
+        FormationEnv("paper_gathering", num_uavs=35)
+    FormationEnv("paper_gathering", num_uavs=35, a0=220.0)  # a larger ellipse holds them

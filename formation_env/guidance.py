@@ -42,7 +42,7 @@ FloatArray = NDArray[np.float64]
 GRID_STEP = 10.0  #: grid cell size [m]
 MAX_CELLS = 400_000  #: the cell size grows beyond this many cells
 CLEARANCE_WEIGHT = 4.0  #: extra cost per metre where clearance is 0 (falls to 0 at clearance a0)
-LEAD = 150.0  #: straight lead-in and lead-out at each bottleneck [m]
+LEAD = 200.0  #: straight lead-in and lead-out at each bottleneck [m] (100 and 150 did worse in calibration)
 MAX_LEG_ANGLE = math.radians(35.0)  #: steepest leg between leads, to the bottleneck's axis
 _SEARCH_BACK, _SEARCH_AHEAD = 20.0, 300.0  # projection window around the previous progress [m]
 

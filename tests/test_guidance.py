@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -9,9 +11,11 @@ from formation_env import FormationConfig, Scenario
 from formation_env.costs import structure_obstacle_areas
 from formation_env.dynamics import A, B
 from formation_env.guidance import ReferencePath, reference_path
+from formation_env.scenarios import load_scenario
 from formation_env.structure_mpc import plan_structure
 
 CFG = FormationConfig()
+SCENARIOS = Path(__file__).resolve().parents[1] / "scripts" / "scenarios"
 
 
 def _rot(P: np.ndarray, angle: float) -> np.ndarray:
@@ -124,7 +128,10 @@ def test_structure_passes_a_shifted_gap(dy: float) -> None:
     _check_closed_loop(shifted_passage(dy))
 
 
-@pytest.mark.parametrize("scen", [gates([90, -90, 90]), gates([60], angle=3 * np.pi / 4), rotated_polygons()],
-                         ids=["three_alternating_gates", "north_west", "rotated_polygons"])
+@pytest.mark.parametrize("scen", [gates([90, -90, 90]), gates([60], angle=3 * np.pi / 4), rotated_polygons(),
+                                  load_scenario(SCENARIOS / "offset_gate.json"),
+                                  load_scenario(SCENARIOS / "three_gates.json")],
+                         ids=["three_alternating_gates", "north_west", "rotated_polygons", "offset_gate",
+                              "three_gates"])
 def test_structure_passes_gates(scen: Scenario) -> None:
     _check_closed_loop(scen)

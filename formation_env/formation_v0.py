@@ -27,6 +27,7 @@ from .dynamics import A, B
 from .observation import observation_bounds, observation_size
 from .scenarios import MAX_CYCLES_LIMIT, Scenario, check_obstacles, make_scenario, random_layout
 from .simulator import Simulator, UAVFacts, structure_blocks
+from .guidance import reference_path
 from .structure_mpc import StructurePlan, plan_structure
 
 FloatArray = NDArray[np.float64]
@@ -211,6 +212,10 @@ class FormationEnv(ParallelEnv, EzPickle):
         extra = {} if num_uavs is None else {"num_uavs": num_uavs}
         self.scenario = make_scenario(scenario, **extra, **self._layout_overrides)
         self.cfg.check_team_size(self.scenario.num_uavs)
+        if self.cfg.guidance == "path" and not self.scenario.random_pool:
+            # A layout with no gap wide enough is rejected here, naming the blocking obstacles
+            # (random layouts are drawn passable); the path is cached for the planner.
+            reference_path(self.scenario, self.cfg)
         self.max_cycles = self.scenario.max_cycles
         n = self.scenario.num_uavs
         self.possible_agents = [f"uav_{i}" for i in range(n)]

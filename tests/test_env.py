@@ -723,3 +723,14 @@ def test_aec_checks_each_action_at_its_own_turn(bad: np.ndarray) -> None:
         for _ in e.agents:
             e.step(np.zeros(2, np.float32))
     assert all(np.array_equal(aec.observe(a), ref.observe(a)) for a in aec.agents)
+
+
+def test_env_build_rejects_a_walled_in_target_naming_the_obstacles():
+    """No gap wide enough: the error comes when the env is built, not as a silent stall."""
+    ring = [[[1700, 250], [2250, 250], [2250, 400], [1700, 400]],
+            [[2300, -250], [2450, -250], [2450, 250], [2300, 250]],
+            [[1750, -400], [2300, -400], [2300, -250], [1750, -250]],
+            [[1550, -200], [1700, -200], [1700, 300], [1550, 300]]]
+    with pytest.raises(ValueError, match="blocked by obstacle 0, obstacle 1, obstacle 2, obstacle 3"):
+        FormationEnv("paper_passage", obstacles=ring)
+    FormationEnv("paper_passage", obstacles=ring, guidance="literal")  # eq. 7 as written plans without a path

@@ -24,10 +24,10 @@ from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 from .config import CONFIG_KEYS, FormationConfig, check_int, check_known_keys
 from .costs import UAV_TERMS
 from .dynamics import A, B
+from .guidance import reference_path
 from .observation import observation_bounds, observation_size
 from .scenarios import MAX_CYCLES_LIMIT, Scenario, check_obstacles, make_scenario, random_layout
 from .simulator import Simulator, UAVFacts, structure_blocks
-from .guidance import reference_path
 from .structure_mpc import StructurePlan, plan_structure
 
 FloatArray = NDArray[np.float64]

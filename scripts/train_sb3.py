@@ -52,6 +52,7 @@ def _parser() -> argparse.ArgumentParser:
     a("--gamma", type=float, default=PPO_DEFAULT.gamma)
     a("--ent-coef", type=float, default=PPO_DEFAULT.ent_coef)
     a("--net-arch", default=",".join(map(str, PPO_DEFAULT.net_arch)), help="hidden layer sizes, comma-separated")
+    a("--log-std-init", type=float, default=PPO_DEFAULT.log_std_init, help="initial log std of the Gaussian policy")
     a("--no-reward-norm", action="store_true", help="do not normalise rewards with VecNormalize")
     a("--checkpoint-every", type=int, default=DEFAULT.checkpoint_every, help="agent-steps between checkpoints (0: off)")
     a("--eval-every", type=int, default=DEFAULT.eval_every, help="agent-steps between evaluations (0: end only)")
@@ -76,6 +77,7 @@ def settings_from_args(args: argparse.Namespace) -> TrainSettings:
         formats = [f for f in formats if f != "stdout"]
     ppo = PPOSettings(n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs,
                       learning_rate=args.lr, gamma=args.gamma, ent_coef=args.ent_coef, net_arch=net_arch,
+                      log_std_init=args.log_std_init,
                       normalize_reward=not args.no_reward_norm)
     return TrainSettings(
         scenario=args.scenario, timesteps=args.timesteps, seed=args.seed, backend=args.backend, n_envs=args.n_envs,

@@ -7,7 +7,6 @@ wrapper, so ``pettingzoo.test.max_cycles_test(formation_env.formation_v0)`` work
 
 from __future__ import annotations
 
-import dataclasses
 import operator
 from collections import deque
 from collections.abc import Mapping
@@ -25,6 +24,7 @@ from .config import CONFIG_KEYS, FormationConfig, check_int, check_known_keys
 from .costs import UAV_TERMS
 from .dynamics import A, B
 from .guidance import reference_path
+from .layouts import apply_layout
 from .observation import observation_bounds, observation_size
 from .scenarios import MAX_CYCLES_LIMIT, Scenario, check_obstacles, make_scenario, random_layout
 from .simulator import Simulator, UAVFacts, structure_blocks
@@ -158,6 +158,7 @@ class FormationEnv(ParallelEnv, EzPickle):
     | ``target`` | scenario's | ``(x, y)`` [m] |
     | ``weights`` | ``"default"`` | weight preset, ``"default"`` or ``"paper"`` |
     | ``max_cycles`` | scenario's (600) | truncation step |
+    | ``random_pool`` | scenario's | seeds of the layouts each reset draws from (``random``: 16 seeds; any number) |
     | ``render_mode`` | ``None`` | ``"human"`` or ``"rgb_array"`` |
     | ``render_camera`` | ``"follow"`` | ``"follow"`` or ``"overview"`` |
     | ``neighbours`` | 7 | nearest other UAVs observed (slots, with a mask) |
@@ -193,12 +194,14 @@ class FormationEnv(ParallelEnv, EzPickle):
         target: tuple[float, float] | None = None,
         weights: str = "default",
         max_cycles: int | None = None,
+        random_pool: Any = None,
         render_mode: str | None = None,
         render_camera: str = "follow",
         **config: Any,
     ) -> None:
         EzPickle.__init__(self, scenario, num_uavs=num_uavs, obstacles=obstacles, target=target, weights=weights,
-                          max_cycles=max_cycles, render_mode=render_mode, render_camera=render_camera, **config)
+                          max_cycles=max_cycles, random_pool=random_pool, render_mode=render_mode,
+                          render_camera=render_camera, **config)
         check_known_keys(config, CONFIG_KEYS, "FormationEnv")
         _check_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
         _check_choice("render_camera", render_camera, RENDER_CAMERAS)
@@ -210,6 +213,9 @@ class FormationEnv(ParallelEnv, EzPickle):
         self._layout_overrides = {k: (check_obstacles(v) if k == "obstacles" else v)
                                   for k, v in given.items() if v is not None}
         extra = {} if num_uavs is None else {"num_uavs": num_uavs}
+        if random_pool is not None:  # the seeds each reset draws a layout from (any number, checked by Scenario)
+            iterable = hasattr(random_pool, "__iter__") and not isinstance(random_pool, (str, bytes))
+            extra["random_pool"] = tuple(random_pool) if iterable else random_pool
         self.scenario = make_scenario(scenario, **extra, **self._layout_overrides)
         self.cfg.check_team_size(self.scenario.num_uavs)
         if self.cfg.guidance == "path" and not self.scenario.random_pool:
@@ -289,11 +295,11 @@ class FormationEnv(ParallelEnv, EzPickle):
         (``max_cycles`` is a public attribute that PettingZoo's tests overwrite)."""
         scen = self.scenario
         if scen.random_pool:
-            seed = int(rng.choice(np.asarray(scen.random_pool)))
-            drawn = random_layout(seed, scen.num_uavs)
-            # Only the layout is drawn: every other field (start, goal_radius, uav_start, ...) stays.
-            scen = dataclasses.replace(scen, name=drawn.name, obstacles=drawn.obstacles, random_pool=())
-            scen = scen.with_(**self._layout_overrides)
+            pool = scen.random_pool
+            drawn = random_layout(int(pool[int(rng.integers(len(pool)))]), scen.num_uavs)
+            # The drawn route and obstacles replace the base's; every other field (goal_radius,
+            # uav_start, ...) stays, and the env's max_cycles (the family's bound) is kept below.
+            scen = apply_layout(scen, drawn).with_(**self._layout_overrides)
         if scen.max_cycles != self.max_cycles:
             scen = scen.with_(max_cycles=self.max_cycles)
         return scen

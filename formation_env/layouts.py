@@ -53,6 +53,12 @@ class LayoutOptions:
     max_redraws: int = 50  #: attempts before giving up on a seed (never needed so far)
 
 
+def family_max_cycles(opt: LayoutOptions = LayoutOptions()) -> int:
+    """Truncation step that covers the family's longest route (the per-layout rule of :func:`_draw`)."""
+    longest = opt.first_gate[1] + (opt.gates[1] - 1) * opt.spacing[1] + opt.after_last[1]
+    return int(longest / 3.0) + 200
+
+
 def random_layout(seed: int, num_uavs: int = 8, **options: Any) -> Scenario:
     """One passable random layout; ``options`` override :class:`LayoutOptions` fields."""
     check_known_keys(options, tuple(f.name for f in fields(LayoutOptions)), "random_layout")

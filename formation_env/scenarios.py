@@ -309,7 +309,10 @@ def random_family(num_uavs: int = 8, pool: Sequence[int] = tuple(range(16))) -> 
     """The ``random`` family: each reset draws one layout of ``pool`` (by seed; any number
     of seeds, each a different layout; the env takes the drawn layout's route and obstacles,
     :func:`formation_env.layouts.apply_layout`)."""
-    return dataclasses.replace(random_layout(pool[0], num_uavs), name="random", random_pool=tuple(pool))
+    from .layouts import family_max_cycles
+
+    first = random_layout(pool[0], num_uavs)
+    return dataclasses.replace(first, name="random", random_pool=tuple(pool), max_cycles=family_max_cycles())
 
 
 NAMED_SCENARIOS = {

@@ -734,3 +734,21 @@ def test_env_build_rejects_a_walled_in_target_naming_the_obstacles():
     with pytest.raises(ValueError, match="blocked by obstacle 0, obstacle 1, obstacle 2, obstacle 3"):
         FormationEnv("paper_passage", obstacles=ring)
     FormationEnv("paper_passage", obstacles=ring, guidance="literal")  # eq. 7 as written plans without a path
+
+
+def test_random_family_flies_the_drawn_route_and_covers_it():
+    """Each reset takes the drawn layout's start, target and obstacles (routes point anywhere)."""
+    from formation_env.layouts import family_max_cycles
+    from formation_env.scenarios import random_layout
+
+    e = FormationEnv("random", random_pool=(3, 11))
+    assert e.max_cycles == family_max_cycles()
+    seen = set()
+    for seed in range(6):
+        e.reset(seed=seed)
+        drawn = random_layout(int(e.layout.name[7:-1]))
+        assert (e.layout.start, e.layout.target) == (drawn.start, drawn.target)
+        assert all(np.array_equal(p, q) for p, q in zip(e.layout.obstacles, drawn.obstacles, strict=True))
+        assert e.plan.reached_step is not None  # the family's max_cycles covers the route
+        seen.add(e.layout.name)
+    assert seen == {"random[3]", "random[11]"}

@@ -29,6 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="runs/eval", help="output folder")
     p.add_argument("--weights", default="default", help="weight preset: default | paper")
     p.add_argument("--max-cycles", type=int, default=None)
+    p.add_argument("--num-uavs", type=int, default=None, help="team size (default: the scenario's)")
     p.add_argument("--video", action="store_true", help="write a GIF/MP4 of the first episode")
     p.add_argument("--no-plots", action="store_true")
     args = p.parse_args(argv)
@@ -45,6 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     env_kw = {"weights": args.weights}
     if args.max_cycles:
         env_kw["max_cycles"] = args.max_cycles
+    if args.num_uavs is not None:
+        env_kw["num_uavs"] = args.num_uavs
     results = []
     for spec in policies:
         sub = out if len(policies) == 1 else out / spec.replace(":", "_").replace("/", "_")

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from formation_env.config import FormationConfig
-from formation_env.dynamics import THETA, A, B
+from formation_env.dynamics import SA, SB, THETA
 from formation_env.geometry import f_blend, mahalanobis
 from formation_env.gym_views import OneLearnerEnv
 from formation_env.observation import decode_observation
@@ -169,7 +169,7 @@ class PursuitPolicy:
         S, k = dec["structure"], self.lookahead
         c_now, c_ahead = S[..., 0, :2], S[..., k, :2]
         v_struct = (c_ahead - c_now) / (k * self.cfg.dt)
-        d_M = mahalanobis(np.zeros(2), c_now, S[..., 0, A], S[..., 0, B], S[..., 0, THETA])
+        d_M = mahalanobis(np.zeros(2), c_now, S[..., 0, SA], S[..., 0, SB], S[..., 0, THETA])
         pull = self.pull * np.maximum(d_M - self.inner, 0.0)[..., None] * _unit(c_ahead)
         p = dec["others"]
         if "others_mask" in dec:  # padded neighbour slots (decoded far away) push nothing

@@ -219,15 +219,15 @@ class FormationConfig:
 
     # --- derived -------------------------------------------------------------
     @property
-    def A0(self) -> float:
+    def area0(self) -> float:
         """Nominal ellipse area pi*a0*b0 [m^2]."""
         return math.pi * self.a0 * self.b0
 
     @property
     def max_uavs(self) -> int:
         """Largest team the nominal ellipse holds at the spacing where J_col vanishes
-        (hexagonal packing of discs of diameter d1 + d2 in area A0; docs/model.md §Distributed UAV MPC)."""
-        return int(self.A0 / (math.sqrt(3) / 2 * (self.d1 + self.d2) ** 2))
+        (hexagonal packing of discs of diameter d1 + d2 in area0; docs/model.md §Distributed UAV MPC)."""
+        return int(self.area0 / (math.sqrt(3) / 2 * (self.d1 + self.d2) ** 2))
 
     def check_team_size(self, num_uavs: int) -> None:
         """Reject a team that cannot fit inside the nominal ellipse without crowding (ValueError with the numbers)."""

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .config import FormationConfig
-from .dynamics import ALPHA, ALPHA_C, THETA, XC, YC, A, B, V, wrap_angle
+from .dynamics import ALPHA, ALPHA_C, SA, SB, THETA, XC, YC, V, wrap_angle
 from .geometry import ellipse_polygon_intersection_areas, f_blend, mahalanobis
 
 FloatArray = NDArray[np.float64]
@@ -40,26 +40,26 @@ def J_target(traj: FloatArray, p_target: ArrayLike, w_target: float) -> FloatArr
     return w_target * _sum(np.hypot(d[..., 0], d[..., 1]), -1)
 
 
-def J_v(traj: FloatArray, A0: float, w_v: float) -> FloatArray:
-    """Eq. (8), unsigned (docs/model.md §Structure layer): w_v * sum_k |pi a b - A0| (areas in m^2)."""
-    return w_v * _sum(np.abs(np.pi * traj[..., A] * traj[..., B] - A0), -1)
+def J_v(traj: FloatArray, area0: float, w_v: float) -> FloatArray:
+    """Eq. (8), unsigned (docs/model.md §Structure layer): w_v * sum_k |pi a b - area0| (areas in m^2)."""
+    return w_v * _sum(np.abs(np.pi * traj[..., SA] * traj[..., SB] - area0), -1)
 
 
 def J_ab(traj: FloatArray, a0: float, b0: float, w_ab: float) -> FloatArray:
     """Eq. (9), relative (docs/model.md §Structure layer): w_ab * sum_k |a - a0|/a0 + |b - b0|/b0."""
-    return w_ab * _sum(np.abs(traj[..., A] - a0) / a0 + np.abs(traj[..., B] - b0) / b0, -1)
+    return w_ab * _sum(np.abs(traj[..., SA] - a0) / a0 + np.abs(traj[..., SB] - b0) / b0, -1)
 
 
 def J_abmin(traj: FloatArray, l1: float, l2: float, w_abmin: float) -> FloatArray:
     """Eq. (10): w_abmin * sum_k f(a, l1, l2) + f(b, l1, l2)."""
-    return w_abmin * _sum(f_blend(traj[..., A], l1, l2) + f_blend(traj[..., B], l1, l2), -1)
+    return w_abmin * _sum(f_blend(traj[..., SA], l1, l2) + f_blend(traj[..., SB], l1, l2), -1)
 
 
 def structure_obstacle_areas(traj: FloatArray, obstacles: FloatArray) -> FloatArray:
     """Exact intersection areas ``(..., H, L)`` [m^2] of each predicted ellipse with
     each packed obstacle ``(L, V, 2)``."""
     return ellipse_polygon_intersection_areas(
-        traj[..., XC : YC + 1], traj[..., A], traj[..., B], traj[..., THETA], obstacles
+        traj[..., XC : YC + 1], traj[..., SA], traj[..., SB], traj[..., THETA], obstacles
     )
 
 
@@ -76,7 +76,7 @@ def structure_cost_terms(
     w = cfg.structure_weights
     return {
         "J_target": J_target(traj, p_target, w.w_target),
-        "J_v": J_v(traj, cfg.A0, w.w_v),
+        "J_v": J_v(traj, cfg.area0, w.w_v),
         "J_ab": J_ab(traj, cfg.a0, cfg.b0, w.w_ab),
         "J_abmin": J_abmin(traj, cfg.l1, cfg.l2, w.w_abmin),
         "J_c": J_c(structure_obstacle_areas(traj, obstacles), w.w_c),
@@ -151,7 +151,7 @@ def uav_geometry(traj: FloatArray, structure: FloatArray) -> FloatArray:
     """Mahalanobis distance ``(..., H)`` of UAV positions ``(..., H, 4)`` to the
     structure states ``(..., H, 7)`` at the same times."""
     return mahalanobis(
-        traj[..., :2], structure[..., XC : YC + 1], structure[..., A], structure[..., B], structure[..., THETA]
+        traj[..., :2], structure[..., XC : YC + 1], structure[..., SA], structure[..., SB], structure[..., THETA]
     )
 
 

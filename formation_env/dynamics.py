@@ -15,8 +15,8 @@ from .config import FormationConfig
 
 FloatArray = NDArray[np.float64]
 
-# Index names for readability.
-XC, YC, VC, ALPHA_C, THETA, A, B = range(7)
+# Index names for readability (SA, SB: the semi-axes a, b; B elsewhere is a batch size).
+XC, YC, VC, ALPHA_C, THETA, SA, SB = range(7)
 X, Y, V, ALPHA = range(4)
 
 
@@ -57,8 +57,8 @@ def structure_step(s: FloatArray, u: FloatArray, cfg: FormationConfig) -> FloatA
     out[..., VC] = np.clip(s[..., VC] + dt * u[..., 0], cfg.v_c_min, cfg.v_c_max)
     out[..., ALPHA_C] = s[..., ALPHA_C] + dt * u[..., 1]
     out[..., THETA] = s[..., THETA] + dt * u[..., 2]
-    out[..., A] = np.maximum(s[..., A] + dt * u[..., 3], cfg.axis_min)
-    out[..., B] = np.maximum(s[..., B] + dt * u[..., 4], cfg.axis_min)
+    out[..., SA] = np.maximum(s[..., SA] + dt * u[..., 3], cfg.axis_min)
+    out[..., SB] = np.maximum(s[..., SB] + dt * u[..., 4], cfg.axis_min)
     return out
 
 
@@ -116,8 +116,8 @@ def structure_rollout_blocked(s0: FloatArray, U: FloatArray, horizon: int, cfg: 
     tail[..., VC] = v
     tail[..., ALPHA_C] = alpha
     tail[..., THETA] = last[..., THETA, None] + j * u[..., 2, None]
-    tail[..., A] = np.maximum(last[..., A, None] + j * u[..., 3, None], cfg.axis_min)
-    tail[..., B] = np.maximum(last[..., B, None] + j * u[..., 4, None], cfg.axis_min)
+    tail[..., SA] = np.maximum(last[..., SA, None] + j * u[..., 3, None], cfg.axis_min)
+    tail[..., SB] = np.maximum(last[..., SB, None] + j * u[..., 4, None], cfg.axis_min)
     return np.concatenate([head, tail], -2)
 
 

@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .costs import UAV_TERMS, structure_obstacle_areas
-from .dynamics import A, B
+from .dynamics import SA, SB
 from .formation_v0 import FormationEnv
 from .policy import Policy, PolicyFactory, resolve_policy
 from .scenarios import scenario_to_dict
@@ -121,7 +121,7 @@ def _episode_metrics(env: FormationEnv, rec: EpisodeRecord, terms: dict[str, flo
                      hits: int, viol: int, reached: bool, seed: int | None) -> dict[str, Any]:
     cfg = env.cfg
     S = rec.structure
-    area = np.pi * S[:, A] * S[:, B]
+    area = np.pi * S[:, SA] * S[:, SB]
     overlap = 0.0
     if rec.obstacles:
         inter = structure_obstacle_areas(S[:, None, :], env.layout.packed_obstacles)[:, 0].sum(-1)
@@ -138,7 +138,7 @@ def _episode_metrics(env: FormationEnv, rec: EpisodeRecord, terms: dict[str, flo
         "structure_overlap_max": overlap,
         "gather_steps": gather,
         "inside_fraction": float(rec.inside[gather - 1 :].mean()) if gather else 0.0,
-        "area_deviation_max": float(np.max(np.abs(area - cfg.A0)) / cfg.A0),
+        "area_deviation_max": float(np.max(np.abs(area - cfg.area0)) / cfg.area0),
         "cost_terms": {k: float(v) for k, v in terms.items()},
         "return_mean": float(returns.mean()),
     }

@@ -22,7 +22,7 @@ from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from .config import CONFIG_KEYS, FormationConfig, check_int, check_known_keys
 from .costs import UAV_TERMS
-from .dynamics import A, B
+from .dynamics import SA, SB
 from .guidance import reference_path
 from .layouts import apply_layout
 from .observation import observation_bounds, observation_size
@@ -435,7 +435,7 @@ class FormationEnv(ParallelEnv, EzPickle):
             uavs=self._uavs.copy(),
             trails=np.stack(list(self._trails), axis=1),
             step=self._t,
-            area_ratio=float(np.pi * s[A] * s[B] / self.cfg.A0),
+            area_ratio=float(np.pi * s[SA] * s[SB] / self.cfg.area0),
             inside=int(f.inside.sum()),
             min_separation=float(f.nearest_distance.min()),
             extent=self._extent,

@@ -44,7 +44,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import FormationConfig
-from .dynamics import ALPHA, ALPHA_C, THETA, VC, XC, YC, A, B, V, X, Y
+from .dynamics import ALPHA, ALPHA_C, SA, SB, THETA, VC, XC, YC, V, X, Y
 
 FloatArray = NDArray[np.float64]
 
@@ -159,7 +159,7 @@ def _structure_features(uavs: FloatArray, blocks: FloatArray, cfg: FormationConf
         [
             _to_frame(d, c, s) / L,
             np.stack([np.cos(rel_theta), np.sin(rel_theta)], -1),
-            np.broadcast_to(blocks[:, None, :, [A, B]], d.shape) / L,
+            np.broadcast_to(blocks[:, None, :, [SA, SB]], d.shape) / L,
             np.stack([np.cos(rel_alpha_c), np.sin(rel_alpha_c)], -1),
         ],
         -1,
@@ -256,8 +256,8 @@ def decode_observation(obs: NDArray, cfg: FormationConfig, num_uavs: int | None 
     structure[..., XC] = blk[..., 0] * L
     structure[..., YC] = blk[..., 1] * L
     structure[..., THETA] = np.arctan2(blk[..., 3], blk[..., 2])
-    structure[..., A] = blk[..., 4] * L
-    structure[..., B] = blk[..., 5] * L
+    structure[..., SA] = blk[..., 4] * L
+    structure[..., SB] = blk[..., 5] * L
     structure[..., ALPHA_C] = np.arctan2(blk[..., 7], blk[..., 6])
     step = np.diff(structure[..., [XC, YC]], axis=-2)
     speed = np.hypot(step[..., 0], step[..., 1]) / cfg.dt

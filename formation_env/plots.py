@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from .config import FormationConfig
-from .dynamics import THETA, XC, YC, A, B
+from .dynamics import SA, SB, THETA, XC, YC
 from .geometry import ellipse_boundary
 
 
@@ -40,7 +40,7 @@ def _draw_world(ax: Any, rec: Any, t_end: int, snapshots: list[int], whole: bool
     cmap = _plt().get_cmap("viridis")
     for j, t in enumerate(snapshots):
         s = rec.structure[t]
-        ring = ellipse_boundary(s[[XC, YC]], s[A], s[B], s[THETA], 128)
+        ring = ellipse_boundary(s[[XC, YC]], s[SA], s[SB], s[THETA], 128)
         ax.plot(*np.vstack([ring, ring[:1]]).T, color=cmap(j / max(len(snapshots) - 1, 1)), lw=1.2, zorder=2)
         ax.plot(*rec.uavs[t, :, :2].T, ".", color=cmap(j / max(len(snapshots) - 1, 1)), ms=4, zorder=4)
     for i in range(rec.uavs.shape[1]):
@@ -83,7 +83,7 @@ def plot_episode(rec: Any, cfg: FormationConfig, out: str | Path, title: str = "
 
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
     ts = np.arange(len(rec.structure)) * cfg.dt
-    a1.plot(ts, np.pi * rec.structure[:, A] * rec.structure[:, B] / cfg.A0)
+    a1.plot(ts, np.pi * rec.structure[:, SA] * rec.structure[:, SB] / cfg.area0)
     a1.set_ylabel("area / initial")
     a1.grid(alpha=0.3)
     a2.plot(ts[1:], rec.min_separation, label="min separation")

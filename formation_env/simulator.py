@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from .config import FormationConfig
 from .costs import UAV_TERMS, uav_cost_terms, uav_geometry
-from .dynamics import ALPHA_C, THETA, XC, YC, A, B
+from .dynamics import ALPHA_C, SA, SB, THETA, XC, YC
 from .observation import AXIS_LIMIT, POSITION_LIMIT, VELOCITY_LIMIT, observation_size, others_index
 from .observation import points_in_convex_polygons as _in_each_polygon
 from .structure_mpc import StructurePlan
@@ -359,7 +359,7 @@ def block_features(blocks: FloatArray, cfg: FormationConfig) -> FloatArray:
     (the semi-axes already clipped to their observation bounds: they are the same for every agent)."""
     L = cfg.a0
     th, ac = blocks[..., THETA], blocks[..., ALPHA_C]
-    a, b = (np.clip(blocks[..., k] / L, 0.0, AXIS_LIMIT) for k in (A, B))
+    a, b = (np.clip(blocks[..., k] / L, 0.0, AXIS_LIMIT) for k in (SA, SB))
     return np.stack([blocks[..., XC], blocks[..., YC], np.cos(th), np.sin(th), a, b, np.cos(ac), np.sin(ac)], -1)
 
 

@@ -34,7 +34,7 @@ def kernel_available() -> bool:
 def kernel_params(cfg: FormationConfig) -> FloatArray:
     """The scalars the kernel reads, in its order."""
     w = cfg.structure_weights
-    return np.array([cfg.dt, cfg.v_c_min, cfg.v_c_max, cfg.axis_min, cfg.A0, cfg.a0, cfg.b0, cfg.l1, cfg.l2,
+    return np.array([cfg.dt, cfg.v_c_min, cfg.v_c_max, cfg.axis_min, cfg.area0, cfg.a0, cfg.b0, cfg.l1, cfg.l2,
                      w.w_target, w.w_v, w.w_ab, w.w_abmin, w.w_c], dtype=np.float64)
 
 
@@ -235,7 +235,7 @@ def _blend(x, l1, l2):  # pragma: no cover - compiled
 
 @numba.njit(cache=True)
 def _terms(traj, obstacles, goal, p, terms):  # pragma: no cover - compiled
-    A0, a0, b0, l1, l2 = p[4], p[5], p[6], p[7], p[8]
+    area0, a0, b0, l1, l2 = p[4], p[5], p[6], p[7], p[8]
     S, HP, L, V = traj.shape[0], traj.shape[1], obstacles.shape[0], obstacles.shape[1]
     box, orient = _boxes(obstacles)
     uv, ev = np.empty((V, 2)), np.empty((2 * V, 3))
@@ -246,7 +246,7 @@ def _terms(traj, obstacles, goal, p, terms):  # pragma: no cover - compiled
             x, y, th, a, b = traj[i, k, 0], traj[i, k, 1], traj[i, k, 4], traj[i, k, 5], traj[i, k, 6]
             gx, gy = x - goal[k, 0], y - goal[k, 1]
             jt += math.sqrt(gx * gx + gy * gy)
-            jv += abs(math.pi * a * b - A0)
+            jv += abs(math.pi * a * b - area0)
             jab += abs(a - a0) / a0 + abs(b - b0) / b0
             jmin += _blend(a, l1, l2) + _blend(b, l1, l2)
             hw = (HP - (k + 1)) / HP

@@ -23,7 +23,7 @@ import numpy as np
 
 from formation_env.config import WEIGHT_PRESETS, FormationConfig
 from formation_env.costs import structure_obstacle_areas
-from formation_env.dynamics import VC, XC, YC, A, B
+from formation_env.dynamics import SA, SB, VC, XC, YC
 from formation_env.layouts import random_layout
 from formation_env.scenarios import Scenario, make_scenario
 from formation_env.structure_mpc import plan_structure
@@ -35,7 +35,7 @@ def structure_report(scenario: Scenario, cfg: FormationConfig, backend: str = "a
     plan = plan_structure(scenario, cfg, use_cache=False, backend=backend)
     cpu = time.process_time() - t0
     S = plan.states
-    area = np.pi * S[:, A] * S[:, B]
+    area = np.pi * S[:, SA] * S[:, SB]
     overlap = np.zeros(len(S))
     if scenario.obstacles:
         overlap = structure_obstacle_areas(S[:, None, :], scenario.packed_obstacles)[:, 0].sum(-1) / area
@@ -43,9 +43,9 @@ def structure_report(scenario: Scenario, cfg: FormationConfig, backend: str = "a
         "reached_step": plan.reached_step,
         "stalled": _stalled(S, scenario),
         "overlap_max": float(overlap.max()),
-        "area_deviation_max": float(np.max(np.abs(area - cfg.A0)) / cfg.A0),
-        "min_a": float(S[:, A].min()),
-        "max_b": float(S[:, B].max()),
+        "area_deviation_max": float(np.max(np.abs(area - cfg.area0)) / cfg.area0),
+        "min_a": float(S[:, SA].min()),
+        "max_b": float(S[:, SB].max()),
         "min_speed": float(S[:, VC].min()),
         "solve_ms_median": float(np.median(plan.solve_ms)),
         "plan_cpu_s": cpu,

@@ -284,13 +284,13 @@ def test_structure_term_functions_individually():
     traj[2, 5] = 200.0  # one a exactly at a0
     d = np.hypot(traj[:, 0] - 2000, traj[:, 1])
     assert J_target(traj, (2000, 0), 0.5) == pytest.approx(0.5 * d.sum())
-    # J_v is unsigned: shrinking below A0 costs as much as growing above it.
+    # J_v is unsigned: shrinking below area0 costs as much as growing above it.
     small, big = traj.copy(), traj.copy()
-    small[:, 5], small[:, 6] = 100.0, 100.0  # area pi*1e4 below A0 = pi*2e4
+    small[:, 5], small[:, 6] = 100.0, 100.0  # area pi*1e4 below area0 = pi*2e4
     big[:, 5], big[:, 6] = 300.0, 100.0
-    A0 = math.pi * 200 * 100
-    assert J_v(small, A0, 1.0) == pytest.approx(J_v(big, A0, 1.0)) == pytest.approx(7 * math.pi * 1e4)
-    assert J_v(small, A0, 1.0) > 0
+    area0 = math.pi * 200 * 100
+    assert J_v(small, area0, 1.0) == pytest.approx(J_v(big, area0, 1.0)) == pytest.approx(7 * math.pi * 1e4)
+    assert J_v(small, area0, 1.0) > 0
     # J_ab relative: a = 2 a0, b = 0.5 b0 per step gives 1.5 per step.
     rel = traj.copy()
     rel[:, 5], rel[:, 6] = 400.0, 50.0
@@ -472,7 +472,7 @@ def test_table1_defaults():
     for k, v in table.items():
         assert getattr(c, k) == v, k
     assert paper_passage().num_uavs == 8
-    assert c.A0 == pytest.approx(math.pi * 2e4)
+    assert c.area0 == pytest.approx(math.pi * 2e4)
     # docs/model.md §Structure layer: v_c in [v_min, v_max - 1].
     assert (c.v_c_min, c.v_c_max) == (2.0, 5.0)
     assert c.axis_min > 0

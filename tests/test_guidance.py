@@ -9,7 +9,7 @@ import pytest
 
 from formation_env import FormationConfig, Scenario
 from formation_env.costs import structure_obstacle_areas
-from formation_env.dynamics import A, B
+from formation_env.dynamics import SA, SB
 from formation_env.guidance import ReferencePath, reference_path
 from formation_env.scenarios import load_scenario
 from formation_env.structure_mpc import plan_structure
@@ -58,11 +58,11 @@ def rotated_polygons() -> Scenario:
 def _check_closed_loop(scen: Scenario, cfg: FormationConfig = CFG) -> None:
     plan = plan_structure(scen, cfg, use_cache=False)
     S = plan.states
-    area = np.pi * S[:, A] * S[:, B]
+    area = np.pi * S[:, SA] * S[:, SB]
     overlap = structure_obstacle_areas(S[:, None], scen.packed_obstacles)[:, 0].sum(-1) / area
     assert plan.reached_step is not None, "the structure did not reach the target"
     assert overlap.max() <= 0.005
-    assert np.max(np.abs(area - cfg.A0)) / cfg.A0 <= 0.15
+    assert np.max(np.abs(area - cfg.area0)) / cfg.area0 <= 0.15
 
 
 # --- the path itself ------------------------------------------------------------

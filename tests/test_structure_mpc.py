@@ -7,7 +7,7 @@ import pytest
 
 from formation_env import FormationConfig, Scenario, make_scenario
 from formation_env.costs import structure_obstacle_areas
-from formation_env.dynamics import THETA, A, B
+from formation_env.dynamics import SA, SB, THETA
 from formation_env.structure_mpc import StructureMPC, StructureMPCSettings, clear_plan_cache, plan_structure
 
 
@@ -36,12 +36,12 @@ def test_solution_never_worse_than_warm_start_or_zero(passage_plan, t: int) -> N
 def test_default_preset_passes_the_gap_as_calibrated(passage_plan) -> None:
     scen, cfg, plan = passage_plan
     S = plan.states
-    area = np.pi * S[:, A] * S[:, B]
+    area = np.pi * S[:, SA] * S[:, SB]
     overlap = structure_obstacle_areas(S[:, None], scen.packed_obstacles)[:, 0].sum(-1) / area
     assert plan.reached_step is not None and plan.reached_step <= 600
     assert overlap.max() <= 0.005
-    assert np.max(np.abs(area - cfg.A0)) / cfg.A0 <= 0.15
-    assert S[:, A].min() < 120.0 < S[:, B].max()  # both axes change (Fig. 8)
+    assert np.max(np.abs(area - cfg.area0)) / cfg.area0 <= 0.15
+    assert S[:, SA].min() < 120.0 < S[:, SB].max()  # both axes change (Fig. 8)
 
 
 def test_plan_is_cached_and_deterministic() -> None:

@@ -26,11 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:  # run from a checkout without installing
-    sys.path.insert(0, str(ROOT))
-
-from baselines.rllib_policy import CHECKPOINT_PREFIX, MODULE_ID, write_settings  # noqa: E402
+from baselines.rllib_policy import CHECKPOINT_PREFIX, MODULE_ID, write_settings
 
 ENV_NAME = "formation_v0"
 #: Per-UAV-step rewards are ~-600 for random actions and ~+40 for the MPC.  1e-4 keeps the value

@@ -256,6 +256,13 @@ class FormationEnv(ParallelEnv, EzPickle):
     def num_uavs(self) -> int:
         return len(self.possible_agents)
 
+    @property
+    def t(self) -> int:
+        """Steps taken since :meth:`reset` (the plan row of the current structure state)."""
+        if not self._started:
+            raise RuntimeError("call reset() before reading t")
+        return self._t
+
     # ------------------------------------------------------------------- reset
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None

@@ -108,6 +108,16 @@ class Renderer:
 
     # ------------------------------------------------------------------ public
 
+    @property
+    def scale(self) -> float | None:
+        """The last frame's zoom [px/m] (None before the first frame)."""
+        return self._scale
+
+    @property
+    def window_open(self) -> bool:
+        """Whether the human-mode window is open."""
+        return self._window is not None
+
     def render(self, frame: RenderFrame) -> np.ndarray | None:
         """Draw ``frame``; return an (H, W, 3) uint8 image in ``"rgb_array"`` mode, else None."""
         import pygame

@@ -162,6 +162,15 @@ class FormationVectorEnv(VectorEnv):
         self._record_trail()
         return sim.obs, sim.out[_REWARD], terminated, truncated, self._infos()
 
+    def world_state(self) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
+        """Each sub-env's structure state ``(B, 7)``, UAV states ``(B, N, 4)`` and step ``(B,)``
+        (copies; as :meth:`FormationEnv.world_state` and :attr:`FormationEnv.t` per sub-env)."""
+        if not self._started:
+            raise RuntimeError("call reset() before world_state()")
+        t = self._sim.t
+        structure = np.stack([plan.states[k] for plan, k in zip(self._plans, t.tolist(), strict=True)])
+        return structure, self._sim.states.astype(float), t.copy()
+
     def _check_actions(self, actions: Any) -> FloatArray:
         try:
             a = np.asarray(actions)

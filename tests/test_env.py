@@ -1,4 +1,4 @@
-"""Tests of the PettingZoo env, its observation encoding, the UAV step and the policies."""
+"""Tests of the PettingZoo env, its observation encoding and the UAV step (the policies: test_policies.py)."""
 
 from __future__ import annotations
 
@@ -22,7 +22,6 @@ from pettingzoo.test import (
 )
 
 import formation_env
-from baselines.policies import PursuitPolicy, RandomPolicy
 from formation_env.config import FormationConfig
 from formation_env.costs import UAV_TERMS, uav_cost_terms
 from formation_env.dynamics import clip_uav_input, uav_step
@@ -36,7 +35,6 @@ from formation_env.observation import (
     observation_labels,
     observation_size,
 )
-from formation_env.policy import CallablePolicy, Policy, as_policy
 from formation_env.scenarios import make_scenario
 from formation_env.simulator import (
     nearest_distances,
@@ -191,7 +189,6 @@ def test_cost_counts_close_pairs_and_obstacle_hits() -> None:
     _, infos = e.reset(seed=0)
     _, _, _, _, infos = e.step(zero_actions(e))
     assert [infos[a]["cost"] for a in e.possible_agents] == [2.0, 2.0, 0.0]
-    assert safety_cost(e._facts, e.cfg)[0].tolist() == [2.0, 2.0, 0.0]
 
 
 def test_state_layout() -> None:
@@ -202,7 +199,7 @@ def test_state_layout() -> None:
     s = e.state()
     assert s.dtype == np.float32 and s.shape == e.state_space.shape == (7 + 4 * 3 + 1,)
     np.testing.assert_allclose(s[:7], e.plan.states[4], rtol=1e-6)
-    np.testing.assert_allclose(s[7:19].reshape(3, 4), e._uavs, rtol=1e-6)
+    np.testing.assert_allclose(s[7:19].reshape(3, 4), e.world_state()[1], rtol=1e-6)
     assert s[-1] == pytest.approx(4 / SHORT)
 
 
@@ -348,10 +345,13 @@ def test_step_after_end_and_before_reset_raise() -> None:
         e.step({})
     with pytest.raises(RuntimeError, match="reset"):
         e.state()
+    with pytest.raises(RuntimeError, match="reset"):
+        e.t  # noqa: B018
     e.reset(seed=0)
+    assert e.t == 0
     for _ in range(3):
         e.step(zero_actions(e))
-    assert e.agents == []
+    assert e.agents == [] and e.t == 3
     with pytest.raises(RuntimeError, match="reset"):
         e.step({})
     with pytest.raises(RuntimeError, match="reset"):
@@ -523,48 +523,6 @@ def test_nearest_distances_single_uav_is_inf() -> None:
 
 
 # --------------------------------------------------------------------------
-# Policies
-# --------------------------------------------------------------------------
-
-def run_policy(policy: Policy | None, scenario: str, steps: int) -> tuple[float, float]:
-    e = parallel_env(scenario, max_cycles=steps)
-    obs, _ = e.reset(seed=0)
-    total, inside = 0.0, 0.0
-    while e.agents:
-        act = zero_actions(e) if policy is None else policy.act(obs)
-        obs, rew, _, _, infos = e.step(act)
-        total += float(np.mean(list(rew.values())))
-        inside = float(np.mean([i["inside"] for i in infos.values()]))
-    return total, inside
-
-
-def test_pursuit_policy_gathers_and_beats_zero_input() -> None:
-    cfg = FormationConfig()
-    pursuit = PursuitPolicy(cfg, 8)
-    r_p, inside_p = run_policy(pursuit, "paper_gathering", 150)
-    r_z, _ = run_policy(None, "paper_gathering", 150)
-    assert inside_p >= 0.75 and r_p > r_z
-
-
-def test_policy_adapters() -> None:
-    cfg = FormationConfig()
-    pursuit = PursuitPolicy(cfg, 2)
-    assert as_policy(pursuit) is pursuit and isinstance(pursuit, Policy)
-    wrapped = as_policy(lambda o: np.zeros(2))
-    assert isinstance(wrapped, CallablePolicy)
-    out = wrapped.act({"uav_0": np.zeros(5), "uav_1": np.zeros(5)})
-    assert set(out) == {"uav_0", "uav_1"} and out["uav_0"].dtype == np.float32
-    with pytest.raises(TypeError, match="Policy"):
-        as_policy(3)
-    r1, r2 = RandomPolicy(cfg, seed=4), RandomPolicy(cfg, seed=0)
-    r2.reset(seed=4)
-    a1, a2 = r1.act({"uav_0": None}), r2.act({"uav_0": None})
-    assert np.array_equal(a1["uav_0"], a2["uav_0"])
-    assert np.all(np.abs(a1["uav_0"]) <= np.asarray(cfg.uav_u_max, np.float32))
-    assert pursuit.act({}) == {}
-
-
-# --------------------------------------------------------------------------
 # The env's step equals the numpy reference functions
 # --------------------------------------------------------------------------
 
@@ -588,11 +546,11 @@ def _reference_step(e: FormationEnv, actions: dict[str, Any]) -> tuple[dict, dic
     """FormationEnv.step written with the batch-first reference functions: observations,
     rewards, infos and the new UAV states."""
     u = np.stack([np.asarray(actions[a], np.float64) for a in e.agents])
-    t = e._t + 1
+    t = e.t + 1
     structure = e.plan.states[t]
     obstacles = e.layout.packed_obstacles
     applied = clip_uav_input(u, e.cfg)
-    new = uav_step(e._uavs, applied, e.cfg)[None]
+    new = uav_step(e.world_state()[1], applied, e.cfg)[None]
     terms = step_cost_terms(new, applied[None], structure[None], e.cfg)
     facts = uav_facts(new, structure[None], obstacles)
     obs = encode_observations(new, _reference_blocks(e, t)[None], e.cfg, obstacles)[0]
@@ -635,8 +593,9 @@ def test_env_step_equals_reference_functions(scenario: str, kwargs: dict[str, An
     for episode in range(2):
         obs, infos = e.reset(seed=episode)
         obstacles = e.layout.packed_obstacles
-        ref_obs = encode_observations(e._uavs[None], _reference_blocks(e, 0)[None], e.cfg, obstacles)[0]
-        ref_facts = uav_facts(e._uavs[None], e.plan.states[0][None], obstacles)
+        uavs = e.world_state()[1]
+        ref_obs = encode_observations(uavs[None], _reference_blocks(e, 0)[None], e.cfg, obstacles)[0]
+        ref_facts = uav_facts(uavs[None], e.plan.states[0][None], obstacles)
         zeros = dict.fromkeys(UAV_TERMS, np.zeros((1, e.num_uavs)))
         _assert_close_obs(obs, {a: ref_obs[i] for i, a in enumerate(e.agents)})
         want = _reference_infos(e, zeros, ref_facts)
@@ -650,7 +609,7 @@ def test_env_step_equals_reference_functions(scenario: str, kwargs: dict[str, An
             assert list(got_rew) == list(want_rew)
             assert all(got_rew[a] == pytest.approx(want_rew[a], rel=1e-12, abs=1e-12) for a in want_rew)
             _assert_close_infos(got_infos, want_infos)
-            np.testing.assert_allclose(e._uavs, want_states, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(e.world_state()[1], want_states, rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize("kind", ["float32", "float64", "list", "tuple", "int", "float16", "mixed", "order"])

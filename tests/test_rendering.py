@@ -112,11 +112,11 @@ def test_follow_scale_is_smoothed() -> None:
     small = make_frame(horizon=0)
     big = make_frame(horizon=0)
     r.render(big)
-    s0 = r._scale
+    s0 = r.scale
     small.structure[5:7] = (20.0, 10.0)
     small.uavs[:, :2] = small.structure[:2]
     r.render(small)  # wants to zoom in ~10x; smoothing moves only part of the way
-    assert s0 < r._scale < 5 * s0
+    assert s0 < r.scale < 5 * s0
 
 
 def test_empty_parts_render() -> None:
@@ -141,7 +141,7 @@ def test_human_quit_event_closes_window() -> None:
     r.render(make_frame())
     pygame.event.post(pygame.event.Event(pygame.QUIT))
     assert r.render(make_frame()) is None
-    assert r._window is None
+    assert not r.window_open
     assert r.render(make_frame()) is None  # stays closed after the user quit
     r.close()
 

@@ -67,7 +67,7 @@ def test_each_sub_env_equals_the_parallel_env_across_autoresets(scenario: str, k
             for key in INFO_KEYS:
                 assert np.array_equal(infos[key][k], [i[a][key] for a in agents]), (t, k, key)
             if k == 0:
-                assert np.array_equal(v._sim.states[0], e._uavs)
+                assert np.array_equal(v.world_state()[1][0], e.world_state()[1])
     assert ends >= 3 * B
 
 
@@ -98,10 +98,10 @@ def test_seed_list_and_reset_without_seed_continue_each_generator() -> None:
 def test_bad_actions_raise_and_change_nothing(actions: Any, exc: type, match: str) -> None:
     v = FormationVectorEnv(2, scenario="paper_gathering", num_uavs=3, max_cycles=10)
     v.reset(seed=0)
-    before = v._sim.states.copy(), v._sim.t.copy()
+    before = v.world_state()
     with pytest.raises(exc, match=match):
         v.step(actions)
-    assert np.array_equal(v._sim.states, before[0]) and np.array_equal(v._sim.t, before[1])
+    assert all(np.array_equal(x, y) for x, y in zip(v.world_state(), before, strict=True))
 
 
 def test_bad_constructor_arguments_and_step_before_reset() -> None:

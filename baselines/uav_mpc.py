@@ -49,12 +49,14 @@ from formation_env.config import FormationConfig
 from formation_env.costs import (
     J_col,
     J_constraint,
+    J_n2,
     halfplane_clearance,
     predicted_pair_distances,
     total,
     uav_cost_terms,
+    uav_geometry,
 )
-from formation_env.dynamics import THETA, XC, YC, uav_rollout_blocked
+from formation_env.dynamics import ALPHA, ALPHA_C, THETA, XC, YC, uav_rollout_blocked
 from formation_env.observation import decode_observation
 from formation_env.optim import SamplingOptimizer, SamplingSettings, constant_primitives, shift_warm_start
 
@@ -77,6 +79,14 @@ class UAVMPCSettings:
     #: A second, wider search for the agents whose best plan still violates a hard constraint (dmpc).
     rescue: SamplingSettings = field(default_factory=lambda: SamplingSettings(
         n_samples=64, n_iters=3, n_elite=8, std0=0.7, std_decay=0.6, n_polish=2, polish_step=0.2))
+    #: A local refinement around the best plan for the agents whose J_col > 0, the only ones whose
+    #: landscape is rugged (dmpc; None: off).
+    refine: SamplingSettings | None = field(default_factory=lambda: SamplingSettings(
+        n_samples=16, n_iters=1, n_elite=4, std0=0.15, std_decay=0.6, n_polish=2, polish_step=0.1,
+        primitives=False, keep_best_in_samples=False))
+    #: [m] an agent outside the ellipse with an observed obstacle closer than this is "blocked": its
+    #: J_n2 counts only at predicted steps inside the ellipse, so turning back costs no alignment (dmpc).
+    blocked_distance: float = 20.0
     neighbour_margin: float = 20.0  #: [m] added to d1 + d2 for the J_col cutoff (dmpc)
     max_neighbours: int = 10  #: at most this many nearest communicated plans per agent (dmpc)
     separation_margin: float = 3.0  #: [m] hard constraint d >= d1 + margin against the plans (dmpc)
@@ -87,7 +97,7 @@ class UAVMPCSettings:
 
     def __post_init__(self) -> None:
         bad = [k for k in ("neighbour_margin", "separation_margin", "obstacle_margin", "consistency",
-                           "consistency_steps", "w_hard")
+                           "consistency_steps", "w_hard", "blocked_distance")
                if not getattr(self, k) >= 0]
         if self.max_neighbours < 1:
             bad.append("max_neighbours")
@@ -117,13 +127,14 @@ class UAVProblem:
     predicted: bool = False
     obstacle_points: FloatArray | None = None
     own_plan: FloatArray | None = None  #: (B, HP, 2) own last plan at t+1..t+HP, or None
+    blocked: NDArray | None = None  #: (B,) bool: outside the ellipse next to an obstacle, or None
 
     def take(self, idx: NDArray) -> UAVProblem:
         """The sub-batch of problems ``idx``."""
         def sub(a: FloatArray | None) -> FloatArray | None:
             return None if a is None else a[idx]
         return UAVProblem(self.x0[idx], self.structure[idx], self.others[idx], self.predicted,
-                          sub(self.obstacle_points), sub(self.own_plan))
+                          sub(self.obstacle_points), sub(self.own_plan), sub(self.blocked))
 
 
 @numba.njit(cache=True)
@@ -247,6 +258,8 @@ class UAVMPC:
         prims = constant_primitives(self.u_max, cfg.HC_uav, PRIMITIVE_LEVELS)
         self.optimizer = SamplingOptimizer(self.u_max, cfg.HC_uav, self.settings.optim, prims)
         self.rescuer = SamplingOptimizer(self.u_max, cfg.HC_uav, self.settings.rescue, prims)
+        refine = self.settings.refine
+        self.refiner = None if refine is None else SamplingOptimizer(self.u_max, cfg.HC_uav, refine, prims)
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
@@ -262,7 +275,12 @@ class UAVMPC:
             return uav_cost_terms(traj, structure, p.others[:, None], U, cfg)
         traj = rollout(p.x0, U, cfg.HP_uav, cfg) if self.use_kernel else \
             uav_rollout_blocked(p.x0[:, None], U, cfg.HP_uav, cfg)
-        terms = uav_cost_terms(traj, structure, p.others[:, None, 0, :0], U, cfg)
+        d_M = uav_geometry(traj, structure)
+        terms = uav_cost_terms(traj, structure, p.others[:, None, 0, :0], U, cfg, d_M=d_M)
+        if p.blocked is not None and p.blocked.any():  # blocked: no alignment charged outside
+            d_n2 = np.where(p.blocked[:, None, None] & (d_M > 1.0), np.inf, d_M)
+            terms["J_n2"] = J_n2(d_n2, traj[..., ALPHA] - structure[..., ALPHA_C], cfg.uav_weights.w_n2,
+                                 cfg.HP_uav, cfg.l3, cfg.l4)
         terms.update(pair_obstacle_terms(traj, p.others, p.obstacle_points, cfg, st, self.use_kernel))
         if p.own_plan is not None:
             terms["J_cons"] = consistency_term(traj, p.own_plan, st)
@@ -278,20 +296,29 @@ class UAVMPC:
         if self.U_prev is None or len(self.U_prev) != B:
             self.U_prev = np.zeros((B, self.cfg.HC_uav, 2))
         res = self.optimizer.solve(lambda U: self._cost_aux(p, U), shift_warm_start(self.U_prev), self.rng)
-        U = res.U
-        bad = np.flatnonzero(res.aux["hard"] > 0)
-        if p.predicted and len(bad):  # infeasible so far: search again, wider, for those agents only
-            sub = p.take(bad)
-            again = self.rescuer.solve(lambda V: self._cost_aux(sub, V), U[bad], self.rng)
-            U = U.copy()
-            U[bad] = again.U
+        U = res.U.copy()
+        if p.predicted:
+            bad = np.flatnonzero(res.aux["hard"] > 0)
+            if len(bad):  # infeasible so far: search again, wider, for those agents only
+                U[bad], col = self._again(self.rescuer, p, U, bad)
+                res.aux["col"][bad] = col
+            near = np.flatnonzero(res.aux["col"] > 0)
+            if self.refiner is not None and len(near):  # interacting agents: refine locally
+                U[near], _ = self._again(self.refiner, p, U, near)
         self.U_prev = U
         return U
+
+    def _again(self, opt: SamplingOptimizer, p: UAVProblem, U: FloatArray,
+               idx: NDArray) -> tuple[FloatArray, FloatArray]:
+        """Search again for problems ``idx`` from their best ``U[idx]``: (inputs, J_col)."""
+        sub = p.take(idx)
+        res = opt.solve(lambda V: self._cost_aux(sub, V), U[idx], self.rng)
+        return res.U, res.aux["col"]
 
     def _cost_aux(self, p: UAVProblem, U: FloatArray) -> tuple[FloatArray, dict[str, FloatArray]]:
         terms = self.terms(p, U)
         hard = sum((terms[k] for k in HARD_TERMS if k in terms), np.zeros(U.shape[:2]))
-        return total(terms), {"hard": hard}
+        return total(terms), {"hard": hard, "col": terms["J_col"]}
 
 
 def _rotate(v: FloatArray, angle: FloatArray) -> FloatArray:
@@ -438,4 +465,12 @@ class MPCPolicy:
         if "obstacle_points" in dec:
             points = np.where(dec["obstacle_mask"][..., None], dec["obstacle_points"], np.inf)
         own_plan = self.channel.own_plans(dec["structure"][:, 0])
-        return UAVProblem(dec["own"], structure, plans, predicted=True, obstacle_points=points, own_plan=own_plan)
+        return UAVProblem(dec["own"], structure, plans, predicted=True, obstacle_points=points, own_plan=own_plan,
+                          blocked=self.blocked(dec["own"], dec["structure"][:, 0], points))
+
+    def blocked(self, own: FloatArray, block0: FloatArray, points: FloatArray | None) -> NDArray | None:
+        """Agents outside the ellipse now with an observed obstacle within ``blocked_distance`` ``(B,)``."""
+        if points is None:
+            return None
+        near = np.hypot(points[..., 0], points[..., 1]).min(-1, initial=np.inf) < self.settings.blocked_distance
+        return near & (uav_geometry(own[:, None], block0[:, None])[:, 0] > 1.0)

@@ -7,7 +7,6 @@ wrapper, so ``pettingzoo.test.max_cycles_test(formation_env.formation_v0)`` work
 
 from __future__ import annotations
 
-import operator
 from collections import deque
 from collections.abc import Mapping
 from typing import Any, ClassVar
@@ -20,6 +19,7 @@ from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
+from .actions import check_action, check_actions
 from .config import CONFIG_KEYS, FormationConfig, check_int, check_known_keys
 from .costs import UAV_TERMS
 from .dynamics import SA, SB
@@ -37,10 +37,6 @@ STATE_LIMIT = 1e7
 #: Positions kept per UAV for the rendered trails.
 TRAIL_LENGTH = 30
 RENDER_CAMERAS = ("follow", "overview")
-#: Dtypes of stacked actions that take the fast validation path (anything else is checked one by one).
-_FAST_ACTION_DTYPES = frozenset((np.dtype(np.float32), np.dtype(np.float64)))
-_NO_DTYPES = frozenset((None,))
-_dtype_of = operator.attrgetter("dtype")
 #: Keys of ``infos[agent]``, at reset and at every step.
 INFO_KEYS = (*UAV_TERMS, "cost", "inside", "d_M", "nearest_distance", "in_obstacle")
 
@@ -285,7 +281,6 @@ class FormationEnv(ParallelEnv, EzPickle):
         self._trails: deque[FloatArray] = deque([self._uavs[:, :2].copy()], maxlen=TRAIL_LENGTH)
         self._extent = _world_extent(self.layout, self._uavs, self.cfg.a0)
         self.agents = list(self.possible_agents)
-        self._agent_set = frozenset(self.agents)
         obs = self._observe()
         infos = self._infos()
         if self.render_mode == "human":
@@ -339,35 +334,7 @@ class FormationEnv(ParallelEnv, EzPickle):
         """Check every action before anything changes; return them as ``(N, 2)`` float64."""
         if not self.agents:
             raise RuntimeError("the episode is over (or reset() was never called): call reset() before step()")
-        if not isinstance(actions, Mapping):
-            raise TypeError(f"actions must be a dict {{agent: action}}, got {type(actions).__name__}")
-        if actions.keys() == self._agent_set:
-            # Fast path: float32/float64 arrays that stack into a finite (N, 2) array.  Anything
-            # else (lists, other dtypes, a failed check) goes through the per-agent checks below,
-            # which accept the same actions with the same values and raise the precise error
-            # otherwise (stacking alone would silently turn a bool array among floats into floats).
-            vals = [actions[a] for a in self.agents]
-            try:
-                dtypes = set(map(_dtype_of, vals))
-            except AttributeError:  # not all arrays
-                dtypes = _NO_DTYPES
-            if dtypes <= _FAST_ACTION_DTYPES:
-                try:
-                    u = np.array(vals, dtype=np.float64)
-                except ValueError:  # different shapes: the per-agent checks name the agent
-                    u = None
-                if u is not None and u.shape == (len(vals), 2) and np.logical_and.reduce(np.isfinite(u), axis=None):
-                    return u
-        unknown = [a for a in actions if a not in self._index]
-        if unknown:
-            raise ValueError(f"unknown agent(s) {unknown}; agents are {self.agents}")
-        missing = [a for a in self.agents if a not in actions]
-        if missing:
-            raise ValueError(f"missing action(s) for agent(s) {missing}")
-        u = np.empty((len(self.agents), 2))
-        for a in self.agents:
-            u[self._index[a]] = _as_action(a, actions[a])
-        return u
+        return check_actions(actions, self.agents, self._index)
 
     # ------------------------------------------------------------ observations
     def _structure_blocks(self, t: int | None = None) -> FloatArray:
@@ -464,23 +431,6 @@ def _check_choice(name: str, value: Any, choices: tuple) -> None:
         raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}")
 
 
-def _as_action(agent: str, action: Any) -> FloatArray:
-    """One agent's action as a finite float64 ``(2,)``, or an error naming the agent."""
-    try:
-        arr = np.asarray(action)
-    except Exception as e:  # ragged lists and other unconvertible objects
-        raise TypeError(f"action for {agent!r} is not a numeric array: {action!r}") from e
-    if arr.dtype.kind not in "iuf":
-        raise TypeError(f"action for {agent!r} must be numeric (integer or float), got dtype {arr.dtype} "
-                        f"({action!r})")
-    if arr.shape != (2,):
-        raise ValueError(f"action for {agent!r} must have shape (2,) = (u1, u2), got shape {arr.shape}")
-    arr = arr.astype(np.float64)
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"action for {agent!r} must be finite, got {arr.tolist()}")
-    return arr
-
-
 def _world_extent(scen: Scenario, uavs: FloatArray, margin: float) -> tuple[float, float, float, float]:
     """World box (xmin, xmax, ymin, ymax) [m] holding start, target, obstacles and UAVs, for the overview camera."""
     pts = [np.asarray([scen.start, scen.target]), uavs[:, :2], *scen.obstacles]
@@ -506,7 +456,7 @@ class FormationAECEnv(parallel_to_aec_wrapper):
     def step(self, action: Any) -> None:
         agent = self.agent_selection
         if action is not None and not (self.terminations[agent] or self.truncations[agent]):
-            _as_action(agent, action)
+            check_action(agent, action)
         super().step(action)
 
 

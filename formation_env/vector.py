@@ -22,6 +22,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
+from .actions import check_batch_actions
 from .formation_v0 import INFO_KEYS, TRAIL_LENGTH, FormationEnv, Scenario
 from .simulator import FLAG_COLUMNS, OUT_COLUMNS, Simulator
 from .structure_mpc import StructurePlan
@@ -148,7 +149,7 @@ class FormationVectorEnv(VectorEnv):
                                           dict[str, NDArray]]:
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        u = self._check_actions(actions)
+        u = check_batch_actions(actions, self.action_space.shape)
         sim = self._sim
         sim.mode[:] = 1
         for b in np.flatnonzero(self._needs_reset).tolist():
@@ -170,23 +171,6 @@ class FormationVectorEnv(VectorEnv):
         t = self._sim.t
         structure = np.stack([plan.states[k] for plan, k in zip(self._plans, t.tolist(), strict=True)])
         return structure, self._sim.states.astype(float), t.copy()
-
-    def _check_actions(self, actions: Any) -> FloatArray:
-        try:
-            a = np.asarray(actions)
-        except Exception as e:  # ragged
-            raise TypeError(f"actions must be a numeric array of shape {self.action_space.shape}") from e
-        if a.dtype.kind not in "iuf":
-            raise TypeError(f"actions must be numeric (integer or float), got dtype {a.dtype}")
-        if a.shape != self.action_space.shape:
-            raise ValueError(f"actions must have shape {self.action_space.shape} = (num_envs, num_uavs, 2), "
-                             f"got {a.shape}")
-        u = np.ascontiguousarray(a, dtype=np.float64)
-        finite = np.isfinite(u)
-        if not finite.all():
-            b, i, _ = np.argwhere(~finite)[0]
-            raise ValueError(f"actions must be finite: sub-env {b}, agent uav_{i} has {u[b, i].tolist()}")
-        return u
 
     def _infos(self) -> dict[str, NDArray]:
         sources = (self._sim.out, self._sim.flags)

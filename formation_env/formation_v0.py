@@ -22,10 +22,10 @@ from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 from .actions import check_action, check_actions
 from .config import CONFIG_KEYS, FormationConfig, check_int, check_known_keys
 from .costs import UAV_TERMS
-from .dynamics import SA, SB
 from .guidance import reference_path
 from .layouts import apply_layout
 from .observation import observation_bounds, observation_size
+from .rendering import Renderer, RenderFrame, episode_frame, world_extent  # pygame loads only when drawing
 from .scenarios import MAX_CYCLES_LIMIT, Scenario, check_obstacles, make_scenario, random_layout
 from .simulator import Simulator, UAVFacts, structure_blocks
 from .structure_mpc import StructurePlan, plan_structure
@@ -279,7 +279,7 @@ class FormationEnv(ParallelEnv, EzPickle):
         sim.mode[0] = 1  # from now on every run() is a step
         self._started = True
         self._trails: deque[FloatArray] = deque([self._uavs[:, :2].copy()], maxlen=TRAIL_LENGTH)
-        self._extent = _world_extent(self.layout, self._uavs, self.cfg.a0)
+        self._extent = world_extent(self.layout, self._uavs, self.cfg.a0)
         self.agents = list(self.possible_agents)
         obs = self._observe()
         infos = self._infos()
@@ -390,30 +390,14 @@ class FormationEnv(ParallelEnv, EzPickle):
             return None
         if not self._started:
             raise RuntimeError("call reset() before render()")
-        # Imported here so that pygame loads only when something is drawn.
-        from .rendering import Renderer
-
         if self._renderer is None:
             self._renderer = Renderer(self.render_mode, fps=self.metadata["render_fps"], camera=self.render_camera)
         return self._renderer.render(self._render_frame())
 
-    def _render_frame(self) -> Any:
-        from .rendering import RenderFrame
-
-        s, f = self._structure, self._facts
-        return RenderFrame(
-            obstacles=list(self.layout.obstacles),
-            target=np.asarray(self.layout.target, float),
-            structure=s.copy(),
-            prediction=self.plan.predicted(min(self._t, self.plan.T - 1), self.cfg.HP_ell),
-            uavs=self._uavs.copy(),
-            trails=np.stack(list(self._trails), axis=1),
-            step=self._t,
-            area_ratio=float(np.pi * s[SA] * s[SB] / self.cfg.area0),
-            inside=int(f.inside.sum()),
-            min_separation=float(f.nearest_distance.min()),
-            extent=self._extent,
-        )
+    def _render_frame(self) -> RenderFrame:
+        f = self._facts
+        return episode_frame(self.layout, self.plan, self._t, self._uavs, f.inside, f.nearest_distance,
+                             self._trails, self._extent, self.cfg)
 
     def close(self) -> None:
         """Close the render window; safe to call more than once."""
@@ -429,14 +413,6 @@ class FormationEnv(ParallelEnv, EzPickle):
 def _check_choice(name: str, value: Any, choices: tuple) -> None:
     if value not in choices:
         raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}")
-
-
-def _world_extent(scen: Scenario, uavs: FloatArray, margin: float) -> tuple[float, float, float, float]:
-    """World box (xmin, xmax, ymin, ymax) [m] holding start, target, obstacles and UAVs, for the overview camera."""
-    pts = [np.asarray([scen.start, scen.target]), uavs[:, :2], *scen.obstacles]
-    p = np.concatenate(pts, 0)
-    lo, hi = p.min(0) - margin, p.max(0) + margin
-    return (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
 
 
 def parallel_env(scenario: str | Scenario | dict[str, Any] = "paper_passage", **kwargs: Any) -> FormationEnv:

@@ -13,13 +13,20 @@ flips y.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from .dynamics import SA, SB
 from .geometry import ellipse_boundary, mahalanobis
+
+if TYPE_CHECKING:
+    from .config import FormationConfig
+    from .scenarios import Scenario
+    from .structure_mpc import StructurePlan
 
 RENDER_MODES = ("human", "rgb_array")
 CAMERAS = ("follow", "overview")
@@ -64,6 +71,35 @@ class RenderFrame:
     inside: int  # UAVs inside the ellipse
     min_separation: float  # metres
     extent: tuple[float, float, float, float] | None = None  # xmin, xmax, ymin, ymax for "overview"
+
+
+def world_extent(scen: Scenario, uavs: NDArray[np.float64], margin: float) -> tuple[float, float, float, float]:
+    """World box (xmin, xmax, ymin, ymax) [m] holding start, target, obstacles and UAVs, for the overview camera."""
+    pts = [np.asarray([scen.start, scen.target]), uavs[:, :2], *scen.obstacles]
+    p = np.concatenate(pts, 0)
+    lo, hi = p.min(0) - margin, p.max(0) + margin
+    return (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
+
+
+def episode_frame(layout: Scenario, plan: StructurePlan, t: int, uavs: NDArray[np.float64],
+                  inside: NDArray[np.bool_], nearest_distance: NDArray[np.float64], trails: Iterable[NDArray],
+                  extent: tuple[float, float, float, float], cfg: FormationConfig) -> RenderFrame:
+    """The frame of an episode at step ``t`` of its ``plan``: UAV states ``(N, 4)``, their inside flags
+    and nearest distances ``(N,)``, their last positions (each ``(N, 2)``, oldest first)."""
+    s = plan.states[t]
+    return RenderFrame(
+        obstacles=list(layout.obstacles),
+        target=np.asarray(layout.target, float),
+        structure=s.copy(),
+        prediction=plan.predicted(min(t, plan.T - 1), cfg.HP_ell),
+        uavs=np.array(uavs, float),
+        trails=np.stack(list(trails), axis=1),
+        step=t,
+        area_ratio=float(np.pi * s[SA] * s[SB] / cfg.area0),
+        inside=int(inside.sum()),
+        min_separation=float(nearest_distance.min()),
+        extent=extent,
+    )
 
 
 def _outline(s: NDArray[np.float64], n: int = 72) -> NDArray[np.float64]:

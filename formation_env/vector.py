@@ -24,12 +24,14 @@ from numpy.typing import NDArray
 
 from .actions import check_batch_actions
 from .formation_v0 import INFO_KEYS, TRAIL_LENGTH, FormationEnv, Scenario
+from .rendering import Renderer, episode_frame, world_extent
 from .simulator import FLAG_COLUMNS, OUT_COLUMNS, Simulator
 from .structure_mpc import StructurePlan
 
 FloatArray = NDArray[np.float64]
 _INFO_SOURCES = {k: (0, OUT_COLUMNS.index(k)) if k in OUT_COLUMNS else (1, FLAG_COLUMNS.index(k)) for k in INFO_KEYS}
 _REWARD = OUT_COLUMNS.index("reward")
+_INSIDE, _NEAREST = FLAG_COLUMNS.index("inside"), OUT_COLUMNS.index("nearest_distance")
 _NEVER = np.iinfo(np.int64).max
 
 
@@ -90,6 +92,8 @@ class FormationVectorEnv(VectorEnv):
         self._needs_reset = np.zeros(B, bool)
         self._started = False
         self._trails: deque[FloatArray] = deque(maxlen=TRAIL_LENGTH)
+        self._extent = (0.0, 1.0, 0.0, 1.0)  # sub-env 0's overview box, set at each of its starts
+        self._renderer: Renderer | None = None
 
     # ------------------------------------------------------------------ reset
     def reset(self, *, seed: int | Sequence[int] | None = None,
@@ -182,6 +186,7 @@ class FormationVectorEnv(VectorEnv):
             return
         if self._sim.mode[0] == 2 or not self._trails:  # sub-env 0 (re)started
             self._trails.clear()
+            self._extent = world_extent(self._layouts[0], self._sim.states[0], self.cfg.a0)
         self._trails.append(self._sim.states[0, :, :2].copy())
 
     def render(self) -> NDArray[np.uint8] | None:
@@ -191,22 +196,15 @@ class FormationVectorEnv(VectorEnv):
             return None
         if not self._started:
             raise RuntimeError("call reset() before render()")
-        e, sim = self._env, self._sim
-        # The template env shows sub-env 0: its layout, plan, step, UAVs, facts and trail.
-        e.layout, e.plan = self._layouts[0], self._plans[0]
-        e._t = int(sim.t[0])
-        e._structure = e.plan.states[e._t]
-        e._sim.states[:], e._sim.out[:], e._sim.flags[:] = sim.states[:1], sim.out[:, :1], sim.flags[:, :1]
-        e._trails = self._trails
-        e._extent = _extent_of(e)
-        e._started = True
-        return e.render()
+        sim = self._sim
+        frame = episode_frame(self._layouts[0], self._plans[0], int(sim.t[0]), sim.states[0], sim.flags[_INSIDE, 0],
+                              sim.out[_NEAREST, 0], self._trails, self._extent, self.cfg)
+        if self._renderer is None:
+            self._renderer = Renderer(self.render_mode, fps=self.metadata["render_fps"], camera=self._env.render_camera)
+        return self._renderer.render(frame)
 
     def close_extras(self, **kwargs: Any) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
         self._env.close()
-
-
-def _extent_of(e: FormationEnv) -> tuple[float, float, float, float]:
-    from .formation_v0 import _world_extent
-
-    return _world_extent(e.layout, e._uavs, e.cfg.a0)

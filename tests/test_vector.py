@@ -115,8 +115,9 @@ def test_bad_constructor_arguments_and_step_before_reset() -> None:
         FormationVectorEnv(1, num_uavs=2).step(np.zeros((1, 2, 2)))
 
 
-def test_rgb_array_renders_sub_env_0() -> None:
-    kw = {"num_uavs": 3, "max_cycles": 20, "render_mode": "rgb_array"}
+@pytest.mark.parametrize("camera", ["follow", "overview"])
+def test_rgb_array_renders_sub_env_0(camera: str) -> None:
+    kw = {"num_uavs": 3, "max_cycles": 20, "render_mode": "rgb_array", "render_camera": camera}
     v = FormationVectorEnv(2, scenario="paper_gathering", **kw)
     e = formation_env.parallel_env("paper_gathering", **kw)
     v.reset(seed=4)

@@ -44,6 +44,8 @@ MAX_CELLS = 400_000  #: the cell size grows beyond this many cells
 CLEARANCE_WEIGHT = 4.0  #: extra cost per metre where clearance is 0 (falls to 0 at clearance a0)
 LEAD = 200.0  #: straight lead-in and lead-out at each bottleneck [m] (100 and 150 did worse in calibration)
 MAX_LEG_ANGLE = math.radians(35.0)  #: steepest leg between leads, to the bottleneck's axis
+TURN_WINDOW = 200.0  #: path length over which the speed ceiling measures the heading change [m]
+TURN_SAFETY = 2.0  #: the structure lags a pure-pursuit aim: it gets twice the time the turns need
 _SEARCH_BACK, _SEARCH_AHEAD = 20.0, 300.0  # projection window around the previous progress [m]
 
 
@@ -135,6 +137,59 @@ def _plan(scenario: Scenario, cfg: FormationConfig) -> FloatArray:
     pts = grid.centre(np.array(cells[::-1]))
     pts[0], pts[-1] = start, target
     return _with_lead_ins(pts, scenario.obstacles, cfg, grid.h)
+
+
+SPEED_STEP = 5.0  #: spacing of the speed ceiling's samples along the path [m]
+NECK_AHEAD = 300.0  #: the gap rule holds from this far [m] before the gap
+SHAPE_MARGIN = 20.0  #: reference first semi-axis: the path's clearance less this [m]
+SHAPE_AHEAD, SHAPE_BEHIND = 250.0, 150.0  #: window of the reference shape around the centre [m]
+
+
+def speed_ceiling(path: ReferencePath, obstacles: tuple[FloatArray, ...], cfg: FormationConfig) -> FloatArray:
+    """Speed ceiling ``(n,)`` [m/s] at arc lengths ``0, SPEED_STEP, ...`` (docs/model.md §Guidance).
+
+    - gaps: where the path's clearance ``c`` is below ``a0`` the ceiling falls linearly from
+      ``v_c_max`` at ``c = a0`` to ``v_c_min`` at ``c = l1``: the narrower the gap, the more the
+      ellipse must deform and the less lateral error it can afford on arrival;
+    - turns: turning the path's total heading change over any ``TURN_WINDOW`` m at
+      ``u_alpha_max`` takes no longer than flying that window;
+    - it falls no faster ahead than ``u_v_max`` can slow the structure.
+    """
+    s = np.arange(0.0, path.length + SPEED_STEP, SPEED_STEP)
+    v_lo, v_hi = cfg.v_c_min, cfg.v_c_max
+    pts = np.array([path.point_at(x) for x in s])
+    v = np.full(len(s), v_hi)
+    if obstacles:
+        c = _clearance_at(pts, obstacles)
+        gap = v_lo + (v_hi - v_lo) * np.clip((c - cfg.l1) / (cfg.a0 - cfg.l1), 0.0, 1.0)
+        n = int(NECK_AHEAD / SPEED_STEP)  # the slowest gap within NECK_AHEAD m ahead
+        v = np.minimum(v, [gap[i : i + n + 1].min() for i in range(len(gap))])
+    if len(path.points) > 2:
+        heading = np.arctan2(*np.diff(path.points, axis=0)[:, ::-1].T)
+        csum = np.concatenate([[0.0], np.cumsum(np.abs(np.angle(np.exp(1j * np.diff(heading)))))])
+        at = path.cum[1:-1]  # the inner vertices, where the heading changes
+        half = TURN_WINDOW / 2
+        turn = csum[np.searchsorted(at, s + half, side="right")] - csum[np.searchsorted(at, s - half)]
+        v = np.minimum(v, cfg.u_alpha_max * TURN_WINDOW / (TURN_SAFETY * np.maximum(turn, 1e-12)))
+    v = np.clip(v, v_lo, v_hi)
+    for i in range(len(v) - 2, -1, -1):
+        v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + 2.0 * cfg.u_v_max * SPEED_STEP))
+    return v
+
+
+def shape_reference(path: ReferencePath, obstacles: tuple[FloatArray, ...], cfg: FormationConfig) -> FloatArray:
+    """Reference first semi-axis ``(n,)`` [m] at arc lengths ``0, SPEED_STEP, ...``, for a first
+    axis across the path (docs/model.md §Guidance): the path's clearance less ``SHAPE_MARGIN``,
+    at most ``a0`` and at least ``l1``, its smallest value from ``SHAPE_BEHIND`` m behind to
+    ``SHAPE_AHEAD`` m ahead, so the ellipse narrows before a gap (J_ab pulls it there beyond the
+    prediction horizon) and stays narrow between close gates."""
+    s = np.arange(0.0, path.length + SPEED_STEP, SPEED_STEP)
+    if not obstacles:
+        return np.full(len(s), cfg.a0)
+    c = _clearance_at(np.array([path.point_at(x) for x in s]), obstacles)
+    need = np.clip(c - SHAPE_MARGIN, cfg.l1, cfg.a0)
+    back, ahead = int(SHAPE_BEHIND / SPEED_STEP), int(SHAPE_AHEAD / SPEED_STEP)
+    return np.array([need[max(0, i - back) : i + ahead + 1].min() for i in range(len(s))])
 
 
 def _bottlenecks(clear: FloatArray, a0: float, window: int) -> list[tuple[int, int]]:

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 import os
 import time
 from collections import OrderedDict
@@ -38,8 +39,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from .config import FormationConfig
 from .costs import STRUCTURE_TERMS, structure_cost_terms, total
-from .dynamics import VC, XC, YC, structure_rollout_blocked, structure_step
-from .guidance import ReferencePath, reference_path
+from .dynamics import ALPHA_C, THETA, VC, XC, YC, structure_rollout_blocked, structure_step
+from .guidance import SPEED_STEP, ReferencePath, reference_path, shape_reference, speed_ceiling
 from .optim import SamplingOptimizer, SamplingSettings, constant_primitives, shift_warm_start
 from .scenarios import Scenario
 from .structure_kernel import evaluate_candidates, kernel_available, kernel_params, solve_structure
@@ -84,11 +85,17 @@ class StructureMPC:
         settings: SamplingSettings = SamplingSettings(),
         path: FloatArray | None = None,
         backend: str = "auto",
+        speed: FloatArray | None = None,
+        shape: FloatArray | None = None,
     ) -> None:
         self.cfg, self.obstacles, self.settings = cfg, np.asarray(obstacles, float), settings
         self.target = np.asarray(target, float)
         #: With a reference path, J_target aims at its look-ahead point (docs/model.md §Guidance).
         self.path = None if path is None else ReferencePath(path)
+        #: Speed ceiling along the path, every SPEED_STEP m (guidance.speed_ceiling); None: v_c_max.
+        self.speed = None if speed is None else np.asarray(speed, float)
+        #: Reference first semi-axis along the path (guidance.shape_reference); None: a0.
+        self.shape = None if shape is None else np.asarray(shape, float)
         self.backend = _backend(backend)
         self._params = kernel_params(cfg)
         self.u_max = np.asarray(cfg.structure_u_max, float)
@@ -102,6 +109,8 @@ class StructureMPC:
         self.U_prev = np.zeros((self.cfg.HC_ell, 5))
         self.progress = 0.0  # arc length of the centre's projection on the path [m]
         self.goal = np.tile(self.target, (self.cfg.HP_ell, 1))
+        self.step_cfg = self.cfg  # cfg with this step's speed ceiling
+        self._params[2], self._params[5], self._params[6] = self.cfg.v_c_max, self.cfg.a0, self.cfg.b0
 
     def aim(self, s0: FloatArray) -> FloatArray:
         """The J_target points ``(HP, 2)`` for a centre at ``s0``: the target (eq. 7), or on the
@@ -112,6 +121,21 @@ class StructureMPC:
                                                          s0[VC] * self.cfg.dt, self.cfg.HP_ell)
         return self.goal
 
+    def reference_a(self) -> float:
+        """J_ab's reference first semi-axis at the centre's progress (``a0`` without a shape)."""
+        if self.shape is None:
+            return self.cfg.a0
+        return float(self.shape[min(int(self.progress / SPEED_STEP), len(self.shape) - 1)])
+
+    def ceiling(self, s0: FloatArray) -> float:
+        """This step's speed ceiling: the path's at the centre's progress, but never below what
+        ``u_v_max`` can reach in one step (so the ceiling never clips the speed down by more)."""
+        cfg = self.cfg
+        if self.speed is None:
+            return cfg.v_c_max
+        cap = self.speed[min(int(self.progress / SPEED_STEP), len(self.speed) - 1)]
+        return float(min(cfg.v_c_max, max(cap, s0[VC] - cfg.u_v_max * cfg.dt, cfg.v_c_min)))
+
     # --- cost -------------------------------------------------------------
     def evaluate(self, s0: FloatArray, U: FloatArray) -> tuple[FloatArray, dict[str, FloatArray], FloatArray]:
         """J_z ``(S,)``, its terms and the predictions ``(S, HP, 7)`` for inputs ``(S, HC, 5)``."""
@@ -120,8 +144,8 @@ class StructureMPC:
                                           self.obstacles, self.goal)
             terms = {k: T[:, i] for i, k in enumerate(STRUCTURE_TERMS)}
             return T.sum(1), terms, traj
-        traj = structure_rollout_blocked(s0, U, self.cfg.HP_ell, self.cfg)
-        terms = structure_cost_terms(traj, self.obstacles, self.goal, self.cfg)
+        traj = structure_rollout_blocked(s0, U, self.cfg.HP_ell, self.step_cfg)
+        terms = structure_cost_terms(traj, self.obstacles, self.goal, self.step_cfg)
         return total(terms), terms, traj
 
     # --- solve ----------------------------------------------------------------
@@ -142,6 +166,11 @@ class StructureMPC:
     def solve(self, s0: ArrayLike) -> StructureSolution:
         s0 = np.asarray(s0, float)
         self.aim(s0)
+        v_cap, a_ref = self.ceiling(s0), self.reference_a()
+        b_ref = self.cfg.b0 if a_ref == self.cfg.a0 else self.cfg.a0 * self.cfg.b0 / a_ref  # same area
+        if (v_cap, a_ref, b_ref) != (self.step_cfg.v_c_max, self.step_cfg.a0, self.step_cfg.b0):
+            self.step_cfg = dataclasses.replace(self.cfg, v_c_max=v_cap, a0=a_ref, b0=b_ref)
+            self._params[2], self._params[5], self._params[6] = v_cap, a_ref, b_ref
         if self.backend == "numba":
             return self._solve_compiled(s0)
 
@@ -224,7 +253,14 @@ def plan_structure(
 
 def _closed_loop(scenario: Scenario, cfg: FormationConfig, settings: SamplingSettings, backend: str) -> StructurePlan:
     path = reference_path(scenario, cfg) if cfg.guidance == "path" else None
-    mpc = StructureMPC(cfg, scenario.packed_obstacles, scenario.target, settings, path, backend)
+    speed = shape = None
+    if path is not None:
+        ref = ReferencePath(path)
+        speed = speed_ceiling(ref, scenario.obstacles, cfg)
+        s0 = scenario.structure_state0(cfg)
+        if abs(math.sin(s0[THETA] - s0[ALPHA_C])) > 0.7:  # the first axis is across the route
+            shape = shape_reference(ref, scenario.obstacles, cfg)
+    mpc = StructureMPC(cfg, scenario.packed_obstacles, scenario.target, settings, path, backend, speed, shape)
     s = scenario.structure_state0(cfg)
     states, inputs, preds, costs, ms = [s], [], [], [], []
     reached = None  # checked after each step: a start inside goal_radius still flies one step
@@ -232,7 +268,7 @@ def _closed_loop(scenario: Scenario, cfg: FormationConfig, settings: SamplingSet
         t0 = time.perf_counter()
         sol = mpc.solve(s)
         ms.append(1e3 * (time.perf_counter() - t0))
-        s = structure_step(s, sol.u, cfg)
+        s = structure_step(s, sol.u, mpc.step_cfg)
         states.append(s)
         inputs.append(sol.u)
         preds.append(sol.prediction)

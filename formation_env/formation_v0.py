@@ -143,6 +143,8 @@ class FormationEnv(ParallelEnv, EzPickle):
     ``[x_c, y_c, v_c, alpha_c, theta, a, b, x_0, y_0, v_0, alpha_0, ...,
     x_{N-1}, y_{N-1}, v_{N-1}, alpha_{N-1}, t / max_cycles]`` in world
     coordinates (m, m/s, rad; ``alpha_c`` and ``theta`` unwrapped).
+    :meth:`world_state` returns the structure and UAV states unclipped in
+    float64; :attr:`t` is the number of steps since :meth:`reset`.
 
     ## Arguments
 

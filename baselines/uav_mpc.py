@@ -51,6 +51,7 @@ from formation_env.costs import (
     J_constraint,
     J_n2,
     halfplane_clearance,
+    horizon_weights,
     predicted_pair_distances,
     total,
     uav_cost_terms,
@@ -146,31 +147,104 @@ def _pair_obstacle_kernel(px: FloatArray, py: FloatArray, ox: FloatArray, oy: Fl
     distance of the closest point), the constraints' time weights ``tw`` (H,);
     ``prm`` = (d1, d2, w_col, d_safe, obs_margin, w_hard).
     Equal to the numpy terms of :mod:`formation_env.costs` (only pairs within range are visited)."""
-    d1, d2, w_col, d_safe, margin, w_hard = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
-    R = max(d1 + d2, d_safe)
-    R2 = R * R
     for b in range(px.shape[0]):
         for s in range(px.shape[1]):
             col = 0.0
             sep = 0.0
             obs = 0.0
             for k in range(px.shape[2]):
-                x, y = px[b, s, k], py[b, s, k]
-                for m in range(ox.shape[2]):
-                    dx, dy = x - ox[b, k, m], y - oy[b, k, m]
-                    dd = dx * dx + dy * dy
-                    if dd < R2:
-                        d = math.sqrt(dd)
-                        col += 0.5 * (1.0 + math.cos(math.pi * min(max((d - d1) / d2, 0.0), 1.0)))
-                        if d < d_safe:
-                            sep += tw[k] * (1.0 + (d_safe - d) / d_safe)
-                for m in range(nx.shape[1]):
-                    c = x * nx[b, m] + y * ny[b, m] + r[b, m]
-                    if c < margin:
-                        obs += tw[k] * (1.0 + (margin - c) / margin)
-            out[0, b, s] = w_col * col
-            out[1, b, s] = w_hard * sep
-            out[2, b, s] = w_hard * obs
+                c1, c2, c3 = _pair_obstacle_step(px[b, s, k], py[b, s, k], ox[b, k], oy[b, k], nx[b], ny[b], r[b],
+                                                 tw[k], prm)
+                col += c1
+                sep += c2
+                obs += c3
+            out[0, b, s] = prm[2] * col
+            out[1, b, s] = prm[5] * sep
+            out[2, b, s] = prm[5] * obs
+
+
+@numba.njit(cache=True, inline="always")
+def _pair_obstacle_step(x: float, y: float, ox: FloatArray, oy: FloatArray, nx: FloatArray, ny: FloatArray,
+                        r: FloatArray, tw: float, prm: FloatArray) -> tuple[float, float, float]:  # pragma: no cover
+    """Unweighted sum f(d_ij), separation and half-plane penalties of one predicted position
+    against the others' positions ``ox, oy`` (M,) and the half-planes ``nx, ny, r`` (L,)."""
+    d1, d2, d_safe, margin = prm[0], prm[1], prm[3], prm[4]
+    R = max(d1 + d2, d_safe)
+    col = 0.0
+    sep = 0.0
+    obs = 0.0
+    for m in range(ox.shape[0]):
+        dx, dy = x - ox[m], y - oy[m]
+        dd = dx * dx + dy * dy
+        if dd < R * R:
+            d = math.sqrt(dd)
+            col += 0.5 * (1.0 + math.cos(math.pi * min(max((d - d1) / d2, 0.0), 1.0)))
+            if d < d_safe:
+                sep += tw * (1.0 + (d_safe - d) / d_safe)
+    for m in range(nx.shape[0]):
+        c = x * nx[m] + y * ny[m] + r[m]
+        if c < margin:
+            obs += tw * (1.0 + (margin - c) / margin)
+    return col, sep, obs
+
+
+@numba.njit(cache=True)
+def _dmpc_kernel(x0: FloatArray, U: FloatArray, st: FloatArray, ox: FloatArray, oy: FloatArray, nx: FloatArray,
+                 ny: FloatArray, r: FloatArray, plan: FloatArray, blocked: NDArray, tw_t: FloatArray,
+                 tw_c: FloatArray, prm: FloatArray, q: FloatArray, out: FloatArray) -> None:  # pragma: no cover
+    """Every dmpc term ``out`` (8, B, S) = J_t, J_col, J_n1, J_n2, J_u, J_sep, J_obs, J_cons of
+    candidates ``U`` (B, S, HC, 2) from ``x0`` (B, 4), in one pass: the rollout of
+    :func:`_rollout_kernel` and the terms of :func:`pair_obstacle_terms`, ``uav_cost_terms``
+    and :func:`consistency_term`.  ``st`` (B, H, 7) structure; ``plan`` (B, H, 2) own last
+    plan (``q[9] = 0``: none); ``prm`` as :func:`_pair_obstacle_kernel`; ``q`` = (dt, v_min,
+    v_max, w_t, w_n1, v0, w_n2 / HP, l3, l4, has_plan, consistency, consistency_steps)."""
+    dt, v_min, v_max, w_t, w_n1, v0, w_n2, l3, l4 = q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7], q[8]
+    delta, kc = q[10], int(q[11]) if q[9] > 0 else 0
+    hc, H = U.shape[2], st.shape[1]
+    for b in range(x0.shape[0]):
+        for s in range(U.shape[1]):
+            x, y, v, a = x0[b, 0], x0[b, 1], x0[b, 2], x0[b, 3]
+            jt = jn1 = jn2 = col = sep = obs = cons = 0.0
+            for k in range(H):
+                u = min(k, hc - 1)
+                x += dt * v * math.cos(a)
+                y += dt * v * math.sin(a)
+                v = min(max(v + dt * U[b, s, u, 0], v_min), v_max)
+                a += dt * U[b, s, u, 1]
+                a = math.pi - (math.pi - a) % (2.0 * math.pi)
+                dx, dy = x - st[b, k, XC], y - st[b, k, YC]
+                c, sn = math.cos(st[b, k, THETA]), math.sin(st[b, k, THETA])
+                e1, e2 = (c * dx + sn * dy) / st[b, k, 5], (-sn * dx + c * dy) / st[b, k, 6]
+                dm = math.sqrt(e1 * e1 + e2 * e2)
+                jt += tw_t[k] * (dm if dm > 1.0 else dm - 1.0)
+                jn1 += (v - v0) ** 2
+                if not (blocked[b] and dm > 1.0):
+                    err = a - st[b, k, ALPHA_C]
+                    err = math.pi - (math.pi - err) % (2.0 * math.pi)
+                    jn2 += 0.5 * (1.0 + math.cos(math.pi * min(max((dm - l3) / l4, 0.0), 1.0))) * err * err
+                c1, c2, c3 = _pair_obstacle_step(x, y, ox[b, k], oy[b, k], nx[b], ny[b], r[b], tw_c[k], prm)
+                col += c1
+                sep += c2
+                obs += c3
+                if k < kc:
+                    depth = max(math.hypot(x - plan[b, k, 0], y - plan[b, k, 1]) - delta, 0.0) / max(delta, 1e-9)
+                    if depth > 0:
+                        cons += tw_c[k] * (1.0 + depth)
+            ju = 0.0
+            for i in range(hc):
+                ju += U[b, s, i, 0] ** 2 + U[b, s, i, 1] ** 2
+            out[0, b, s] = w_t * jt
+            out[1, b, s] = prm[2] * col
+            out[2, b, s] = w_n1 * jn1
+            out[3, b, s] = w_n2 * jn2
+            out[4, b, s] = ju / hc
+            out[5, b, s] = prm[5] * sep
+            out[6, b, s] = prm[5] * obs
+            out[7, b, s] = prm[5] * cons
+
+
+#: The fused kernel's terms, in its output order.
+DMPC_TERMS = ("J_t", "J_col", "J_n1", "J_n2", "J_u", "J_sep", "J_obs", "J_cons")
 
 
 @numba.njit(cache=True)
@@ -226,16 +300,44 @@ def pair_obstacle_terms(traj: FloatArray, others: FloatArray, points: FloatArray
         return {"J_col": J_col(d_ij, cfg.uav_weights.w_col, cfg.d1, cfg.d2),
                 "J_sep": J_constraint(d_ij, d_safe, st.w_hard, tw),
                 "J_obs": J_constraint(clear, st.obstacle_margin, st.w_hard, tw)}
-    r = np.hypot(points[..., 0], points[..., 1])
-    ok = np.isfinite(r) & (r > 0)
-    n = np.where(ok[..., None], -points / np.where(ok, r, 1.0)[..., None], 0.0)
-    prm = np.array([cfg.d1, cfg.d2, cfg.uav_weights.w_col, d_safe, st.obstacle_margin, st.w_hard])
     out = np.empty((3,) + traj.shape[:2])
     _pair_obstacle_kernel(np.ascontiguousarray(traj[..., 0]), np.ascontiguousarray(traj[..., 1]),
                           np.ascontiguousarray(others[..., 0]), np.ascontiguousarray(others[..., 1]),
-                          np.ascontiguousarray(n[..., 0]), np.ascontiguousarray(n[..., 1]),
-                          np.where(ok, r, np.inf), tw, prm, out)
+                          *_halfplanes(points), tw, _pair_params(cfg, st), out)
     return {"J_col": out[0], "J_sep": out[1], "J_obs": out[2]}
+
+
+def _halfplanes(points: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Unit normals ``nx, ny`` and offsets ``r`` (B, L) of the half-planes through the obstacles'
+    closest points ``(B, L, 2)`` (as :func:`formation_env.costs.halfplane_clearance`)."""
+    r = np.hypot(points[..., 0], points[..., 1])
+    ok = np.isfinite(r) & (r > 0)
+    n = np.where(ok[..., None], -points / np.where(ok, r, 1.0)[..., None], 0.0)
+    return np.ascontiguousarray(n[..., 0]), np.ascontiguousarray(n[..., 1]), np.where(ok, r, np.inf)
+
+
+def _pair_params(cfg: FormationConfig, st: UAVMPCSettings) -> FloatArray:
+    return np.array([cfg.d1, cfg.d2, cfg.uav_weights.w_col, cfg.d1 + st.separation_margin, st.obstacle_margin,
+                     st.w_hard])
+
+
+def dmpc_terms(p: UAVProblem, U: FloatArray, cfg: FormationConfig, settings: UAVMPCSettings) -> dict[str, FloatArray]:
+    """Every dmpc term ``(B, S)`` of candidates ``U`` (B, S, HC, 2) by the fused kernel
+    (equal to :meth:`UAVMPC.terms` with ``use_kernel=False``)."""
+    B, H = len(p.x0), cfg.HP_uav
+    points = np.full((B, 0, 2), np.inf) if p.obstacle_points is None else p.obstacle_points
+    plan = np.zeros((B, H, 2)) if p.own_plan is None else np.ascontiguousarray(p.own_plan, dtype=float)
+    blocked = np.zeros(B, bool) if p.blocked is None else np.asarray(p.blocked, bool)
+    w, st = cfg.uav_weights, settings
+    q = np.array([cfg.dt, cfg.v_min, cfg.v_max, w.w_t, w.w_n1, cfg.v0, w.w_n2 / cfg.HP_uav, cfg.l3, cfg.l4,
+                  float(p.own_plan is not None), st.consistency, st.consistency_steps])
+    out = np.empty((8, B, U.shape[1]))
+    _dmpc_kernel(np.ascontiguousarray(p.x0, dtype=float), np.ascontiguousarray(U, dtype=float),
+                 np.ascontiguousarray(p.structure, dtype=float), np.ascontiguousarray(p.others[..., 0]),
+                 np.ascontiguousarray(p.others[..., 1]), *_halfplanes(points), plan, blocked,
+                 horizon_weights(H), constraint_weights(H), _pair_params(cfg, st), q, out)
+    n = len(DMPC_TERMS) if p.own_plan is not None else len(DMPC_TERMS) - 1
+    return {k: out[i] for i, k in enumerate(DMPC_TERMS[:n])}
 
 
 def consistency_term(traj: FloatArray, own_plan: FloatArray, settings: UAVMPCSettings) -> FloatArray:
@@ -273,15 +375,16 @@ class UAVMPC:
         if not p.predicted:  # eq. 19, kept bit-equal to the pre-dmpc solver
             traj = uav_rollout_blocked(p.x0[:, None], U, cfg.HP_uav, cfg)
             return uav_cost_terms(traj, structure, p.others[:, None], U, cfg)
-        traj = rollout(p.x0, U, cfg.HP_uav, cfg) if self.use_kernel else \
-            uav_rollout_blocked(p.x0[:, None], U, cfg.HP_uav, cfg)
+        if self.use_kernel:
+            return dmpc_terms(p, U, cfg, st)
+        traj = uav_rollout_blocked(p.x0[:, None], U, cfg.HP_uav, cfg)
         d_M = uav_geometry(traj, structure)
         terms = uav_cost_terms(traj, structure, p.others[:, None, 0, :0], U, cfg, d_M=d_M)
         if p.blocked is not None and p.blocked.any():  # blocked: no alignment charged outside
             d_n2 = np.where(p.blocked[:, None, None] & (d_M > 1.0), np.inf, d_M)
             terms["J_n2"] = J_n2(d_n2, traj[..., ALPHA] - structure[..., ALPHA_C], cfg.uav_weights.w_n2,
                                  cfg.HP_uav, cfg.l3, cfg.l4)
-        terms.update(pair_obstacle_terms(traj, p.others, p.obstacle_points, cfg, st, self.use_kernel))
+        terms.update(pair_obstacle_terms(traj, p.others, p.obstacle_points, cfg, st, use_kernel=False))
         if p.own_plan is not None:
             terms["J_cons"] = consistency_term(traj, p.own_plan, st)
         return terms

@@ -278,3 +278,42 @@ def test_dmpc_kernels_equal_numpy_references_in_the_solver() -> None:
     assert set(fast) == set(ref)
     for k in ref:
         np.testing.assert_allclose(fast[k], ref[k], rtol=1e-9, atol=1e-9)
+
+
+def test_fused_kernel_equals_numpy_for_blocked_agents_and_no_plan() -> None:
+    env = parallel_env(SHORT_PASSAGE, num_uavs=6)
+    pol = MPCPolicy(env.cfg, env.num_uavs)
+    obs, _ = env.reset(seed=0)
+    pol.reset(0)
+    for _ in range(3):
+        obs, *_ = env.step(pol.act(obs))
+    p = pol.problem(decode_observation(_stack(obs), env.cfg))
+    p.blocked = np.arange(6) % 2 == 0
+    p.x0 = p.x0.copy()
+    p.x0[:, 1] += np.linspace(-150.0, 150.0, 6)  # some agents outside the ellipse
+    U = np.random.default_rng(8).uniform(-1, 1, (6, 20, env.cfg.HC_uav, 2)) * pol.mpc.u_max
+    for own_plan in (p.own_plan, None):
+        p.own_plan = own_plan
+        pol.mpc.use_kernel = True
+        fast = pol.mpc.terms(p, U)
+        pol.mpc.use_kernel = False
+        ref = pol.mpc.terms(p, U)
+        assert set(fast) == set(ref) and ("J_cons" in ref) == (own_plan is not None)
+        for k in ref:
+            np.testing.assert_allclose(fast[k], ref[k], rtol=1e-9, atol=1e-9)
+
+
+def test_blocked_agents_pay_no_alignment_outside_the_ellipse() -> None:
+    env = parallel_env(SHORT_PASSAGE, num_uavs=4)
+    pol = MPCPolicy(env.cfg, env.num_uavs)
+    obs, _ = env.reset(seed=0)
+    pol.reset(0)
+    p = pol.problem(decode_observation(_stack(obs), env.cfg))
+    p.x0 = p.x0.copy()
+    p.x0[:, 1] = 400.0  # far outside, heading along x
+    U = np.zeros((4, 1, env.cfg.HC_uav, 2))
+    U[..., 1] = pol.mpc.u_max[1]  # turning: a heading error
+    p.blocked = np.zeros(4, bool)
+    free = pol.mpc.terms(p, U)["J_n2"]
+    p.blocked = np.ones(4, bool)
+    assert np.all(free > 0) and np.all(pol.mpc.terms(p, U)["J_n2"] == 0)

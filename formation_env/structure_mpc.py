@@ -114,10 +114,13 @@ class StructureMPC:
 
     def aim(self, s0: FloatArray) -> FloatArray:
         """The J_target points ``(HP, 2)`` for a centre at ``s0``: the target (eq. 7), or on the
-        reference path ``lookahead`` m ahead of the centre's projection, then ``v_c * dt``
-        further per predicted step (docs/model.md §Guidance)."""
+        reference path ``lookahead`` m (scaled by the speed ceiling over ``v_c_max``) ahead of the
+        centre's projection, then ``v_c * dt`` further per predicted step (docs/model.md §Guidance)."""
         if self.path is not None:
-            self.goal, self.progress = self.path.carrots(s0[XC : YC + 1], self.progress, self.cfg.lookahead,
+            ahead = self.cfg.lookahead
+            if self.speed is not None:  # shorter where the ceiling is low: tighter tracking of S-bends
+                ahead *= self.speed[min(int(self.progress / SPEED_STEP), len(self.speed) - 1)] / self.cfg.v_c_max
+            self.goal, self.progress = self.path.carrots(s0[XC : YC + 1], self.progress, ahead,
                                                          s0[VC] * self.cfg.dt, self.cfg.HP_ell)
         return self.goal
 

@@ -10,7 +10,7 @@ import pytest
 from formation_env import FormationConfig, Scenario
 from formation_env.costs import structure_obstacle_areas
 from formation_env.dynamics import SA, SB
-from formation_env.guidance import ReferencePath, reference_path
+from formation_env.guidance import SPEED_STEP, ReferencePath, reference_path, shape_reference, speed_ceiling
 from formation_env.scenarios import load_scenario
 from formation_env.structure_mpc import plan_structure
 
@@ -30,7 +30,8 @@ def shifted_passage(dy: float) -> Scenario:
     return Scenario(target=(2000, dy / 2), obstacles=obs, max_cycles=700)
 
 
-def gates(offsets: list[float], spacing: float = 600.0, angle: float = 0.0, half_wall: float = 1500.0) -> Scenario:
+def gates(offsets: list[float], spacing: float = 600.0, angle: float = 0.0, half_wall: float = 1500.0,
+          max_cycles: int | None = None) -> Scenario:
     """Gates of two long walls (240 m gap, 150 m deep) every ``spacing`` m, the gap centres at
     ``offsets``; the whole layout rotated by ``angle`` about the origin."""
     obs = []
@@ -40,7 +41,8 @@ def gates(offsets: list[float], spacing: float = 600.0, angle: float = 0.0, half
                 [[x, -half_wall], [x + 150, -half_wall], [x + 150, -120 + dy], [x, -120 + dy]]]
     target = [[700 + len(offsets) * spacing + 300, 0.0]]
     return Scenario(start=tuple(_rot([[100.0, 0.0]], angle)[0]), target=tuple(_rot(target, angle)[0]),
-                    obstacles=[_rot(o, angle) for o in obs], max_cycles=int(500 + len(offsets) * spacing / 3))
+                    obstacles=[_rot(o, angle) for o in obs],
+                    max_cycles=max_cycles or int(500 + len(offsets) * spacing / 3))
 
 
 def rotated_polygons() -> Scenario:
@@ -121,6 +123,39 @@ def test_lookahead_moves_monotonically_and_ends_at_the_target() -> None:
     np.testing.assert_array_equal(path.point_at(1e9), [0.0, 100.0])
 
 
+def test_speed_ceiling_slows_before_gaps_and_in_bends_and_is_reachable() -> None:
+    scen = gates([150, -150], spacing=500)
+    path = ReferencePath(reference_path(scen, CFG))
+    v = speed_ceiling(path, scen.obstacles, CFG)
+    assert len(v) == len(np.arange(0.0, path.length + SPEED_STEP, SPEED_STEP))
+    assert v.min() >= CFG.v_c_min and v.max() <= CFG.v_c_max
+    assert v[0] == CFG.v_c_max  # 600 m before the first gate
+    gap = int(path.project(np.array([775.0, 150.0])) / SPEED_STEP)
+    assert v[gap] < 0.7 * CFG.v_c_max
+    # From any sample the next one's ceiling is reachable at u_v_max.
+    assert np.all(v[:-1] ** 2 <= v[1:] ** 2 + 2 * CFG.u_v_max * SPEED_STEP + 1e-9)
+    straight = ReferencePath(np.array([[0.0, 0.0], [1000.0, 0.0]]))
+    assert np.all(speed_ceiling(straight, (), CFG) == CFG.v_c_max)
+
+
+def test_shape_reference_narrows_before_a_gap_and_stays_narrow_between_close_gates() -> None:
+    scen = gates([150, -150], spacing=500)
+    path = ReferencePath(reference_path(scen, CFG))
+    a = shape_reference(path, scen.obstacles, CFG)
+    at = [int(path.project(np.array([x, y])) / SPEED_STEP) for x, y in [(775, 150), (1025, 0), (1275, -150)]]
+    assert a[0] == CFG.a0
+    assert np.all(a[at] <= 120.0 - 10.0)  # 240 m gaps; centred in them
+    assert a[int((path.project(np.array([775, 150])) - 200.0) / SPEED_STEP)] < CFG.a0  # narrowing 200 m before
+    assert a.min() >= CFG.l1
+
+
+def test_plans_of_both_backends_agree_with_the_path_ceiling_and_shape() -> None:
+    scen = gates([150], spacing=500).with_(max_cycles=220)
+    a, b = (plan_structure(scen, CFG, use_cache=False, backend=k) for k in ("numba", "numpy"))
+    assert a.states[-50:, 2].max() < 0.7 * CFG.v_c_max and a.states[:, 5].min() < 130.0  # ceiling and shape at work
+    np.testing.assert_allclose(a.states, b.states, rtol=1e-9, atol=1e-9)
+
+
 # --- closed loops ------------------------------------------------------------------
 
 @pytest.mark.parametrize("dy", [-150, -60, -25, 25, 60, 150])
@@ -128,10 +163,14 @@ def test_structure_passes_a_shifted_gap(dy: float) -> None:
     _check_closed_loop(shifted_passage(dy))
 
 
-@pytest.mark.parametrize("scen", [gates([90, -90, 90]), gates([60], angle=3 * np.pi / 4), rotated_polygons(),
+@pytest.mark.parametrize("scen", [gates([90, -90, 90]), gates([90, -90, 90], spacing=500),
+                                  gates([150, -150, 150], spacing=500, angle=-2.0),
+                                  gates([150, -150, 150, -150], spacing=500, max_cycles=1400),
+                                  gates([60], angle=3 * np.pi / 4), rotated_polygons(),
                                   load_scenario(SCENARIOS / "offset_gate.json"),
                                   load_scenario(SCENARIOS / "three_gates.json")],
-                         ids=["three_alternating_gates", "north_west", "rotated_polygons", "offset_gate",
+                         ids=["three_alternating_gates", "alternating_500m", "alternating_150m_500m_rotated",
+                              "four_alternating_150m_500m", "north_west", "rotated_polygons", "offset_gate",
                               "three_gates"])
 def test_structure_passes_gates(scen: Scenario) -> None:
     _check_closed_loop(scen)

@@ -80,11 +80,12 @@ class UAVMPCSettings:
     #: A second, wider search for the agents whose best plan still violates a hard constraint (dmpc).
     rescue: SamplingSettings = field(default_factory=lambda: SamplingSettings(
         n_samples=64, n_iters=3, n_elite=8, std0=0.7, std_decay=0.6, n_polish=2, polish_step=0.2))
-    #: A local refinement around the best plan for the agents whose J_col > 0, the only ones whose
-    #: landscape is rugged (dmpc; None: off).
+    #: A second search around the best plan for the crowded agents (J_col above ``refine_col``),
+    #: whose landscape is rugged (dmpc; None: off).
     refine: SamplingSettings | None = field(default_factory=lambda: SamplingSettings(
-        n_samples=16, n_iters=1, n_elite=4, std0=0.15, std_decay=0.6, n_polish=2, polish_step=0.1,
+        n_samples=32, n_iters=2, n_elite=6, std0=0.35, std_decay=0.6, n_polish=3, polish_step=0.1,
         primitives=False, keep_best_in_samples=False))
+    refine_col: float = 100.0  #: agents whose best plan has J_col above this get the refinement (dmpc)
     #: [m] an agent outside the ellipse with an observed obstacle closer than this is "blocked": its
     #: J_n2 counts only at predicted steps inside the ellipse, so turning back costs no alignment (dmpc).
     blocked_distance: float = 20.0
@@ -98,7 +99,7 @@ class UAVMPCSettings:
 
     def __post_init__(self) -> None:
         bad = [k for k in ("neighbour_margin", "separation_margin", "obstacle_margin", "consistency",
-                           "consistency_steps", "w_hard", "blocked_distance")
+                           "consistency_steps", "w_hard", "blocked_distance", "refine_col")
                if not getattr(self, k) >= 0]
         if self.max_neighbours < 1:
             bad.append("max_neighbours")
@@ -201,27 +202,38 @@ def _dmpc_kernel(x0: FloatArray, U: FloatArray, st: FloatArray, ox: FloatArray, 
     dt, v_min, v_max, w_t, w_n1, v0, w_n2, l3, l4 = q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7], q[8]
     delta, kc = q[10], int(q[11]) if q[9] > 0 else 0
     hc, H = U.shape[2], st.shape[1]
+    cth, sth = np.empty(H), np.empty(H)  # the structure's rotation, per step (shared by all candidates)
+    cd, sd = np.empty(hc), np.empty(hc)  # each input's heading increment as a rotation
     for b in range(x0.shape[0]):
+        for k in range(H):
+            cth[k], sth[k] = math.cos(st[b, k, THETA]), math.sin(st[b, k, THETA])
         for s in range(U.shape[1]):
+            for i in range(hc):
+                cd[i], sd[i] = math.cos(dt * U[b, s, i, 1]), math.sin(dt * U[b, s, i, 1])
             x, y, v, a = x0[b, 0], x0[b, 1], x0[b, 2], x0[b, 3]
+            ca, sa = math.cos(a), math.sin(a)  # heading kept as a rotation: 2 products, no trig per step
             jt = jn1 = jn2 = col = sep = obs = cons = 0.0
             for k in range(H):
                 u = min(k, hc - 1)
-                x += dt * v * math.cos(a)
-                y += dt * v * math.sin(a)
+                x += dt * v * ca
+                y += dt * v * sa
                 v = min(max(v + dt * U[b, s, u, 0], v_min), v_max)
-                a += dt * U[b, s, u, 1]
-                a = math.pi - (math.pi - a) % (2.0 * math.pi)
+                a += dt * U[b, s, u, 1]  # unwrapped: only the wrapped error below enters a cost
+                ca, sa = ca * cd[u] - sa * sd[u], sa * cd[u] + ca * sd[u]
                 dx, dy = x - st[b, k, XC], y - st[b, k, YC]
-                c, sn = math.cos(st[b, k, THETA]), math.sin(st[b, k, THETA])
-                e1, e2 = (c * dx + sn * dy) / st[b, k, 5], (-sn * dx + c * dy) / st[b, k, 6]
+                e1 = (cth[k] * dx + sth[k] * dy) / st[b, k, 5]
+                e2 = (-sth[k] * dx + cth[k] * dy) / st[b, k, 6]
                 dm = math.sqrt(e1 * e1 + e2 * e2)
                 jt += tw_t[k] * (dm if dm > 1.0 else dm - 1.0)
                 jn1 += (v - v0) ** 2
                 if not (blocked[b] and dm > 1.0):
                     err = a - st[b, k, ALPHA_C]
-                    err = math.pi - (math.pi - err) % (2.0 * math.pi)
-                    jn2 += 0.5 * (1.0 + math.cos(math.pi * min(max((dm - l3) / l4, 0.0), 1.0))) * err * err
+                    while err > math.pi:
+                        err -= 2.0 * math.pi
+                    while err <= -math.pi:
+                        err += 2.0 * math.pi
+                    fb = min(max((dm - l3) / l4, 0.0), 1.0)
+                    jn2 += (1.0 if fb == 0.0 else 0.5 * (1.0 + math.cos(math.pi * fb))) * err * err
                 c1, c2, c3 = _pair_obstacle_step(x, y, ox[b, k], oy[b, k], nx[b], ny[b], r[b], tw_c[k], prm)
                 col += c1
                 sep += c2
@@ -405,7 +417,7 @@ class UAVMPC:
             if len(bad):  # infeasible so far: search again, wider, for those agents only
                 U[bad], col = self._again(self.rescuer, p, U, bad)
                 res.aux["col"][bad] = col
-            near = np.flatnonzero(res.aux["col"] > 0)
+            near = np.flatnonzero(res.aux["col"] > self.settings.refine_col)
             if self.refiner is not None and len(near):  # interacting agents: refine locally
                 U[near], _ = self._again(self.refiner, p, U, near)
         self.U_prev = U

@@ -6,8 +6,9 @@ drawn from the full circle, 1 to 4 gates 500 to 700 m apart, each two convex
 blocks (3 to 8 vertices) around a gap 240 to 360 m wide whose centre is offset
 up to 150 m from the straight route, the gate turned by up to 0.25 rad, and
 sometimes a block near the start or the target.  Consecutive gap centres differ
-by at most ``max_jump * spacing`` sideways, so the structure, whose heading turns
-at most ``u_alpha_max``, has room to swing between them.  Every layout is
+by at most ``max_jump * spacing`` sideways; the default 0.6 allows every pair of
+offsets, down to gaps alternating +-150 m at 500 m (the structure slows down for
+them: docs/model.md §Guidance).  Every layout is
 passable: it is redrawn from the same seed's stream until
 :func:`formation_env.guidance.reference_path` finds a passage at least
 ``2 * l1`` wide (default config).  The pool is the user's choice: any
@@ -44,7 +45,7 @@ class LayoutOptions:
     after_last: tuple[float, float] = (500.0, 800.0)  #: last gate to the target
     gap: tuple[float, float] = (240.0, 360.0)  #: gap width
     offset: float = 150.0  #: largest offset of a gap centre from the straight route
-    max_jump: float = 0.35  #: largest sideways step between consecutive gap centres, per m of spacing
+    max_jump: float = 0.6  #: largest sideways step between consecutive gap centres, per m of spacing
     depth: tuple[float, float] = (80.0, 200.0)  #: block extent along the route
     length: tuple[float, float] = (250.0, 450.0)  #: block extent across the route
     tilt: float = 0.25  #: largest rotation of a gate (the ellipse does not rotate: u_theta_max = 0)

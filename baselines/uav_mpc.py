@@ -85,7 +85,7 @@ class UAVMPCSettings:
     refine: SamplingSettings | None = field(default_factory=lambda: SamplingSettings(
         n_samples=32, n_iters=2, n_elite=6, std0=0.35, std_decay=0.6, n_polish=3, polish_step=0.1,
         primitives=False, keep_best_in_samples=False))
-    refine_col: float = 100.0  #: agents whose best plan has J_col above this get the refinement (dmpc)
+    refine_col: float = 0.0  #: agents whose best plan has J_col above this (near others) are refined (dmpc)
     #: [m] an agent outside the ellipse with an observed obstacle closer than this is "blocked": its
     #: J_n2 counts only at predicted steps inside the ellipse, so turning back costs no alignment (dmpc).
     blocked_distance: float = 20.0

@@ -26,7 +26,10 @@ Two modes (:class:`MPCPolicy`):
   that separate the agent from each observed obstacle; and consistency, the
   agent's first ``consistency_steps`` positions within ``consistency`` of the plan
   the others received.  Agents whose best plan still violates one get a second,
-  wider search (``rescue``).
+  wider search (``rescue``); agents near others (``J_col > 0``) a local one
+  (``refine``).  An agent outside the ellipse next to an obstacle ("blocked") pays
+  J_n2 only at predicted steps inside, so it may turn back along a block face.
+  All dmpc terms and the rollout run in one numba kernel (:func:`dmpc_terms`).
 
 Messages need no world frame: every agent sees the structure's centre and first
 axis in its own frame, and the structure's prediction for t+1 made at t (block

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from .learned import seed_sampling, stack_observations
+
 #: Name of the JSON file, in the training folder, that says how the checkpoint was trained.
 SETTINGS_FILE = "formation_rllib.json"
 SETTINGS_FORMAT = "formation_rllib/v1"
@@ -93,10 +95,7 @@ class RLlibPolicy:
                              "(trained for another HP_uav, neighbours or obstacle_slots?)")
 
     def reset(self, seed: int | None = None) -> None:
-        if seed is not None and not self.deterministic:
-            import torch
-
-            torch.manual_seed(seed)  # dist.sample() draws from torch's global generator
+        seed_sampling(seed, self.deterministic)
 
     def act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         if not observations:
@@ -105,10 +104,7 @@ class RLlibPolicy:
         from ray.rllib.core import Columns
         from ray.rllib.utils.spaces.space_utils import clip_action, unsquash_action
 
-        agents = list(observations)
-        obs = np.stack([np.asarray(observations[a], np.float32).reshape(-1) for a in agents])
-        if obs.shape[1] != self.obs_dim:
-            raise ValueError(f"observation size {obs.shape[1]} does not match the policy's {self.obs_dim}")
+        agents, obs = stack_observations(observations, self.obs_dim)
         with torch.no_grad():
             out = self.module.forward_inference({Columns.OBS: torch.from_numpy(obs)})
             dist = self.module.get_inference_action_dist_cls().from_logits(out[Columns.ACTION_DIST_INPUTS])

@@ -22,6 +22,10 @@ slides along the wall instead.  Here a path is planned once per scenario:
 :class:`ReferencePath` projects the centre onto the path (monotone progress,
 searched in a window after the previous projection) and returns the point
 ``cfg.lookahead`` m further along it, clamped at the target.
+
+Along the path, :func:`speed_ceiling` (slow before gaps and in bends, reachable at
+``u_v_max``) and :func:`shape_reference` (J_ab's first semi-axis: narrow before a
+gap and between close gates) give the MPC what its 30-step horizon cannot see.
 """
 
 from __future__ import annotations

@@ -89,6 +89,7 @@ class UAVMPCSettings:
         n_samples=32, n_iters=2, n_elite=6, std0=0.35, std_decay=0.6, n_polish=3, polish_step=0.1,
         primitives=False, keep_best_in_samples=False))
     refine_col: float = 0.0  #: agents whose best plan has J_col above this (near others) are refined (dmpc)
+    refine_again_col: float = 10.0  #: ... and refined once more while J_col stays above this (crowded; dmpc)
     #: [m] an agent outside the ellipse with an observed obstacle closer than this is "blocked": its
     #: J_n2 counts only at predicted steps inside the ellipse, so turning back costs no alignment (dmpc).
     blocked_distance: float = 20.0
@@ -102,7 +103,8 @@ class UAVMPCSettings:
 
     def __post_init__(self) -> None:
         bad = [k for k in ("neighbour_margin", "separation_margin", "obstacle_margin", "consistency",
-                           "consistency_steps", "w_hard", "blocked_distance", "refine_col")
+                           "consistency_steps", "w_hard", "blocked_distance", "refine_col",
+                           "refine_again_col")
                if not getattr(self, k) >= 0]
         if self.max_neighbours < 1:
             bad.append("max_neighbours")
@@ -420,9 +422,14 @@ class UAVMPC:
             if len(bad):  # infeasible so far: search again, wider, for those agents only
                 U[bad], col = self._again(self.rescuer, p, U, bad)
                 res.aux["col"][bad] = col
-            near = np.flatnonzero(res.aux["col"] > self.settings.refine_col)
-            if self.refiner is not None and len(near):  # interacting agents: refine locally
-                U[near], _ = self._again(self.refiner, p, U, near)
+            col = res.aux["col"]
+            for limit in (self.settings.refine_col, self.settings.refine_again_col):
+                near = np.flatnonzero(col > limit)
+                if self.refiner is None or not len(near):
+                    break
+                U[near], col_near = self._again(self.refiner, p, U, near)  # interacting agents: refine locally
+                col = col.copy()
+                col[near] = col_near
         self.U_prev = U
         return U
 

@@ -317,3 +317,28 @@ def test_blocked_agents_pay_no_alignment_outside_the_ellipse() -> None:
     free = pol.mpc.terms(p, U)["J_n2"]
     p.blocked = np.ones(4, bool)
     assert np.all(free > 0) and np.all(pol.mpc.terms(p, U)["J_n2"] == 0)
+
+
+def test_refinement_touches_only_agents_near_others_and_never_worsens() -> None:
+    env = parallel_env(SHORT_PASSAGE, num_uavs=8)
+    pol = MPCPolicy(env.cfg, env.num_uavs)
+    obs, _ = env.reset(seed=0)
+    pol.reset(0)
+    for _ in range(3):
+        obs, *_ = env.step(pol.act(obs))
+    p = pol.problem(decode_observation(_stack(obs), env.cfg))
+    p.others = p.others.copy()
+    p.others[:4] = np.inf  # agents 0-3: nobody near
+    warm = pol.mpc.U_prev.copy()
+    Us = {}
+    for name, st in (("plain", UAVMPCSettings(refine=None)), ("refined", UAVMPCSettings())):
+        mpc = UAVMPC(env.cfg, st)
+        mpc.reset(0)
+        mpc.U_prev = warm.copy()
+        Us[name] = mpc.solve(p)
+    ref = UAVMPC(env.cfg)
+    J = {k: ref.cost(p, U[:, None])[:, 0] for k, U in Us.items()}
+    col = ref.terms(p, Us["plain"][:, None])["J_col"][:, 0]
+    assert np.all(col[:4] == 0) and np.any(col[4:] > 0)
+    np.testing.assert_array_equal(Us["refined"][:4], Us["plain"][:4])
+    assert np.all(J["refined"] <= J["plain"] + 1e-9) and np.any(J["refined"] < J["plain"])

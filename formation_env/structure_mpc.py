@@ -271,9 +271,12 @@ def _closed_loop(scenario: Scenario, cfg: FormationConfig, settings: SamplingSet
         t0 = time.perf_counter()
         sol = mpc.solve(s)
         ms.append(1e3 * (time.perf_counter() - t0))
-        s = structure_step(s, sol.u, mpc.step_cfg)
+        s_next = structure_step(s, sol.u, mpc.step_cfg)
+        u = sol.u.copy()  # recorded as applied: u_v after the speed ceiling's clip
+        u[0] = (s_next[VC] - s[VC]) / cfg.dt
+        s = s_next
         states.append(s)
-        inputs.append(sol.u)
+        inputs.append(u)
         preds.append(sol.prediction)
         costs.append(sol.cost)
         if _within(s, scenario):

@@ -9,7 +9,7 @@ import pytest
 
 from formation_env import FormationConfig, Scenario
 from formation_env.costs import structure_obstacle_areas
-from formation_env.dynamics import SA, SB
+from formation_env.dynamics import SA, SB, structure_step
 from formation_env.guidance import SPEED_STEP, ReferencePath, reference_path, shape_reference, speed_ceiling
 from formation_env.scenarios import load_scenario
 from formation_env.structure_mpc import plan_structure
@@ -154,6 +154,10 @@ def test_plans_of_both_backends_agree_with_the_path_ceiling_and_shape() -> None:
     a, b = (plan_structure(scen, CFG, use_cache=False, backend=k) for k in ("numba", "numpy"))
     assert a.states[-50:, 2].max() < 0.7 * CFG.v_c_max and a.states[:, 5].min() < 130.0  # ceiling and shape at work
     np.testing.assert_allclose(a.states, b.states, rtol=1e-9, atol=1e-9)
+    # The recorded inputs are the applied ones: they replay the states under the plain bounds.
+    replay = [structure_step(s, u, CFG) for s, u in zip(a.states[:-1], a.inputs, strict=True)]
+    np.testing.assert_allclose(replay, a.states[1:], atol=1e-9)
+    assert np.abs(a.inputs[:, 0]).max() <= CFG.u_v_max + 1e-12
 
 
 # --- closed loops ------------------------------------------------------------------

@@ -22,6 +22,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .learned import seed_sampling, stack_observations
+
 #: Name of the JSON file, next to the model zip, that holds the wrapper settings.
 SETTINGS_FILE = "formation_sb3.json"
 SETTINGS_FORMAT = "formation_sb3/v1"
@@ -128,19 +130,12 @@ class SB3Policy:
         self.obs_dim = int(np.prod(model.observation_space.shape))
 
     def reset(self, seed: int | None = None) -> None:
-        if seed is not None and not self.deterministic:
-            import torch
-
-            torch.manual_seed(seed)
+        seed_sampling(seed, self.deterministic)
 
     def act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         if not observations:
             return {}
-        agents = list(observations)
-        obs = np.stack([np.asarray(observations[a], np.float32).reshape(-1) for a in agents])
-        if obs.shape[1] != self.obs_dim:
-            raise ValueError(f"observation size {obs.shape[1]} does not match the model's {self.obs_dim} "
-                             "(trained with other neighbours, obstacle_slots or HP_uav settings?)")
+        agents, obs = stack_observations(observations, self.obs_dim)
         a, _ = self.model.predict(obs, deterministic=self.deterministic)
         a = np.asarray(a, np.float64).reshape(len(agents), -1)
         if self._identity:

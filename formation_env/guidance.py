@@ -93,10 +93,14 @@ class ReferencePath:
         """Points ``(n, 2)`` at ``distance + k * spacing`` (k = 1..n) ahead of the projection
         of ``p``, clamped at the end, and the new progress."""
         s = self.project(p, s_prev)
-        arc = np.clip(s + distance + spacing * np.arange(1, n + 1), 0.0, self.length)
+        return self.points_at(s + distance + spacing * np.arange(1, n + 1)), s
+
+    def points_at(self, arc: FloatArray) -> FloatArray:
+        """The points ``(n, 2)`` at arc lengths ``arc`` (clamped to the ends)."""
+        arc = np.clip(arc, 0.0, self.length)
         i = np.clip(np.searchsorted(self.cum, arc, side="right") - 1, 0, len(self.seg_len) - 1)
         f = ((arc - self.cum[i]) / np.maximum(self.seg_len[i], 1e-12))[:, None]
-        return self.points[i] + f * (self.points[i + 1] - self.points[i]), s
+        return self.points[i] + f * (self.points[i + 1] - self.points[i])
 
 
 # --------------------------------------------------------------------------
@@ -159,15 +163,13 @@ def speed_ceiling(path: ReferencePath, obstacles: tuple[FloatArray, ...], cfg: F
       ``u_alpha_max`` takes no longer than flying that window;
     - it falls no faster ahead than ``u_v_max`` can slow the structure.
     """
-    s = np.arange(0.0, path.length + SPEED_STEP, SPEED_STEP)
+    s = _samples(path)
     v_lo, v_hi = cfg.v_c_min, cfg.v_c_max
-    pts = np.array([path.point_at(x) for x in s])
     v = np.full(len(s), v_hi)
     if obstacles:
-        c = _clearance_at(pts, obstacles)
-        gap = v_lo + (v_hi - v_lo) * np.clip((c - cfg.l1) / (cfg.a0 - cfg.l1), 0.0, 1.0)
-        n = int(NECK_AHEAD / SPEED_STEP)  # the slowest gap within NECK_AHEAD m ahead
-        v = np.minimum(v, [gap[i : i + n + 1].min() for i in range(len(gap))])
+        c = _clearance_at(path.points_at(s), obstacles)
+        gap = v_lo + (v_hi - v_lo) * np.clip((c - cfg.l1) / max(cfg.a0 - cfg.l1, 1e-9), 0.0, 1.0)
+        v = np.minimum(v, _window_min(gap, 0, int(NECK_AHEAD / SPEED_STEP)))  # the slowest gap ahead
     if len(path.points) > 2:
         heading = np.arctan2(*np.diff(path.points, axis=0)[:, ::-1].T)
         csum = np.concatenate([[0.0], np.cumsum(np.abs(np.angle(np.exp(1j * np.diff(heading)))))])
@@ -175,10 +177,20 @@ def speed_ceiling(path: ReferencePath, obstacles: tuple[FloatArray, ...], cfg: F
         half = TURN_WINDOW / 2
         turn = csum[np.searchsorted(at, s + half, side="right")] - csum[np.searchsorted(at, s - half)]
         v = np.minimum(v, cfg.u_alpha_max * TURN_WINDOW / (TURN_SAFETY * np.maximum(turn, 1e-12)))
-    v = np.clip(v, v_lo, v_hi)
-    for i in range(len(v) - 2, -1, -1):
-        v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + 2.0 * cfg.u_v_max * SPEED_STEP))
-    return v
+    # v_i^2 <= min_{j >= i} v_j^2 + 2 u_v_max (s_j - s_i): a suffix minimum.
+    ramp = 2.0 * cfg.u_v_max * SPEED_STEP * np.arange(len(s))
+    v2 = np.clip(v, v_lo, v_hi) ** 2 + ramp
+    return np.sqrt(np.maximum(np.minimum.accumulate(v2[::-1])[::-1] - ramp, 0.0))
+
+
+def _samples(path: ReferencePath) -> FloatArray:
+    return np.arange(0.0, path.length + SPEED_STEP, SPEED_STEP)
+
+
+def _window_min(x: FloatArray, back: int, ahead: int) -> FloatArray:
+    """``min(x[i - back : i + ahead + 1])`` for every ``i`` (clipped at the ends)."""
+    padded = np.concatenate([np.full(back, np.inf), x, np.full(ahead, np.inf)])
+    return np.lib.stride_tricks.sliding_window_view(padded, back + ahead + 1).min(1)
 
 
 def shape_reference(path: ReferencePath, obstacles: tuple[FloatArray, ...], cfg: FormationConfig) -> FloatArray:
@@ -187,13 +199,11 @@ def shape_reference(path: ReferencePath, obstacles: tuple[FloatArray, ...], cfg:
     at most ``a0`` and at least ``l1``, its smallest value from ``SHAPE_BEHIND`` m behind to
     ``SHAPE_AHEAD`` m ahead, so the ellipse narrows before a gap (J_ab pulls it there beyond the
     prediction horizon) and stays narrow between close gates."""
-    s = np.arange(0.0, path.length + SPEED_STEP, SPEED_STEP)
+    s = _samples(path)
     if not obstacles:
         return np.full(len(s), cfg.a0)
-    c = _clearance_at(np.array([path.point_at(x) for x in s]), obstacles)
-    need = np.clip(c - SHAPE_MARGIN, cfg.l1, cfg.a0)
-    back, ahead = int(SHAPE_BEHIND / SPEED_STEP), int(SHAPE_AHEAD / SPEED_STEP)
-    return np.array([need[max(0, i - back) : i + ahead + 1].min() for i in range(len(s))])
+    need = np.clip(_clearance_at(path.points_at(s), obstacles) - SHAPE_MARGIN, cfg.l1, cfg.a0)
+    return _window_min(need, int(SHAPE_BEHIND / SPEED_STEP), int(SHAPE_AHEAD / SPEED_STEP))
 
 
 def _bottlenecks(clear: FloatArray, a0: float, window: int) -> list[tuple[int, int]]:

@@ -25,6 +25,7 @@ and caches the result.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import math
@@ -128,7 +129,7 @@ class StructureMPC:
         """J_ab's reference first semi-axis at the centre's progress (``a0`` without a shape)."""
         if self.shape is None:
             return self.cfg.a0
-        return float(self.shape[min(int(self.progress / SPEED_STEP), len(self.shape) - 1)])
+        return float(max(self.shape[min(int(self.progress / SPEED_STEP), len(self.shape) - 1)], self.cfg.axis_min))
 
     def ceiling(self, s0: FloatArray) -> float:
         """This step's speed ceiling: the path's at the centre's progress, but never below what
@@ -172,7 +173,7 @@ class StructureMPC:
         v_cap, a_ref = self.ceiling(s0), self.reference_a()
         b_ref = self.cfg.b0 if a_ref == self.cfg.a0 else self.cfg.a0 * self.cfg.b0 / a_ref  # same area
         if (v_cap, a_ref, b_ref) != (self.step_cfg.v_c_max, self.step_cfg.a0, self.step_cfg.b0):
-            self.step_cfg = dataclasses.replace(self.cfg, v_c_max=v_cap, a0=a_ref, b0=b_ref)
+            self.step_cfg = _step_view(self.cfg, v_c_max=v_cap, a0=a_ref, b0=b_ref)
             self._params[2], self._params[5], self._params[6] = v_cap, a_ref, b_ref
         if self.backend == "numba":
             return self._solve_compiled(s0)
@@ -186,6 +187,15 @@ class StructureMPC:
         self.U_prev = U
         terms = {k: float(aux[k]) for k in STRUCTURE_TERMS}
         return StructureSolution(u=U[0].copy(), U=U, prediction=aux["prediction"], cost=float(res.J[0]), terms=terms)
+
+
+def _step_view(cfg: FormationConfig, **values: float) -> FormationConfig:
+    """``cfg`` with this step's speed ceiling and reference shape, not validated again: the
+    values derive from validated ones, but a reference ``b`` may exceed ``b0``'s input range."""
+    out = copy.copy(cfg)
+    for k, v in values.items():
+        object.__setattr__(out, k, v)
+    return out
 
 
 # --------------------------------------------------------------------------

@@ -24,7 +24,6 @@ from formation_env import FormationEnv
 from formation_env.config import (
     COORD_LIMIT,
     FIELD_RULES,
-    LENGTH_LIMIT,
     FormationConfig,
     StructureWeights,
     UAVWeights,
@@ -289,7 +288,8 @@ def config_overrides(draw):
     spacing = math.sqrt(math.pi * kw["a0"] * kw["b0"] / (math.sqrt(3) / 2 * 5.5))
     d1, d2 = kw.get("d1", cfg.d1), kw.get("d2", cfg.d2)
     if d1 + d2 > spacing:  # grow the ellipse (within its limit), else shrink the spacing
-        grow = min((d1 + d2) / spacing, LENGTH_LIMIT / max(kw["a0"], kw["b0"]))
+        axis_hi = min(FIELD_RULES["a0"][2], FIELD_RULES["b0"][2])
+        grow = min((d1 + d2) / spacing, axis_hi / max(kw["a0"], kw["b0"]))
         kw["a0"], kw["b0"] = kw["a0"] * grow, kw["b0"] * grow
         spacing *= grow
         if d1 + d2 > spacing:

@@ -99,7 +99,7 @@ class UAVMPCSettings:
     obstacle_margin: float = 2.0  #: [m] hard constraint: clearance to each obstacle half-plane (dmpc)
     consistency: float = 2.5  #: [m] hard constraint: own positions within this of the own last plan (dmpc)
     consistency_steps: int = 2  #: ... over the first this many predicted steps
-    w_hard: float = 1e4  #: penalty per violating predicted step of a hard constraint
+    w_hard: float = 1e5  #: penalty per violating predicted step of a hard constraint (x 0.01 at the last step)
 
     def __post_init__(self) -> None:
         bad = [k for k in ("neighbour_margin", "separation_margin", "obstacle_margin", "consistency",

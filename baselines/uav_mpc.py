@@ -83,11 +83,9 @@ class UAVMPCSettings:
     #: A second, wider search for the agents whose best plan still violates a hard constraint (dmpc).
     rescue: SamplingSettings = field(default_factory=lambda: SamplingSettings(
         n_samples=64, n_iters=3, n_elite=8, std0=0.7, std_decay=0.6, n_polish=2, polish_step=0.2))
-    #: A second search around the best plan for the crowded agents (J_col above ``refine_col``),
-    #: whose landscape is rugged (dmpc; None: off).
-    refine: SamplingSettings | None = field(default_factory=lambda: SamplingSettings(
-        n_samples=32, n_iters=2, n_elite=6, std0=0.35, std_decay=0.6, n_polish=3, polish_step=0.1,
-        primitives=False, keep_best_in_samples=False))
+    #: A second search around the best plan for the agents near others (J_col above ``refine_col``),
+    #: whose landscape is rugged (dmpc; None: off, the default; :data:`REFINE_SETTINGS` to opt in).
+    refine: SamplingSettings | None = None
     refine_col: float = 0.0  #: agents whose best plan has J_col above this (near others) are refined (dmpc)
     refine_again_col: float = 10.0  #: ... and refined once more while J_col stays above this (crowded; dmpc)
     #: [m] an agent outside the ellipse with an observed obstacle closer than this is "blocked": its
@@ -99,7 +97,7 @@ class UAVMPCSettings:
     obstacle_margin: float = 2.0  #: [m] hard constraint: clearance to each obstacle half-plane (dmpc)
     consistency: float = 2.5  #: [m] hard constraint: own positions within this of the own last plan (dmpc)
     consistency_steps: int = 2  #: ... over the first this many predicted steps
-    w_hard: float = 1e5  #: penalty per violating predicted step of a hard constraint (x 0.01 at the last step)
+    w_hard: float = 1e4  #: penalty per violating predicted step of a hard constraint (x 0.01 at the last step)
 
     def __post_init__(self) -> None:
         bad = [k for k in ("neighbour_margin", "separation_margin", "obstacle_margin", "consistency",
@@ -110,6 +108,12 @@ class UAVMPCSettings:
             bad.append("max_neighbours")
         if bad:
             raise ValueError(f"invalid UAVMPCSettings value(s) for: {', '.join(bad)}")
+
+
+#: The opt-in refinement (docs/model.md §Distributed UAV MPC): median gap at N=24 4.7 -> 1.4 %, but
+#: 1-2 separation violations in about 1 of 13 episodes with 24 UAVs, so off by default.
+REFINE_SETTINGS = SamplingSettings(n_samples=32, n_iters=2, n_elite=6, std0=0.35, std_decay=0.6, n_polish=3,
+                                   polish_step=0.1, primitives=False, keep_best_in_samples=False)
 
 
 #: The eq19 mode's defaults: the pre-dmpc search (one compass iteration), unchanged.

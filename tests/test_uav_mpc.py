@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from baselines.uav_mpc import (
+    REFINE_SETTINGS,
     UAVMPC,
     MPCPolicy,
     PlanChannel,
@@ -331,7 +332,7 @@ def test_refinement_touches_only_agents_near_others_and_never_worsens() -> None:
     p.others[:4] = np.inf  # agents 0-3: nobody near
     warm = pol.mpc.U_prev.copy()
     Us = {}
-    for name, st in (("plain", UAVMPCSettings(refine=None)), ("refined", UAVMPCSettings())):
+    for name, st in (("plain", UAVMPCSettings()), ("refined", UAVMPCSettings(refine=REFINE_SETTINGS))):
         mpc = UAVMPC(env.cfg, st)
         mpc.reset(0)
         mpc.U_prev = warm.copy()

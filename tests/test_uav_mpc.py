@@ -45,6 +45,29 @@ def _stack(obs: dict) -> np.ndarray:
     return np.stack(list(obs.values()))
 
 
+def _flown_problem(num_uavs: int, steps: int, mode: str = "dmpc"):
+    """Env, policy and the policy's problem after flying ``steps`` steps of SHORT_PASSAGE (seed 0)."""
+    env = parallel_env(SHORT_PASSAGE, num_uavs=num_uavs)
+    pol = MPCPolicy(env.cfg, env.num_uavs, mode=mode)
+    obs, _ = env.reset(seed=0)
+    pol.reset(0)
+    for _ in range(steps):
+        obs, *_ = env.step(pol.act(obs))
+    return env, pol, pol.problem(decode_observation(_stack(obs), env.cfg))
+
+
+def _assert_fused_kernel_equals_numpy(pol: MPCPolicy, p, U: np.ndarray) -> dict:
+    """The fused kernel's J terms equal the numpy path's (1e-9); returns the numpy terms."""
+    pol.mpc.use_kernel = True
+    fast = pol.mpc.terms(p, U)
+    pol.mpc.use_kernel = False
+    ref = pol.mpc.terms(p, U)
+    assert set(fast) == set(ref)
+    for k in ref:
+        np.testing.assert_allclose(fast[k], ref[k], rtol=1e-9, atol=1e-9)
+    return ref
+
+
 def test_kernel_equals_numpy_reference() -> None:
     cfg, st = FormationConfig(), UAVMPCSettings()
     rng = np.random.default_rng(0)
@@ -170,13 +193,7 @@ def test_eq19_mode_equals_the_old_solver() -> None:
 
 @pytest.mark.parametrize("mode", ["dmpc", "eq19"])
 def test_never_worse_than_zero_or_warm_start(mode: str) -> None:
-    env = parallel_env(SHORT_PASSAGE, num_uavs=6)
-    pol = MPCPolicy(env.cfg, env.num_uavs, mode=mode)
-    obs, _ = env.reset(seed=0)
-    pol.reset(0)
-    for _ in range(3):
-        obs, *_ = env.step(pol.act(obs))
-    problem = pol.problem(decode_observation(_stack(obs), env.cfg))
+    env, _, problem = _flown_problem(6, 3, mode)
     mpc = UAVMPC(env.cfg)
     warm = np.random.default_rng(5).uniform(-1, 1, (6, env.cfg.HC_uav, 2)) * mpc.u_max
     mpc.U_prev = warm.copy()
@@ -218,11 +235,7 @@ def test_clear_errors() -> None:
 
 
 def test_problem_shapes_dmpc_first_step_uses_observed_neighbours() -> None:
-    env = parallel_env(SHORT_PASSAGE, num_uavs=4)
-    pol = MPCPolicy(env.cfg, env.num_uavs)
-    obs, _ = env.reset(seed=0)
-    pol.reset(0)
-    p = pol.problem(decode_observation(_stack(obs), env.cfg))
+    env, _, p = _flown_problem(4, 0)
     assert isinstance(p, UAVProblem) and p.predicted
     assert p.others.shape == (4, env.cfg.HP_uav, env.cfg.neighbours, 2)
     assert p.obstacle_points is not None and p.obstacle_points.shape == (4, env.cfg.obstacle_slots, 2)
@@ -241,12 +254,7 @@ def test_consistency_constraint_charges_only_deviations_beyond_delta() -> None:
 
 
 def test_problem_take_keeps_every_field() -> None:
-    env = parallel_env(SHORT_PASSAGE, num_uavs=4)
-    pol = MPCPolicy(env.cfg, env.num_uavs)
-    obs, _ = env.reset(seed=0)
-    pol.reset(0)
-    obs, *_ = env.step(pol.act(obs))
-    p = pol.problem(decode_observation(_stack(obs), env.cfg))
+    _, _, p = _flown_problem(4, 1)
     sub = p.take(np.array([2]))
     assert sub.predicted and sub.own_plan is not None and sub.obstacle_points is not None
     np.testing.assert_array_equal(sub.others[0], p.others[2])
@@ -265,51 +273,25 @@ def test_rollout_kernel_equals_dynamics() -> None:
 
 
 def test_dmpc_kernels_equal_numpy_references_in_the_solver() -> None:
-    env = parallel_env(SHORT_PASSAGE, num_uavs=6)
-    pol = MPCPolicy(env.cfg, env.num_uavs)
-    obs, _ = env.reset(seed=0)
-    pol.reset(0)
-    for _ in range(3):
-        obs, *_ = env.step(pol.act(obs))
-    p = pol.problem(decode_observation(_stack(obs), env.cfg))
+    env, pol, p = _flown_problem(6, 3)
     U = np.random.default_rng(7).uniform(-1, 1, (6, 20, env.cfg.HC_uav, 2)) * pol.mpc.u_max
-    fast = pol.mpc.terms(p, U)
-    pol.mpc.use_kernel = False
-    ref = pol.mpc.terms(p, U)
-    assert set(fast) == set(ref)
-    for k in ref:
-        np.testing.assert_allclose(fast[k], ref[k], rtol=1e-9, atol=1e-9)
+    _assert_fused_kernel_equals_numpy(pol, p, U)
 
 
 def test_fused_kernel_equals_numpy_for_blocked_agents_and_no_plan() -> None:
-    env = parallel_env(SHORT_PASSAGE, num_uavs=6)
-    pol = MPCPolicy(env.cfg, env.num_uavs)
-    obs, _ = env.reset(seed=0)
-    pol.reset(0)
-    for _ in range(3):
-        obs, *_ = env.step(pol.act(obs))
-    p = pol.problem(decode_observation(_stack(obs), env.cfg))
+    env, pol, p = _flown_problem(6, 3)
     p.blocked = np.arange(6) % 2 == 0
     p.x0 = p.x0.copy()
     p.x0[:, 1] += np.linspace(-150.0, 150.0, 6)  # some agents outside the ellipse
     U = np.random.default_rng(8).uniform(-1, 1, (6, 20, env.cfg.HC_uav, 2)) * pol.mpc.u_max
     for own_plan in (p.own_plan, None):
         p.own_plan = own_plan
-        pol.mpc.use_kernel = True
-        fast = pol.mpc.terms(p, U)
-        pol.mpc.use_kernel = False
-        ref = pol.mpc.terms(p, U)
-        assert set(fast) == set(ref) and ("J_cons" in ref) == (own_plan is not None)
-        for k in ref:
-            np.testing.assert_allclose(fast[k], ref[k], rtol=1e-9, atol=1e-9)
+        ref = _assert_fused_kernel_equals_numpy(pol, p, U)
+        assert ("J_cons" in ref) == (own_plan is not None)
 
 
 def test_blocked_agents_pay_no_alignment_outside_the_ellipse() -> None:
-    env = parallel_env(SHORT_PASSAGE, num_uavs=4)
-    pol = MPCPolicy(env.cfg, env.num_uavs)
-    obs, _ = env.reset(seed=0)
-    pol.reset(0)
-    p = pol.problem(decode_observation(_stack(obs), env.cfg))
+    env, pol, p = _flown_problem(4, 0)
     p.x0 = p.x0.copy()
     p.x0[:, 1] = 400.0  # far outside, heading along x
     U = np.zeros((4, 1, env.cfg.HC_uav, 2))
@@ -321,13 +303,7 @@ def test_blocked_agents_pay_no_alignment_outside_the_ellipse() -> None:
 
 
 def test_refinement_touches_only_agents_near_others_and_never_worsens() -> None:
-    env = parallel_env(SHORT_PASSAGE, num_uavs=8)
-    pol = MPCPolicy(env.cfg, env.num_uavs)
-    obs, _ = env.reset(seed=0)
-    pol.reset(0)
-    for _ in range(3):
-        obs, *_ = env.step(pol.act(obs))
-    p = pol.problem(decode_observation(_stack(obs), env.cfg))
+    env, pol, p = _flown_problem(8, 3)
     p.others = p.others.copy()
     p.others[:4] = np.inf  # agents 0-3: nobody near
     warm = pol.mpc.U_prev.copy()

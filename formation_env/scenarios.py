@@ -118,7 +118,8 @@ class Scenario:
 
     def with_(self, **changes: Any) -> Scenario:
         check_known_keys(changes, SCENARIO_FIELDS, "Scenario")
-        return dataclasses.replace(self, **changes)
+        # Frozen and validated: no changes need no copy (and no second validation, e.g. per reset).
+        return dataclasses.replace(self, **changes) if changes else self
 
     def uav_states0(self, rng: np.random.Generator, cfg: FormationConfig) -> FloatArray:
         """Initial UAV states ``(N, 4)``; random modes draw from ``rng`` only."""

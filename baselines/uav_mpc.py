@@ -52,6 +52,7 @@ from formation_env.config import FormationConfig
 from formation_env.costs import (
     J_col,
     J_constraint,
+    J_n1,
     J_n2,
     halfplane_clearance,
     horizon_weights,
@@ -60,7 +61,7 @@ from formation_env.costs import (
     uav_cost_terms,
     uav_geometry,
 )
-from formation_env.dynamics import ALPHA, ALPHA_C, THETA, XC, YC, uav_rollout_blocked
+from formation_env.dynamics import ALPHA, ALPHA_C, THETA, VC, XC, YC, V, uav_rollout_blocked
 from formation_env.observation import decode_observation
 from formation_env.optim import SamplingOptimizer, SamplingSettings, constant_primitives, shift_warm_start
 
@@ -91,6 +92,10 @@ class UAVMPCSettings:
     #: [m] an agent outside the ellipse with an observed obstacle closer than this is "blocked": its
     #: J_n2 counts only at predicted steps inside the ellipse, so turning back costs no alignment (dmpc).
     blocked_distance: float = 20.0
+    #: J_n1 charges (v - v_c)^2, v_c the structure's predicted speed, instead of (v - v0)^2 (dmpc): with v0
+    #: the UAVs piled up at the front of a slow, long ellipse (J_t's slope there, w_t / b, is below J_n1's)
+    #: and those squeezed out stayed out (docs/model.md §Distributed UAV MPC).
+    track_structure_speed: bool = True
     neighbour_margin: float = 20.0  #: [m] added to d1 + d2 for the J_col cutoff (dmpc)
     max_neighbours: int = 10  #: at most this many nearest communicated plans per agent (dmpc)
     separation_margin: float = 3.0  #: [m] hard constraint d >= d1 + margin against the plans (dmpc)
@@ -200,15 +205,17 @@ def _pair_obstacle_step(x: float, y: float, ox: FloatArray, oy: FloatArray, nx: 
 
 @numba.njit(cache=True)
 def _dmpc_kernel(x0: FloatArray, U: FloatArray, st: FloatArray, ox: FloatArray, oy: FloatArray, nx: FloatArray,
-                 ny: FloatArray, r: FloatArray, plan: FloatArray, blocked: NDArray, tw_t: FloatArray,
-                 tw_c: FloatArray, prm: FloatArray, q: FloatArray, out: FloatArray) -> None:  # pragma: no cover
+                 ny: FloatArray, r: FloatArray, plan: FloatArray, blocked: NDArray, vref: FloatArray,
+                 tw_t: FloatArray, tw_c: FloatArray, prm: FloatArray, q: FloatArray,
+                 out: FloatArray) -> None:  # pragma: no cover
     """Every dmpc term ``out`` (8, B, S) = J_t, J_col, J_n1, J_n2, J_u, J_sep, J_obs, J_cons of
     candidates ``U`` (B, S, HC, 2) from ``x0`` (B, 4), in one pass: the rollout of
     :func:`_rollout_kernel` and the terms of :func:`pair_obstacle_terms`, ``uav_cost_terms``
     and :func:`consistency_term`.  ``st`` (B, H, 7) structure; ``plan`` (B, H, 2) own last
-    plan (``q[9] = 0``: none); ``prm`` as :func:`_pair_obstacle_kernel`; ``q`` = (dt, v_min,
-    v_max, w_t, w_n1, v0, w_n2 / HP, l3, l4, has_plan, consistency, consistency_steps)."""
-    dt, v_min, v_max, w_t, w_n1, v0, w_n2, l3, l4 = q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7], q[8]
+    plan (``q[9] = 0``: none); ``vref`` (B, H) J_n1's reference speed; ``prm`` as
+    :func:`_pair_obstacle_kernel`; ``q`` = (dt, v_min, v_max, w_t, w_n1, unused, w_n2 / HP, l3, l4,
+    has_plan, consistency, consistency_steps)."""
+    dt, v_min, v_max, w_t, w_n1, w_n2, l3, l4 = q[0], q[1], q[2], q[3], q[4], q[6], q[7], q[8]
     delta, kc = q[10], int(q[11]) if q[9] > 0 else 0
     hc, H = U.shape[2], st.shape[1]
     cth, sth = np.empty(H), np.empty(H)  # the structure's rotation, per step (shared by all candidates)
@@ -234,7 +241,7 @@ def _dmpc_kernel(x0: FloatArray, U: FloatArray, st: FloatArray, ox: FloatArray, 
                 e2 = (-sth[k] * dx + cth[k] * dy) / st[b, k, 6]
                 dm = math.sqrt(e1 * e1 + e2 * e2)
                 jt += tw_t[k] * (dm if dm > 1.0 else dm - 1.0)
-                jn1 += (v - v0) ** 2
+                jn1 += (v - vref[b, k]) ** 2
                 if not (blocked[b] and dm > 1.0):
                     err = a - st[b, k, ALPHA_C]
                     while err > math.pi:
@@ -356,9 +363,18 @@ def dmpc_terms(p: UAVProblem, U: FloatArray, cfg: FormationConfig, settings: UAV
     _dmpc_kernel(np.ascontiguousarray(p.x0, dtype=float), np.ascontiguousarray(U, dtype=float),
                  np.ascontiguousarray(p.structure, dtype=float), np.ascontiguousarray(p.others[..., 0]),
                  np.ascontiguousarray(p.others[..., 1]), *_halfplanes(points), plan, blocked,
-                 horizon_weights(H), constraint_weights(H), _pair_params(cfg, st), q, out)
+                 np.ascontiguousarray(speed_reference(p.structure, cfg, st)), horizon_weights(H),
+                 constraint_weights(H), _pair_params(cfg, st), q, out)
     n = len(DMPC_TERMS) if p.own_plan is not None else len(DMPC_TERMS) - 1
     return {k: out[i] for i, k in enumerate(DMPC_TERMS[:n])}
+
+
+def speed_reference(structure: FloatArray, cfg: FormationConfig, settings: UAVMPCSettings) -> FloatArray:
+    """J_n1's reference speed ``(B, H)`` at the predicted steps: the structure's predicted
+    speed clipped to the UAV speed range (``track_structure_speed``), else ``v0`` (eq. 22)."""
+    if not settings.track_structure_speed:
+        return np.full(structure.shape[:2], cfg.v0)
+    return np.clip(structure[..., VC], cfg.v_min, cfg.v_max)
 
 
 def consistency_term(traj: FloatArray, own_plan: FloatArray, settings: UAVMPCSettings) -> FloatArray:
@@ -401,6 +417,7 @@ class UAVMPC:
         traj = uav_rollout_blocked(p.x0[:, None], U, cfg.HP_uav, cfg)
         d_M = uav_geometry(traj, structure)
         terms = uav_cost_terms(traj, structure, p.others[:, None, 0, :0], U, cfg, d_M=d_M)
+        terms["J_n1"] = J_n1(traj[..., V], cfg.uav_weights.w_n1, speed_reference(p.structure, cfg, st)[:, None])
         if p.blocked is not None and p.blocked.any():  # blocked: no alignment charged outside
             d_n2 = np.where(p.blocked[:, None, None] & (d_M > 1.0), np.inf, d_M)
             terms["J_n2"] = J_n2(d_n2, traj[..., ALPHA] - structure[..., ALPHA_C], cfg.uav_weights.w_n2,

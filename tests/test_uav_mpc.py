@@ -23,7 +23,7 @@ from baselines.uav_mpc import (
 )
 from formation_env import FormationConfig, parallel_env
 from formation_env.costs import J_col, predicted_pair_distances, total, uav_cost_terms
-from formation_env.dynamics import uav_rollout_blocked
+from formation_env.dynamics import VC, V, uav_rollout_blocked
 from formation_env.observation import decode_observation
 
 # A short passage: a 300 m gate 400 m ahead, 16 UAVs in a line.
@@ -319,3 +319,19 @@ def test_refinement_touches_only_agents_near_others_and_never_worsens() -> None:
     assert np.all(col[:4] == 0) and np.any(col[4:] > 0)
     np.testing.assert_array_equal(Us["refined"][:4], Us["plain"][:4])
     assert np.all(J["refined"] <= J["plain"] + 1e-9) and np.any(J["refined"] < J["plain"])
+
+
+def test_dmpc_speed_term_tracks_the_structure_speed() -> None:
+    env, pol, p = _flown_problem(4, 3)
+    cfg, H = env.cfg, env.cfg.HP_uav
+    p.structure = p.structure.copy()
+    p.structure[..., VC] = np.linspace(1.0, 7.0, H)  # below v_min and above v_max at the ends: clipped
+    U = np.random.default_rng(9).uniform(-1, 1, (4, 6, cfg.HC_uav, 2)) * pol.mpc.u_max
+    v = uav_rollout_blocked(p.x0[:, None], U, H, cfg)[..., V]
+    vref = np.clip(np.linspace(1.0, 7.0, H), cfg.v_min, cfg.v_max)
+    w = cfg.uav_weights.w_n1
+    for use_kernel in (True, False):
+        pol.mpc.use_kernel = use_kernel
+        np.testing.assert_allclose(pol.mpc.terms(p, U)["J_n1"], w * ((v - vref) ** 2).sum(-1), rtol=1e-9)
+    eq22 = UAVMPC(cfg, UAVMPCSettings(track_structure_speed=False)).terms(p, U)["J_n1"]
+    np.testing.assert_allclose(eq22, w * ((v - cfg.v0) ** 2).sum(-1), rtol=1e-9)

@@ -77,9 +77,10 @@ PRIMITIVE_LEVELS = ((-1.0, 0.0, 1.0), (-1.0, -0.4, 0.0, 0.4, 1.0))
 class UAVMPCSettings:
     """Optimizer and distributed-MPC settings (ours, not the paper's)."""
 
-    #: The main search (dmpc default: two compass iterations, median gap to a high-effort solve < 2 %).
+    #: The main search (dmpc default: 8 compass iterations from 0.4 of the bounds; median gap to a high-effort
+    #: solve 0.3 / 0.7 / 1.3 % at N = 8 / 16 / 24, scripts/benchmark.py --only uav).
     optim: SamplingSettings = field(default_factory=lambda: SamplingSettings(
-        n_samples=24, n_iters=2, n_elite=6, std0=0.4, std_decay=0.6, n_polish=2, polish_step=0.2,
+        n_samples=24, n_iters=2, n_elite=6, std0=0.4, std_decay=0.6, n_polish=8, polish_step=0.4,
         keep_best_in_samples=False))
     #: A second, wider search for the agents whose best plan still violates a hard constraint (dmpc).
     rescue: SamplingSettings = field(default_factory=lambda: SamplingSettings(
@@ -115,8 +116,9 @@ class UAVMPCSettings:
             raise ValueError(f"invalid UAVMPCSettings value(s) for: {', '.join(bad)}")
 
 
-#: The opt-in refinement (docs/model.md §Distributed UAV MPC): median gap at N=24 4.7 -> 1.4 %, but
-#: 1-2 separation violations in about 1 of 13 episodes with 24 UAVs, so off by default.
+#: The opt-in refinement of the agents near others (docs/model.md §Distributed UAV MPC): off by default,
+#: since it cost 2.3x the policy time at N = 8 (3.2 vs 1.4 ms, same run) where the longer compass
+#: search of the main search reaches the gap target for less.
 REFINE_SETTINGS = SamplingSettings(n_samples=32, n_iters=2, n_elite=6, std0=0.35, std_decay=0.6, n_polish=3,
                                    polish_step=0.1, primitives=False, keep_best_in_samples=False)
 
@@ -349,9 +351,9 @@ def _pair_params(cfg: FormationConfig, st: UAVMPCSettings) -> FloatArray:
                      st.w_hard])
 
 
-def dmpc_terms(p: UAVProblem, U: FloatArray, cfg: FormationConfig, settings: UAVMPCSettings) -> dict[str, FloatArray]:
-    """Every dmpc term ``(B, S)`` of candidates ``U`` (B, S, HC, 2) by the fused kernel
-    (equal to :meth:`UAVMPC.terms` with ``use_kernel=False``)."""
+def dmpc_kernel_args(p: UAVProblem, cfg: FormationConfig, settings: UAVMPCSettings) -> tuple:
+    """The fused kernel's arguments other than the candidates: fixed per problem, so a
+    solve prepares them once for all its cost evaluations."""
     B, H = len(p.x0), cfg.HP_uav
     points = np.full((B, 0, 2), np.inf) if p.obstacle_points is None else p.obstacle_points
     plan = np.zeros((B, H, 2)) if p.own_plan is None else np.ascontiguousarray(p.own_plan, dtype=float)
@@ -359,12 +361,20 @@ def dmpc_terms(p: UAVProblem, U: FloatArray, cfg: FormationConfig, settings: UAV
     w, st = cfg.uav_weights, settings
     q = np.array([cfg.dt, cfg.v_min, cfg.v_max, w.w_t, w.w_n1, cfg.v0, w.w_n2 / cfg.HP_uav, cfg.l3, cfg.l4,
                   float(p.own_plan is not None), st.consistency, st.consistency_steps])
-    out = np.empty((8, B, U.shape[1]))
-    _dmpc_kernel(np.ascontiguousarray(p.x0, dtype=float), np.ascontiguousarray(U, dtype=float),
-                 np.ascontiguousarray(p.structure, dtype=float), np.ascontiguousarray(p.others[..., 0]),
-                 np.ascontiguousarray(p.others[..., 1]), *_halfplanes(points), plan, blocked,
-                 np.ascontiguousarray(speed_reference(p.structure, cfg, st)), horizon_weights(H),
-                 constraint_weights(H), _pair_params(cfg, st), q, out)
+    return (np.ascontiguousarray(p.x0, dtype=float), np.ascontiguousarray(p.structure, dtype=float),
+            np.ascontiguousarray(p.others[..., 0]), np.ascontiguousarray(p.others[..., 1]), *_halfplanes(points),
+            plan, blocked, np.ascontiguousarray(speed_reference(p.structure, cfg, st)), horizon_weights(H),
+            constraint_weights(H), _pair_params(cfg, st), q)
+
+
+def dmpc_terms(p: UAVProblem, U: FloatArray, cfg: FormationConfig, settings: UAVMPCSettings,
+               args: tuple | None = None) -> dict[str, FloatArray]:
+    """Every dmpc term ``(B, S)`` of candidates ``U`` (B, S, HC, 2) by the fused kernel
+    (equal to :meth:`UAVMPC.terms` with ``use_kernel=False``); ``args``: this problem's
+    :func:`dmpc_kernel_args`, if already prepared."""
+    x0, *rest = dmpc_kernel_args(p, cfg, settings) if args is None else args
+    out = np.empty((8, len(x0), U.shape[1]))
+    _dmpc_kernel(x0, np.ascontiguousarray(U, dtype=float), *rest, out)
     n = len(DMPC_TERMS) if p.own_plan is not None else len(DMPC_TERMS) - 1
     return {k: out[i] for i, k in enumerate(DMPC_TERMS[:n])}
 
@@ -405,15 +415,16 @@ class UAVMPC:
         self.rng = np.random.default_rng(self.settings.optim.seed if seed is None else seed)
         self.U_prev: FloatArray | None = None
 
-    def terms(self, p: UAVProblem, U: FloatArray) -> dict[str, FloatArray]:
-        """Every cost term ``(B, S)`` of candidates ``U`` ``(B, S, HC, 2)``."""
+    def terms(self, p: UAVProblem, U: FloatArray, args: tuple | None = None) -> dict[str, FloatArray]:
+        """Every cost term ``(B, S)`` of candidates ``U`` ``(B, S, HC, 2)`` (``args``: the problem's
+        :func:`dmpc_kernel_args`, prepared once per solve)."""
         cfg, st = self.cfg, self.settings
         structure = p.structure[:, None]
         if not p.predicted:  # eq. 19, kept bit-equal to the pre-dmpc solver
             traj = uav_rollout_blocked(p.x0[:, None], U, cfg.HP_uav, cfg)
             return uav_cost_terms(traj, structure, p.others[:, None], U, cfg)
         if self.use_kernel:
-            return dmpc_terms(p, U, cfg, st)
+            return dmpc_terms(p, U, cfg, st, args)
         traj = uav_rollout_blocked(p.x0[:, None], U, cfg.HP_uav, cfg)
         d_M = uav_geometry(traj, structure)
         terms = uav_cost_terms(traj, structure, p.others[:, None, 0, :0], U, cfg, d_M=d_M)
@@ -436,7 +447,8 @@ class UAVMPC:
         B = len(p.x0)
         if self.U_prev is None or len(self.U_prev) != B:
             self.U_prev = np.zeros((B, self.cfg.HC_uav, 2))
-        res = self.optimizer.solve(lambda U: self._cost_aux(p, U), shift_warm_start(self.U_prev), self.rng)
+        args = self._kernel_args(p)
+        res = self.optimizer.solve(lambda U: self._cost_aux(p, U, args), shift_warm_start(self.U_prev), self.rng)
         U = res.U.copy()
         if p.predicted:
             bad = np.flatnonzero(res.aux["hard"] > 0)
@@ -458,11 +470,16 @@ class UAVMPC:
                idx: NDArray) -> tuple[FloatArray, FloatArray]:
         """Search again for problems ``idx`` from their best ``U[idx]``: (inputs, J_col)."""
         sub = p.take(idx)
-        res = opt.solve(lambda V: self._cost_aux(sub, V), U[idx], self.rng)
+        args = self._kernel_args(sub)
+        res = opt.solve(lambda V: self._cost_aux(sub, V, args), U[idx], self.rng)
         return res.U, res.aux["col"]
 
-    def _cost_aux(self, p: UAVProblem, U: FloatArray) -> tuple[FloatArray, dict[str, FloatArray]]:
-        terms = self.terms(p, U)
+    def _kernel_args(self, p: UAVProblem) -> tuple | None:
+        return dmpc_kernel_args(p, self.cfg, self.settings) if p.predicted and self.use_kernel else None
+
+    def _cost_aux(self, p: UAVProblem, U: FloatArray,
+                  args: tuple | None = None) -> tuple[FloatArray, dict[str, FloatArray]]:
+        terms = self.terms(p, U, args)
         hard = sum((terms[k] for k in HARD_TERMS if k in terms), np.zeros(U.shape[:2]))
         return total(terms), {"hard": hard, "col": terms["J_col"]}
 

@@ -274,40 +274,56 @@ def bench_train(quick: bool) -> None:
 
 
 def bench_uav(quick: bool) -> None:
+    """dmpc ms per step and median optimality gap against a high-effort solve of the same
+    problems (same warm start), N = 8, 16, 24 on paper_passage's layout, closed loop."""
     from baselines.uav_mpc import UAVMPC, MPCPolicy
     from formation_env import parallel_env
     from formation_env.observation import decode_observation
+    from formation_env.optim import SamplingSettings
 
-    env = parallel_env("paper_passage")
-    obs, _ = env.reset(seed=0)
-    pol = MPCPolicy(env.cfg, env.num_uavs)
-    fast = pol.settings
-    ref = UAVMPC(env.cfg, dataclasses.replace(fast, optim=dataclasses.replace(
-        fast.optim, n_samples=400, n_iters=6, n_elite=20, n_polish=8, keep_best_in_samples=True)))
-    ms, fc, rc = [], [], []
-    stride, t = 25 if quick else 5, 0
-    while env.agents:
-        x = np.stack([obs[a] for a in env.possible_agents])
-        probe = t % stride == 0
-        if probe:
-            problem = pol.problem(decode_observation(x, env.cfg, env.num_uavs))
-            warm = None if pol.mpc.U_prev is None else pol.mpc.U_prev.copy()
-        t0 = time.perf_counter()
-        act = pol.act(obs)
-        ms.append(1e3 * (time.perf_counter() - t0))
-        if probe:
-            ref.U_prev = warm
-            U_ref = ref.solve(problem)
-            fc += list(pol.mpc.cost(problem, pol.mpc.U_prev[:, None])[:, 0])
-            rc += list(pol.mpc.cost(problem, U_ref[:, None])[:, 0])
-        obs, *_ = env.step(act)
-        t += 1
-    f, r = np.array(fc), np.array(rc)
-    gap = (f - r) / np.maximum(np.abs(r), 1.0)
-    print(f"## UAV MPC (MPCPolicy, dmpc), {env.num_uavs} agents batched, paper_passage closed loop")
-    print(f"  median {np.median(ms):.2f} ms per step (all agents, decode included), p95 {np.percentile(ms, 95):.2f} ms")
-    print(f"  optimality gap vs high-effort ({len(f)} agent problems): median {100 * np.median(gap):.3f} %, "
-          f"p95 {100 * np.percentile(gap, 95):.2f} %  (gap / max(|J_ref|, 1))")
+    def run(n: int, seed: int, stride: int) -> tuple[list[float], list[float]]:
+        env = parallel_env("paper_passage", num_uavs=n)
+        obs, _ = env.reset(seed=seed)
+        pol = MPCPolicy(env.cfg, env.num_uavs)
+        pol.reset(seed)
+        fast = pol.settings
+        # High effort: 400 x 6 cross-entropy, 8 compass steps; every agent near others refined twice.
+        ref = UAVMPC(env.cfg, dataclasses.replace(
+            fast, optim=dataclasses.replace(fast.optim, n_samples=400, n_iters=6, n_elite=20, n_polish=8,
+                                            keep_best_in_samples=True),
+            refine=SamplingSettings(n_samples=64, n_iters=3, n_elite=8, std0=0.35, std_decay=0.6, n_polish=4,
+                                    polish_step=0.1, primitives=False),
+            refine_col=0.0, refine_again_col=0.0))
+        ms, gaps, t = [], [], 0
+        while env.agents:
+            probe = t % stride == 0
+            if probe:
+                x = np.stack([obs[a] for a in env.possible_agents])
+                problem = pol.problem(decode_observation(x, env.cfg, env.num_uavs))
+                warm = None if pol.mpc.U_prev is None else pol.mpc.U_prev.copy()
+            t0 = time.perf_counter()
+            act = pol.act(obs)
+            ms.append(1e3 * (time.perf_counter() - t0))
+            if probe:
+                ref.U_prev = warm
+                f = pol.mpc.cost(problem, pol.mpc.U_prev[:, None])[:, 0]
+                r = pol.mpc.cost(problem, ref.solve(problem)[:, None])[:, 0]
+                gaps += list((f - r) / np.maximum(np.abs(r), 1.0))
+            obs, *_ = env.step(act)
+            t += 1
+        return ms, gaps
+
+    seeds, stride = ((0,), 25) if quick else ((0, 1), 10)
+    print(f"## UAV MPC (MPCPolicy, dmpc), all agents batched, paper_passage's layout closed loop, seeds {seeds}")
+    for n in (8, 16, 24):
+        ms, gaps = [], []
+        for seed in seeds:
+            m, g = run(n, seed, stride)
+            ms, gaps = ms + m, gaps + g
+        g = 100 * np.array(gaps)
+        print(f"  N={n}: median {np.median(ms):.2f} ms per step (decode included), p95 {np.percentile(ms, 95):.2f} ms; "
+              f"optimality gap vs high-effort ({len(g)} agent problems, every {stride}th step): "
+              f"median {np.median(g):.2f} %, p95 {np.percentile(g, 95):.1f} %  (gap / max(|J_ref|, 1))")
 
 
 def bench_episode(quick: bool) -> None:

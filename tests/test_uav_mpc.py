@@ -23,7 +23,7 @@ from baselines.uav_mpc import (
 )
 from formation_env import FormationConfig, parallel_env
 from formation_env.costs import J_col, predicted_pair_distances, total, uav_cost_terms
-from formation_env.dynamics import VC, V, uav_rollout_blocked
+from formation_env.dynamics import SA, SB, THETA, VC, XC, V, uav_rollout_blocked
 from formation_env.observation import decode_observation
 
 # A short passage: a 300 m gate 400 m ahead, 16 UAVs in a line.
@@ -335,3 +335,20 @@ def test_dmpc_speed_term_tracks_the_structure_speed() -> None:
         np.testing.assert_allclose(pol.mpc.terms(p, U)["J_n1"], w * ((v - vref) ** 2).sum(-1), rtol=1e-9)
     eq22 = UAVMPC(cfg, UAVMPCSettings(track_structure_speed=False)).terms(p, U)["J_n1"]
     np.testing.assert_allclose(eq22, w * ((v - cfg.v0) ** 2).sum(-1), rtol=1e-9)
+
+
+def test_agent_ahead_of_a_slow_long_ellipse_does_not_run_ahead() -> None:
+    """The pile-up that the structure-speed J_n1 removes: ahead of the centre of a long ellipse
+    (b = 250 m) moving at 2.5 m/s, eq. (22)'s v0 = 4 m/s draws the agent ahead, J_t's slope w_t / b
+    being the weaker pull; against the structure's speed it falls back towards the centre."""
+    cfg, H = FormationConfig(), FormationConfig().HP_uav
+    st = np.zeros((1, H, 7))
+    st[0, :, XC] = -0.8 * 250.0 + 2.5 * np.arange(1, H + 1)  # the agent sits at d_M = 0.8 ahead of the centre
+    st[0, :, VC], st[0, :, THETA], st[0, :, SA], st[0, :, SB] = 2.5, np.pi / 2, 80.0, 250.0
+    p = UAVProblem(np.array([[0.0, 0.0, 2.5, 0.0]]), st, np.full((1, H, 1, 2), np.inf), predicted=True)
+    speed = {}
+    for track in (True, False):
+        mpc = UAVMPC(cfg, UAVMPCSettings(track_structure_speed=track))
+        mpc.reset(0)
+        speed[track] = rollout(p.x0, mpc.solve(p)[:, None], H, cfg)[0, 0, :, 2].mean()
+    assert speed[True] < 2.5 < 3.0 < speed[False]

@@ -26,9 +26,12 @@ Two modes (:class:`MPCPolicy`):
   that separate the agent from each observed obstacle; and consistency, the
   agent's first ``consistency_steps`` positions within ``consistency`` of the plan
   the others received.  Agents whose best plan still violates one get a second,
-  wider search (``rescue``); agents near others (``J_col > 0``) a local one
-  (``refine``).  An agent outside the ellipse next to an obstacle ("blocked") pays
-  J_n2 only at predicted steps inside, so it may turn back along a block face.
+  wider search (``rescue``); with the opt-in ``refine``, agents near others
+  (``J_col > 0``) a local one.  An agent outside the ellipse next to an obstacle
+  ("blocked") pays J_n2 only at predicted steps inside, so it may turn back along a
+  block face.  J_n1 is charged against the structure's predicted speed, not v0
+  (``track_structure_speed``), so no agent is drawn ahead of (or behind) a structure
+  slower (faster) than v0.
   All dmpc terms and the rollout run in one numba kernel (:func:`dmpc_terms`).
 
 Messages need no world frame: every agent sees the structure's centre and first

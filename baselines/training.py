@@ -61,11 +61,15 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from formation_env import FormationEnv
 
+from .imitation import ImitationSettings
 from .sb3_policy import SETTINGS_FILE, SETTINGS_FORMAT, ActionScaling, SB3Policy
 
 EVAL_KEYS = ("return_mean", "cost", "inside_fraction", "separation_violations", "min_separation",
              "reached_target", "steps", "uav_obstacle_hits")
 BACKENDS = ("vector", "supersuit")
+ENCODERS = ("mlp", "slots")
+ACTIVATIONS = ("tanh", "relu")
+IMITATION_FILE = "imitation.json"
 SUMMARY_FILE = "training_summary.json"
 
 
@@ -91,6 +95,10 @@ class PPOSettings:
     net_arch: tuple[int, ...] = (64, 64)
     log_std_init: float = -0.5
     normalize_reward: bool = True
+    #: "mlp" (SB3's flat MLP) or "slots" (:class:`baselines.encoders.SlotEncoder`, permutation-invariant)
+    encoder: str = "mlp"
+    activation: str = "tanh"  #: "tanh" (SB3's default) or "relu"
+    target_kl: float | None = None  #: SB3's early stop of the epochs of one update
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "net_arch", tuple(int(h) for h in self.net_arch))
@@ -103,6 +111,10 @@ class PPOSettings:
         _require(self.ent_coef >= 0 and self.vf_coef >= 0, "ppo.ent_coef and ppo.vf_coef must be >= 0")
         _require(bool(self.net_arch) and min(self.net_arch) >= 1,
                  f"ppo.net_arch must be positive layer sizes, got {self.net_arch}")
+        _require(self.encoder in ENCODERS, f"ppo.encoder must be one of {ENCODERS}, got {self.encoder!r}")
+        _require(self.activation in ACTIVATIONS,
+                 f"ppo.activation must be one of {ACTIVATIONS}, got {self.activation!r}")
+        _require(self.target_kl is None or self.target_kl > 0, f"ppo.target_kl must be > 0, got {self.target_kl}")
 
 
 @dataclass(frozen=True)
@@ -117,6 +129,11 @@ class TrainSettings:
     scenario's full length unless ``eval_max_cycles`` is given.
     ``time_budget_s`` stops training at the next vec step once that much wall
     time has passed (the model is still saved).
+    ``imitation`` (:class:`baselines.imitation.ImitationSettings`) fits the actor
+    to a teacher (behaviour cloning + DAgger) before PPO starts; then
+    ``timesteps`` may be 0 (imitation only).  The first ``actor_warmup``
+    agent-steps of PPO update the critic only, so that the imitated actor is
+    not moved by advantages from an untrained value function.
     """
 
     scenario: Any = "random"
@@ -139,10 +156,16 @@ class TrainSettings:
     progress_bar: bool = True
     log_formats: tuple[str, ...] | None = None
     verbose: int = 1
+    imitation: ImitationSettings | None = None
+    actor_warmup: int = 0
 
     def __post_init__(self) -> None:
         _require(self.backend in BACKENDS, f"backend must be one of {BACKENDS}, got {self.backend!r}")
-        _require(self.timesteps >= 1, f"timesteps must be >= 1, got {self.timesteps}")
+        _require(self.timesteps >= (0 if self.imitation is not None else 1),
+                 f"timesteps must be >= 1 (>= 0 with imitation), got {self.timesteps}")
+        _require(self.actor_warmup >= 0, f"actor_warmup must be >= 0, got {self.actor_warmup}")
+        _require(self.imitation is None or isinstance(self.imitation, ImitationSettings),
+                 f"imitation must be an ImitationSettings or None, got {type(self.imitation).__name__}")
         _require(self.n_envs >= 1, f"n_envs must be >= 1, got {self.n_envs}")
         _require(self.num_cpus >= 0, f"num_cpus must be >= 0, got {self.num_cpus}")
         _require(self.backend == "supersuit" or self.num_cpus <= 1,
@@ -164,11 +187,18 @@ class TrainSettings:
             changes["ppo"] = dataclasses.replace(self.ppo, **ppo)
         elif ppo is not None:
             changes["ppo"] = ppo
+        imitation = changes.get("imitation")
+        if isinstance(imitation, Mapping):
+            changes["imitation"] = dataclasses.replace(self.imitation or ImitationSettings(), **imitation)
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["ppo"]["net_arch"] = list(self.ppo.net_arch)
+        if self.imitation is not None:
+            d["imitation"]["team_sizes"] = list(self.imitation.team_sizes)
+            sc = self.imitation.scenario
+            d["imitation"]["scenario"] = sc if isinstance(sc, str) else getattr(sc, "name", str(sc))
         for k in ("scenario", "eval_scenario"):
             if not (d[k] is None or isinstance(d[k], str)):
                 d[k] = getattr(d[k], "name", str(d[k]))
@@ -441,6 +471,32 @@ class EpisodeCostCallback(BaseCallback):
             self.logger.record("rollout/ep_raw_return_mean", float(np.mean(self.returns)))
 
 
+class ActorWarmupCallback(BaseCallback):
+    """Keep the actor (and ``log_std``) frozen while fewer than ``steps`` agent-steps were trained:
+    the PPO updates of those rollouts fit the critic only."""
+
+    def __init__(self, steps: int) -> None:
+        super().__init__(0)
+        self.steps = int(steps)
+
+    def _set(self) -> None:
+        from .imitation import actor_parameters
+
+        frozen = self.num_timesteps < self.steps
+        for p in [*actor_parameters(self.model.policy), self.model.policy.log_std]:
+            p.requires_grad_(not frozen)
+        self.logger.record("train/actor_frozen", float(frozen))
+
+    def _on_training_start(self) -> None:
+        self._set()
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self._set()
+
+
 class TimeBudgetCallback(BaseCallback):
     """Stop training once ``budget_s`` seconds of wall time have passed since training started."""
 
@@ -547,6 +603,24 @@ def _settings_record(s: TrainSettings, stack: _Stack) -> dict[str, Any]:
     }
 
 
+def policy_kwargs(p: PPOSettings, env_kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """SB3 ``policy_kwargs`` of the settings: layers, initial log std, activation and encoder."""
+    import torch
+
+    kw: dict[str, Any] = {"net_arch": list(p.net_arch), "log_std_init": p.log_std_init,
+                          "activation_fn": torch.nn.ReLU if p.activation == "relu" else torch.nn.Tanh}
+    if p.encoder == "slots":
+        from formation_env.config import FormationConfig
+
+        from .encoders import SlotEncoder
+
+        cfg = FormationConfig()
+        kw.update(features_extractor_class=SlotEncoder, share_features_extractor=False, features_extractor_kwargs={
+            "neighbours": int(env_kwargs.get("neighbours", cfg.neighbours)),
+            "obstacle_slots": int(env_kwargs.get("obstacle_slots", cfg.obstacle_slots))})
+    return kw
+
+
 def make_model(s: TrainSettings, vec: Any) -> Any:
     from stable_baselines3 import PPO
 
@@ -555,7 +629,7 @@ def make_model(s: TrainSettings, vec: Any) -> Any:
         "MlpPolicy", vec, n_steps=p.n_steps, batch_size=min(p.batch_size, p.n_steps * vec.num_envs),
         n_epochs=p.n_epochs, learning_rate=p.learning_rate, gamma=p.gamma, gae_lambda=p.gae_lambda,
         clip_range=p.clip_range, ent_coef=p.ent_coef, vf_coef=p.vf_coef, max_grad_norm=p.max_grad_norm,
-        device="cpu", verbose=s.verbose, policy_kwargs={"net_arch": list(p.net_arch), "log_std_init": p.log_std_init},
+        target_kl=p.target_kl, device="cpu", verbose=s.verbose, policy_kwargs=policy_kwargs(p, s.env_kwargs),
     )
 
 
@@ -570,6 +644,8 @@ def _callbacks(s: TrainSettings, stack: _Stack, out: Path, save: bool, settings_
                                     s.eval_seed, out if save else None)
     time_cb = EnvTimeCallback(stack.env_time)
     cbs: list[Any] = [time_cb, EpisodeCostCallback(), eval_cb, *extra]
+    if s.actor_warmup:
+        cbs.append(ActorWarmupCallback(s.actor_warmup))
     if s.time_budget_s is not None:
         cbs.append(TimeBudgetCallback(s.time_budget_s))
     if s.checkpoint_every > 0 and save:
@@ -601,6 +677,7 @@ def train(settings: TrainSettings | None = None, out: str | Path = "runs/ppo", *
     model = make_model(s, stack.vec)
     model.set_logger(configure(str(out), list(s.log_formats) if s.log_formats is not None
                                else available_log_formats()))
+    imitation = _imitate(s, model, out if save else None)
     cbs, time_cb, eval_cb = _callbacks(s, stack, out, save, settings_json, callbacks)
     t0 = time.perf_counter()
     try:
@@ -610,9 +687,25 @@ def train(settings: TrainSettings | None = None, out: str | Path = "runs/ppo", *
         wall = time.perf_counter() - t0
         stack.vec.close()
     result = _result(s, model, out, wall, time_cb, eval_cb, record)
+    if imitation is not None:
+        result.summary["imitation_s"] = round(imitation["wall_s"], 1)
+        result.summary["imitation_agent_steps"] = [int(r["agent_steps"]) for r in imitation["rounds"]]
     if save:
         _save(model, stack.vec, out, record, result, s.ppo.normalize_reward)
     return result
+
+
+def _imitate(s: TrainSettings, model: Any, out: Path | None) -> dict[str, Any] | None:
+    """Run the imitation phase into ``model.policy`` (and write ``out/imitation.json``)."""
+    if s.imitation is None:
+        return None
+    from .imitation import imitate
+
+    log = print if s.verbose else (lambda _: None)
+    report = imitate(model.policy, s.imitation, seed=s.seed, log=log, env_kwargs=s.env_kwargs)
+    if out is not None:
+        (out / IMITATION_FILE).write_text(json.dumps(report, indent=1))
+    return report
 
 
 def _result(s: TrainSettings, model: Any, out: Path, wall: float, time_cb: EnvTimeCallback,

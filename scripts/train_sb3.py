@@ -20,8 +20,11 @@ import argparse
 import json
 import sys
 
+from baselines.imitation import ImitationSettings
 from baselines.training import (
+    ACTIVATIONS,
     BACKENDS,
+    ENCODERS,
     PPOSettings,
     TrainSettings,
     available_log_formats,
@@ -29,7 +32,7 @@ from baselines.training import (
     train,
 )
 
-DEFAULT, PPO_DEFAULT = TrainSettings(), PPOSettings()
+DEFAULT, PPO_DEFAULT, IMITATION_DEFAULT = TrainSettings(), PPOSettings(), ImitationSettings()
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -54,6 +57,24 @@ def _parser() -> argparse.ArgumentParser:
     a("--net-arch", default=",".join(map(str, PPO_DEFAULT.net_arch)), help="hidden layer sizes, comma-separated")
     a("--log-std-init", type=float, default=PPO_DEFAULT.log_std_init, help="initial log std of the Gaussian policy")
     a("--no-reward-norm", action="store_true", help="do not normalise rewards with VecNormalize")
+    a("--encoder", choices=ENCODERS, default=PPO_DEFAULT.encoder, help="slots: permutation-invariant neighbour encoder")
+    a("--activation", choices=ACTIVATIONS, default=PPO_DEFAULT.activation)
+    a("--target-kl", type=float, default=None, help="SB3 target_kl (early stop of an update's epochs)")
+    a("--clip-range", type=float, default=PPO_DEFAULT.clip_range)
+    a("--reward-scale", type=float, default=None, help="env reward_scale (default: the env's, 1)")
+    a("--random-pool", type=int, default=None, metavar="K",
+      help="random family: draw layouts from seeds 0..K-1 only (their structure plans are cached)")
+    a("--num-uavs", type=int, default=None, help="team size of the PPO envs (default: the scenario's)")
+    g = p.add_argument_group("imitation (behaviour cloning + DAgger of a teacher before PPO)")
+    g.add_argument("--imitate", default=None, metavar="TEACHER", help="teacher policy spec, e.g. mpc (off by default)")
+    g.add_argument("--team-sizes", default=",".join(map(str, IMITATION_DEFAULT.team_sizes)),
+                   help="team sizes drawn for the teacher's episodes")
+    g.add_argument("--imitation-samples", type=int, default=IMITATION_DEFAULT.samples, help="agent-steps, round 0")
+    g.add_argument("--dagger-rounds", type=int, default=IMITATION_DEFAULT.dagger_rounds)
+    g.add_argument("--dagger-samples", type=int, default=IMITATION_DEFAULT.dagger_samples, help="agent-steps per round")
+    g.add_argument("--imitation-epochs", type=int, default=IMITATION_DEFAULT.epochs)
+    g.add_argument("--dart-noise", type=float, default=IMITATION_DEFAULT.noise)
+    g.add_argument("--actor-warmup", type=int, default=0, help="PPO agent-steps that train the critic only")
     a("--checkpoint-every", type=int, default=DEFAULT.checkpoint_every, help="agent-steps between checkpoints (0: off)")
     a("--eval-every", type=int, default=DEFAULT.eval_every, help="agent-steps between evaluations (0: end only)")
     a("--eval-scenario", default=None, help="evaluation scenario (default: --scenario)")
@@ -77,11 +98,28 @@ def settings_from_args(args: argparse.Namespace) -> TrainSettings:
         formats = [f for f in formats if f != "stdout"]
     ppo = PPOSettings(n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs,
                       learning_rate=args.lr, gamma=args.gamma, ent_coef=args.ent_coef, net_arch=net_arch,
-                      log_std_init=args.log_std_init,
-                      normalize_reward=not args.no_reward_norm)
+                      log_std_init=args.log_std_init, clip_range=args.clip_range, target_kl=args.target_kl,
+                      normalize_reward=not args.no_reward_norm, encoder=args.encoder, activation=args.activation)
+    env_kwargs: dict = {"weights": args.weights}
+    for key, value in (("reward_scale", args.reward_scale), ("num_uavs", args.num_uavs)):
+        if value is not None:
+            env_kwargs[key] = value
+    if args.random_pool is not None:
+        env_kwargs["random_pool"] = range(args.random_pool)
+    imitation = None
+    if args.imitate is not None:
+        try:
+            sizes = tuple(int(x) for x in args.team_sizes.split(",") if x)
+        except ValueError:
+            raise ValueError(f"--team-sizes must be comma-separated integers, got {args.team_sizes!r}") from None
+        imitation = ImitationSettings(
+            teacher=args.imitate, scenario=args.scenario, team_sizes=sizes, samples=args.imitation_samples,
+            noise=args.dart_noise, dagger_rounds=args.dagger_rounds, dagger_samples=args.dagger_samples,
+            epochs=args.imitation_epochs)
     return TrainSettings(
         scenario=args.scenario, timesteps=args.timesteps, seed=args.seed, backend=args.backend, n_envs=args.n_envs,
-        num_cpus=args.num_cpus, max_cycles=args.max_cycles, env_kwargs={"weights": args.weights},
+        num_cpus=args.num_cpus, max_cycles=args.max_cycles, env_kwargs=env_kwargs,
+        imitation=imitation, actor_warmup=args.actor_warmup,
         cost_penalty=args.cost_penalty, ppo=ppo, checkpoint_every=args.checkpoint_every,
         eval_every=args.eval_every, eval_scenario=args.eval_scenario, eval_seed=args.eval_seed,
         torch_threads=args.torch_threads, progress_bar=not args.no_progress, log_formats=tuple(formats),

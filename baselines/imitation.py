@@ -1,0 +1,213 @@
+"""Imitation of a teacher policy (the MPC baseline) into an SB3 actor (docs/model.md §Learned policy).
+
+Behaviour cloning with noise injected into the executed actions (DART, Laskey
+et al. 2017), then DAgger rounds (Ross et al. 2011):
+
+1. the teacher flies episodes of ``scenario`` (the ``random`` family by
+   default) with a team size drawn from ``team_sizes``; every agent's
+   observation is stored with the teacher's action, while the executed action
+   gets Gaussian noise of std ``noise`` (in the ``[-1, 1]`` scaled units) so
+   that the data covers the states just off the teacher's path;
+2. the actor (features extractor, policy MLP and action head of the SB3
+   policy; the critic and ``log_std`` are left alone) is fitted to the mean
+   action by mean squared error;
+3. each DAgger round flies the learner for a share ``learner_share`` of the
+   agents (the others fly the teacher, so the team stays near the teacher's
+   formation), the teacher labels every state, and the actor is refitted on
+   all the data so far.
+
+Timing: all of it runs on one core; the teacher costs about 1.3 ms per step
+for 8 UAVs, and :func:`imitate` returns the wall time of each phase.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from formation_env import FormationEnv
+
+from .sb3_policy import ActionScaling
+
+F32 = NDArray[np.float32]
+
+
+@dataclass(frozen=True)
+class ImitationSettings:
+    """What :func:`imitate` does (samples count agent-steps)."""
+
+    teacher: str = "mpc"  #: a baselines.policies spec
+    scenario: Any = "random"
+    team_sizes: tuple[int, ...] = (8, 10, 12, 16)
+    samples: int = 1_200_000  #: teacher-flown agent-steps (round 0)
+    noise: float = 0.1  #: std of the noise on the executed teacher action, scaled units (DART)
+    dagger_rounds: int = 1
+    dagger_samples: int = 800_000  #: agent-steps per DAgger round
+    learner_share: float = 0.7  #: fraction of agents the learner flies in a DAgger round
+    epochs: int = 8
+    batch_size: int = 1024
+    learning_rate: float = 1e-3  #: Adam, cosine-annealed to 0 over each fit
+    holdout: int = 20_000  #: agent-steps held out to report the validation loss
+    #: ``random`` scenario: draw the layouts from seeds 0..layouts-1 (the env's default pool has 16)
+    layouts: int | None = 1000
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "team_sizes", tuple(int(n) for n in self.team_sizes))
+        bad = [k for k in ("samples", "epochs", "batch_size") if getattr(self, k) < 1]
+        bad += [k for k in ("dagger_rounds", "dagger_samples", "holdout") if getattr(self, k) < 0]
+        if self.layouts is not None and self.layouts < 1:
+            bad.append("layouts")
+        bad += [k for k in ("noise", "learning_rate") if not (np.isfinite(getattr(self, k)) and getattr(self, k) >= 0)]
+        if not 0.0 <= self.learner_share <= 1.0:
+            bad.append("learner_share")
+        if not self.team_sizes or min(self.team_sizes) < 2:
+            bad.append("team_sizes")
+        if bad:
+            raise ValueError(f"invalid ImitationSettings value(s) for: {', '.join(bad)}")
+
+
+Learner = Callable[[F32], F32]  # (N, D) observations -> (N, 2) scaled actions
+
+
+def make_env(s: ImitationSettings, num_uavs: int, env_kwargs: Mapping[str, Any] | None = None) -> FormationEnv:
+    """An env of the imitation's scenario; ``env_kwargs`` (the training's: weights, ...) apply too."""
+    kw = {k: v for k, v in (env_kwargs or {}).items() if k != "num_uavs"}
+    if s.scenario == "random" and s.layouts is not None:
+        kw["random_pool"] = range(s.layouts)
+    return FormationEnv(s.scenario, num_uavs=num_uavs, **kw)
+
+
+def collect(s: ImitationSettings, samples: int, seed: int, learner: Learner | None = None,
+            envs: dict[int, FormationEnv] | None = None,
+            env_kwargs: Mapping[str, Any] | None = None) -> tuple[F32, F32, dict[str, float]]:
+    """``(obs, teacher actions in [-1, 1], stats)`` of at least ``samples`` agent-steps.
+
+    Episode ``e`` draws its team size and its reset seed from ``seed``; with a
+    ``learner``, a share ``s.learner_share`` of the agents (drawn each step)
+    executes the learner's action, the others the teacher's (with DART noise).
+    ``envs`` caches one env per team size between calls.
+    """
+    from .policies import make_policy
+
+    rng = np.random.default_rng(seed)
+    envs = {} if envs is None else envs
+    obs, act = [], []
+    n = episodes = 0
+    while n < samples:
+        N = int(rng.choice(s.team_sizes))
+        if N not in envs:
+            envs[N] = make_env(s, N, env_kwargs)
+        env = envs[N]
+        ep_seed = int(rng.integers(2**31))
+        o, _ = env.reset(seed=ep_seed)
+        box = env.action_space(env.possible_agents[0])
+        scale = ActionScaling(box.low, box.high)
+        teacher = make_policy(s.teacher, env)
+        teacher.reset(ep_seed)
+        while env.agents:
+            agents = list(o)
+            x = np.stack([o[a] for a in agents]).astype(np.float32)
+            u_env = teacher.act(o)
+            u = np.stack([scale.to_normalized(u_env[a]) for a in agents]).astype(np.float32)
+            obs.append(x)
+            act.append(u)
+            run = np.clip(u + s.noise * rng.standard_normal(u.shape), -1.0, 1.0)
+            if learner is not None:
+                mine = rng.random(len(agents)) < s.learner_share
+                run = np.where(mine[:, None], learner(x), run)
+            o, *_ = env.step({a: scale.to_env(run[i]) for i, a in enumerate(agents)})
+            n += len(agents)
+        episodes += 1
+    return np.concatenate(obs), np.concatenate(act), {"episodes": episodes, "agent_steps": n}
+
+
+def actor_parameters(policy: Any) -> list[Any]:
+    """The parameters that map an observation to the mean action (not the critic, not log_std)."""
+    extractor = policy.features_extractor if policy.share_features_extractor else policy.pi_features_extractor
+    params = list(policy.mlp_extractor.policy_net.parameters()) + list(policy.action_net.parameters())
+    return ([] if policy.share_features_extractor else list(extractor.parameters())) + params
+
+
+def mean_action(policy: Any, obs: Any) -> Any:
+    """The Gaussian policy's mean for a float tensor of observations (before clipping)."""
+    extractor = policy.features_extractor if policy.share_features_extractor else policy.pi_features_extractor
+    return policy.action_net(policy.mlp_extractor.forward_actor(extractor(obs)))
+
+
+def fit(policy: Any, obs: F32, act: F32, s: ImitationSettings, seed: int,
+        log: Callable[[str], None] = print) -> list[dict[str, float]]:
+    """Fit the actor's mean to ``act`` by MSE (Adam, cosine schedule); one row per epoch."""
+    import torch
+
+    rng = np.random.default_rng(seed)
+    hold = rng.choice(len(obs), min(s.holdout, len(obs) // 10), replace=False)
+    train_idx = np.setdiff1d(np.arange(len(obs)), hold)
+    O, A = torch.as_tensor(obs), torch.as_tensor(act)
+    params = actor_parameters(policy)
+    opt = torch.optim.Adam(params, lr=s.learning_rate)
+    per_epoch = max(len(train_idx) // s.batch_size, 1)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, s.epochs * per_epoch)
+    policy.set_training_mode(True)
+    rows = []
+    for epoch in range(s.epochs):
+        perm = rng.permutation(train_idx)
+        total = 0.0
+        for i in range(per_epoch):
+            b = perm[i * s.batch_size:(i + 1) * s.batch_size]
+            loss = ((mean_action(policy, O[b]) - A[b]) ** 2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            total += float(loss)
+        with torch.no_grad():
+            val = float(((mean_action(policy, O[hold]).clamp(-1, 1) - A[hold]) ** 2).mean()) if len(hold) else np.nan
+        rows.append({"epoch": epoch, "train_mse": total / per_epoch, "holdout_mse": val})
+        log(f"  epoch {epoch}: train mse {total / per_epoch:.4f}, holdout mse {val:.4f}")
+    policy.set_training_mode(False)
+    return rows
+
+
+def learner_of(policy: Any) -> Learner:
+    """The deterministic (clipped mean) action of an SB3 policy as a numpy function."""
+    import torch
+
+    def act(x: F32) -> F32:
+        with torch.no_grad():
+            return mean_action(policy, torch.as_tensor(x)).clamp(-1, 1).numpy()
+
+    return act
+
+
+def imitate(policy: Any, s: ImitationSettings, seed: int = 0, log: Callable[[str], None] = print,
+            env_kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Round 0 (teacher + DART noise) and ``s.dagger_rounds`` DAgger rounds into ``policy``'s actor.
+
+    Returns per round the collection stats, wall times and fit history.
+    """
+    envs: dict[int, FormationEnv] = {}
+    data: list[tuple[F32, F32]] = []
+    rounds: list[dict[str, Any]] = []
+    for r in range(s.dagger_rounds + 1):
+        t0 = time.perf_counter()
+        learner = None if r == 0 else learner_of(policy)
+        o, a, stats = collect(s, s.samples if r == 0 else s.dagger_samples, seed + 1000 * r, learner, envs,
+                              env_kwargs)
+        data.append((o, a))
+        t1 = time.perf_counter()
+        log(f"imitation round {r}: {stats['agent_steps']} agent-steps in {stats['episodes']} episodes "
+            f"({t1 - t0:.0f} s); fitting on {sum(len(d[0]) for d in data)}")
+        hist = fit(policy, np.concatenate([d[0] for d in data]), np.concatenate([d[1] for d in data]),
+                   s, seed + 1000 * r + 1, log)
+        rounds.append({**stats, "collect_s": t1 - t0, "fit_s": time.perf_counter() - t1, "fit": hist})
+    return {"rounds": rounds, "wall_s": sum(x["collect_s"] + x["fit_s"] for x in rounds)}
+
+
+def dataset_sizes(rounds: Sequence[dict[str, Any]]) -> list[int]:
+    """Agent-steps collected per round (for summaries)."""
+    return [int(r["agent_steps"]) for r in rounds]

@@ -1,0 +1,167 @@
+"""Imitation of the MPC into an SB3 actor, and the permutation-invariant slot encoder (short CPU runs)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+import gymnasium
+import torch
+
+from baselines.encoders import SlotEncoder
+from baselines.imitation import ImitationSettings, collect, fit, learner_of, mean_action
+from formation_env import FormationEnv
+from formation_env.observation import NEIGHBOUR_BLOCK, block_offsets, observation_bounds
+
+TINY = ImitationSettings(teacher="pursuit", scenario="paper_gathering", team_sizes=(3, 4), samples=120,
+                         dagger_samples=60, epochs=3, batch_size=32, holdout=10)
+
+
+def _space(cfg):
+    lo, hi = observation_bounds(cfg)
+    return gymnasium.spaces.Box(lo, hi, dtype=np.float32)
+
+
+@pytest.fixture(scope="module")
+def env():
+    return FormationEnv("paper_passage", num_uavs=9, max_cycles=40)  # all 7 neighbour slots filled
+
+
+@pytest.fixture(scope="module")
+def observations(env):
+    obs, _ = env.reset(seed=3)
+    for _ in range(5):
+        obs, *_ = env.step({a: env.action_space(a).sample() * 0 for a in env.agents})
+    return torch.as_tensor(np.stack([obs[a] for a in env.possible_agents]))
+
+
+def test_slot_encoder_is_invariant_to_the_order_of_neighbour_slots(env, observations):
+    torch.manual_seed(0)
+    enc = SlotEncoder(_space(env.cfg), env.cfg.neighbours, env.cfg.obstacle_slots)
+    o, w = block_offsets(env.cfg)
+    x = observations.clone()
+    slots = x[:, o:w].reshape(len(x), -1, NEIGHBOUR_BLOCK)
+    shuffled = x.clone()
+    shuffled[:, o:w] = slots[:, [4, 2, 0, 1, 3, 6, 5]].reshape(len(x), -1)
+    assert not torch.equal(shuffled, x)
+    torch.testing.assert_close(enc(shuffled), enc(x))
+    assert enc(x).shape == (len(x), enc.features_dim)
+
+
+def test_slot_encoder_ignores_empty_slots_but_not_present_ones(env, observations):
+    torch.manual_seed(0)
+    enc = SlotEncoder(_space(env.cfg), env.cfg.neighbours, env.cfg.obstacle_slots)
+    o, _ = block_offsets(env.cfg)
+    last = o + NEIGHBOUR_BLOCK * (env.cfg.neighbours - 1)
+    emptied = observations.clone()
+    emptied[:, last:last + NEIGHBOUR_BLOCK] = torch.tensor([0.3, -0.2, 0.1, 0.0, 0.0])  # absent: flag 0
+    garbage = emptied.clone()
+    garbage[:, last:last + 4] = torch.tensor([1.5, 1.0, -0.4, 0.7])
+    torch.testing.assert_close(enc(garbage), enc(emptied))
+    assert not torch.allclose(enc(emptied), enc(observations))
+
+
+def test_slot_encoder_rejects_an_observation_too_short_for_its_slots():
+    with pytest.raises(ValueError, match="cannot hold 30 neighbour"):
+        SlotEncoder(gymnasium.spaces.Box(-1, 1, (40,), np.float32), neighbours=30, obstacle_slots=4)
+
+
+def test_settings_name_the_bad_field():
+    with pytest.raises(ValueError, match="learner_share"):
+        ImitationSettings(learner_share=1.5)
+    with pytest.raises(ValueError, match="team_sizes"):
+        ImitationSettings(team_sizes=())
+    with pytest.raises(ValueError, match="noise"):
+        ImitationSettings(noise=float("nan"))
+
+
+def test_collect_labels_every_agent_step_with_the_teacher_and_is_seeded():
+    o1, a1, st = collect(TINY, 120, seed=5)
+    o2, a2, _ = collect(TINY, 120, seed=5)
+    assert len(o1) == len(a1) == st["agent_steps"] >= 120
+    assert o1.shape[1] == FormationEnv("paper_gathering", num_uavs=3).observation_space("uav_0").shape[0]
+    assert np.all(np.abs(a1) <= 1.0) and a1.std() > 0
+    np.testing.assert_array_equal(o1, o2)
+    np.testing.assert_array_equal(a1, a2)
+    o3, _, _ = collect(TINY, 120, seed=6)
+    assert not np.array_equal(o1[:50], o3[:50])
+
+
+def test_learner_share_one_flies_the_learner_and_labels_stay_the_teachers():
+    zero = lambda x: np.zeros((len(x), 2), np.float32)  # noqa: E731
+    s = ImitationSettings(**{**TINY.__dict__, "learner_share": 1.0, "noise": 0.0})
+    o_learner, a_learner, _ = collect(s, 60, seed=1, learner=zero)
+    o_teacher, _, _ = collect(s, 60, seed=1)
+    # same first observations (same resets), then the flights differ; the labels are the teacher's
+    np.testing.assert_array_equal(o_learner[:3], o_teacher[:3])
+    assert not np.array_equal(o_learner, o_teacher[:len(o_learner)])
+    assert np.abs(a_learner).max() > 0
+
+
+def test_fit_drives_the_actor_mean_to_the_teacher_actions():
+    from stable_baselines3 import PPO
+
+    from baselines.training import make_vector_vec_env
+
+    vec = make_vector_vec_env("paper_gathering", n_envs=1, seed=0, env_kwargs={"num_uavs": 3})
+    model = PPO("MlpPolicy", vec, device="cpu", seed=0, n_steps=8, batch_size=8,
+                policy_kwargs={"features_extractor_class": SlotEncoder, "share_features_extractor": False,
+                               "net_arch": [64, 64]})
+    obs, act, _ = collect(TINY, 400, seed=2)
+    critic_before = [p.detach().clone() for p in model.policy.value_net.parameters()]
+    before = float(((mean_action(model.policy, torch.as_tensor(obs)) - torch.as_tensor(act)) ** 2).mean())
+    s = ImitationSettings(**{**TINY.__dict__, "epochs": 30, "batch_size": 64, "holdout": 40})
+    rows = fit(model.policy, obs, act, s, seed=0, log=lambda _: None)
+    after = float(((torch.as_tensor(learner_of(model.policy)(obs)) - torch.as_tensor(act)) ** 2).mean())
+    assert after < 0.5 * before
+    assert rows[-1]["train_mse"] < rows[0]["train_mse"]
+    for p, q in zip(model.policy.value_net.parameters(), critic_before, strict=True):
+        torch.testing.assert_close(p, q)  # the critic is not touched
+
+
+def _short_settings(**changes):
+    from baselines.training import PPOSettings, TrainSettings
+
+    base = TrainSettings(scenario="paper_gathering", timesteps=0, n_envs=2, max_cycles=24, eval_max_cycles=24,
+                         env_kwargs={"num_uavs": 3}, ppo=PPOSettings(n_steps=16, batch_size=64, n_epochs=2,
+                                                                      encoder="slots", activation="relu"),
+                         progress_bar=False, verbose=0, log_formats=("csv",), eval_every=0, checkpoint_every=0,
+                         imitation=TINY)
+    return base.replace(**changes)
+
+
+def test_train_with_imitation_only_saves_a_model_that_loads_with_its_encoder(tmp_path):
+    import json
+
+    from baselines.sb3_policy import SB3Policy
+    from baselines.training import IMITATION_FILE, train
+
+    r = train(_short_settings(), tmp_path)
+    report = json.loads((tmp_path / IMITATION_FILE).read_text())
+    assert [x["agent_steps"] for x in report["rounds"]] == r.summary["imitation_agent_steps"]
+    assert len(report["rounds"]) == TINY.dagger_rounds + 1 and r.timesteps == 0
+    obs, _, _ = collect(TINY, 30, seed=9)
+    loaded = SB3Policy(tmp_path / "model.zip")
+    assert isinstance(loaded.model.policy.pi_features_extractor, SlotEncoder)
+    got = loaded.act({f"uav_{i}": o for i, o in enumerate(obs[:3])})
+    want = loaded.scaling.to_env(learner_of(r.model.policy)(obs[:3]))
+    np.testing.assert_allclose(np.stack(list(got.values())), want, rtol=1e-5, atol=1e-6)
+
+
+def test_actor_warmup_trains_the_critic_only(tmp_path):
+    from baselines.imitation import actor_parameters
+    from baselines.training import make_model, make_vector_vec_env, train
+
+    s = _short_settings(imitation=None, timesteps=192, actor_warmup=10_000)
+    torch.manual_seed(0)
+    init = make_model(s, make_vector_vec_env(s.scenario, s.n_envs, s.seed, s.max_cycles, s.env_kwargs))
+    r = train(s, tmp_path)
+    same = [torch.equal(p, q) for p, q in zip(actor_parameters(r.model.policy), actor_parameters(init.policy),
+                                               strict=True)]
+    assert all(same)
+    assert not torch.equal(r.model.policy.value_net.weight, init.policy.value_net.weight)
+    r2 = train(s.replace(actor_warmup=0), tmp_path / "b")
+    assert not all(torch.equal(p, q) for p, q in zip(actor_parameters(r2.model.policy),
+                                                     actor_parameters(init.policy), strict=True))

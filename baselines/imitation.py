@@ -185,10 +185,12 @@ def learner_of(policy: Any) -> Learner:
 
 
 def imitate(policy: Any, s: ImitationSettings, seed: int = 0, log: Callable[[str], None] = print,
-            env_kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:
+            env_kwargs: Mapping[str, Any] | None = None,
+            evaluate: Callable[[], dict[str, Any]] | None = None) -> dict[str, Any]:
     """Round 0 (teacher + DART noise) and ``s.dagger_rounds`` DAgger rounds into ``policy``'s actor.
 
-    Returns per round the collection stats, wall times and fit history.
+    Returns per round the collection stats, wall times, fit history and, when
+    ``evaluate`` is given, what it returns after the round's fit.
     """
     envs: dict[int, FormationEnv] = {}
     data: list[tuple[F32, F32]] = []
@@ -205,6 +207,9 @@ def imitate(policy: Any, s: ImitationSettings, seed: int = 0, log: Callable[[str
         hist = fit(policy, np.concatenate([d[0] for d in data]), np.concatenate([d[1] for d in data]),
                    s, seed + 1000 * r + 1, log)
         rounds.append({**stats, "collect_s": t1 - t0, "fit_s": time.perf_counter() - t1, "fit": hist})
+        if evaluate is not None:
+            rounds[-1]["eval"] = evaluate()
+            log(f"  evaluation after round {r}: {rounds[-1]['eval']}")
     return {"rounds": rounds, "wall_s": sum(x["collect_s"] + x["fit_s"] for x in rounds)}
 
 

@@ -30,6 +30,11 @@ Seeding: sub-env (or SuperSuit copy) ``k`` is reset with ``seed + k`` and SB3's
 ``set_random_seed(seed)`` runs before the model is built: the same seed gives
 the same rollouts and the same parameters.
 
+``imitation`` (:class:`baselines.imitation.ImitationSettings`) first fits the
+actor to a teacher, by default the ``mpc`` baseline (behaviour cloning with
+DART noise, then DAgger rounds; docs/model.md §Learned policy); with
+``timesteps=0`` that is all the training.  The shipped model is made this way.
+
 ``cost_penalty`` subtracts ``cost_penalty * info["cost"]`` (the Safety-Gymnasium
 cost: near miss closer than d1, UAV inside an obstacle) from the training reward
 only; evaluations and ``monitor.csv``'s ``raw_return`` use the env's reward.
@@ -37,6 +42,7 @@ only; evaluations and ``monitor.csv``'s ``raw_return`` use the env's reward.
 Files in ``DIR``: ``model.zip``, ``formation_sb3.json`` (the action scaling and
 training settings, read by :class:`baselines.sb3_policy.SB3Policy`),
 ``best_model.zip`` (best evaluation return), ``checkpoints/``, ``progress.csv``
+(and, with imitation, ``imitation.json`` and ``imitation_curve.png``)
 (SB3 logger), ``monitor.csv``, ``evaluations.json``, ``vecnormalize.pkl``
 (reward-normalisation statistics, to resume training), ``training_curve.png``
 and ``training_summary.json`` (``agent_steps_per_s``, ``wall_s``, ``env_share``, ...).
@@ -702,9 +708,19 @@ def _imitate(s: TrainSettings, model: Any, out: Path | None) -> dict[str, Any] |
     from .imitation import imitate
 
     log = print if s.verbose else (lambda _: None)
-    report = imitate(model.policy, s.imitation, seed=s.seed, log=log, env_kwargs=s.env_kwargs)
+    env = FormationEnv(s.scenario if s.eval_scenario is None else s.eval_scenario,
+                       **_env_kwargs(s.env_kwargs, s.eval_max_cycles))
+    box = env.action_space(env.possible_agents[0])
+    cb = FormationEvalCallback(env, ActionScaling(box.low, box.high), 0, s.eval_seed, None)
+    cb.init_callback(model)  # evaluates after each round (timesteps 0), logged like PPO's evaluations
+    report = imitate(model.policy, s.imitation, seed=s.seed, log=log, env_kwargs=s.env_kwargs,
+                     evaluate=cb.evaluate)
     if out is not None:
         (out / IMITATION_FILE).write_text(json.dumps(report, indent=1))
+        try:
+            plot_imitation_curve(out / IMITATION_FILE, out / "imitation_curve.png")
+        except ImportError as e:  # matplotlib is optional
+            print(f"imitation curve not plotted: {e}")
     return report
 
 
@@ -808,6 +824,37 @@ def plot_training_curve(run_dir: str | Path, path: str | Path, window: int = 400
         cx.legend(loc="upper right", fontsize=8)
     axes[-1, 0].set_xlabel("agent-steps")
     fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_imitation_curve(report: str | Path, path: str | Path) -> Path:
+    """Per imitation round: the evaluation's return and cost, and the holdout MSE over the fit epochs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rounds = json.loads(Path(report).read_text())["rounds"]
+    steps = np.cumsum([r["agent_steps"] for r in rounds])
+    fig, (ax, cx, mx) = plt.subplots(3, 1, figsize=(8, 8))
+    ev = [r.get("eval", {}) for r in rounds]
+    ax.plot(steps, [e.get("return_mean", np.nan) for e in ev], "o-", color="tab:blue")
+    ax.set_ylabel("evaluation return_mean")
+    ax.set_title("imitation: evaluation after each round (deterministic, fixed seed)")
+    cx.plot(steps, [e.get("cost", np.nan) for e in ev], "o-", color="tab:orange")
+    cx.set_ylabel("evaluation cost")
+    cx.set_xlabel("agent-steps of teacher-labelled data")
+    epochs = [row["holdout_mse"] for r in rounds for row in r["fit"]]
+    mx.plot(np.arange(1, len(epochs) + 1), epochs, ".-", color="tab:green")
+    mx.set_xlabel("fit epoch (all rounds)")
+    mx.set_ylabel("holdout MSE")
+    for a in (ax, cx, mx):
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -18,7 +18,7 @@ Sections (each prints its figures and, where there is a reference, the ratio):
   at B = 1024, 4096, 8192;
 - train: PPO agent-steps/s end to end (vector env + SB3 adapter, the training
   defaults) vs the same PPO on a zero-cost dummy VecEnv of the same shape;
-- uav: UAV-MPC ms per step for all 8 agents and its optimality gap;
+- uav: UAV-MPC ms per step (all agents batched) and its optimality gap at N = 8, 16 and 24;
 - episode: a full paper_passage episode with the MPC baseline, end to end.
 """
 

@@ -142,6 +142,8 @@ def test_train_with_imitation_only_saves_a_model_that_loads_with_its_encoder(tmp
     report = json.loads((tmp_path / IMITATION_FILE).read_text())
     assert [x["agent_steps"] for x in report["rounds"]] == r.summary["imitation_agent_steps"]
     assert len(report["rounds"]) == TINY.dagger_rounds + 1 and r.timesteps == 0
+    assert all(np.isfinite(x["eval"]["return_mean"]) and x["eval"]["steps"] == 24 for x in report["rounds"])
+    assert (tmp_path / "imitation_curve.png").stat().st_size > 0
     obs, _, _ = collect(TINY, 30, seed=9)
     loaded = SB3Policy(tmp_path / "model.zip")
     assert isinstance(loaded.model.policy.pi_features_extractor, SlotEncoder)

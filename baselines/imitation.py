@@ -23,7 +23,7 @@ for 8 UAVs, and :func:`imitate` returns the wall time of each phase.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 
 from formation_env import FormationEnv
 
+from .learned import stack_observations
 from .sb3_policy import ActionScaling
 
 F32 = NDArray[np.float32]
@@ -43,10 +44,10 @@ class ImitationSettings:
 
     teacher: str = "mpc"  #: a baselines.policies spec
     scenario: Any = "random"
-    team_sizes: tuple[int, ...] = (8, 10, 12, 16)
+    team_sizes: tuple[int, ...] = (6, 8, 12, 14, 20)  #: 10 and 16, the evaluation sizes, are left out
     samples: int = 1_200_000  #: teacher-flown agent-steps (round 0)
     noise: float = 0.1  #: std of the noise on the executed teacher action, scaled units (DART)
-    dagger_rounds: int = 1
+    dagger_rounds: int = 2
     dagger_samples: int = 800_000  #: agent-steps per DAgger round
     learner_share: float = 0.7  #: fraction of agents the learner flies in a DAgger round
     epochs: int = 8
@@ -78,7 +79,7 @@ def make_env(s: ImitationSettings, num_uavs: int, env_kwargs: Mapping[str, Any] 
     """An env of the imitation's scenario; ``env_kwargs`` (the training's: weights, ...) apply too."""
     kw = {k: v for k, v in (env_kwargs or {}).items() if k != "num_uavs"}
     if s.scenario == "random" and s.layouts is not None:
-        kw["random_pool"] = range(s.layouts)
+        kw.setdefault("random_pool", range(s.layouts))  # the training's own pool wins
     return FormationEnv(s.scenario, num_uavs=num_uavs, **kw)
 
 
@@ -108,10 +109,10 @@ def collect(s: ImitationSettings, samples: int, seed: int, learner: Learner | No
         box = env.action_space(env.possible_agents[0])
         scale = ActionScaling(box.low, box.high)
         teacher = make_policy(s.teacher, env)
+        obs_dim = env.observation_space(env.possible_agents[0]).shape[0]
         teacher.reset(ep_seed)
         while env.agents:
-            agents = list(o)
-            x = np.stack([o[a] for a in agents]).astype(np.float32)
+            agents, x = stack_observations(o, obs_dim)
             u_env = teacher.act(o)
             u = np.stack([scale.to_normalized(u_env[a]) for a in agents]).astype(np.float32)
             obs.append(x)
@@ -127,21 +128,26 @@ def collect(s: ImitationSettings, samples: int, seed: int, learner: Learner | No
 
 
 def actor_parameters(policy: Any) -> list[Any]:
-    """The parameters that map an observation to the mean action (not the critic, not log_std)."""
-    extractor = policy.features_extractor if policy.share_features_extractor else policy.pi_features_extractor
-    params = list(policy.mlp_extractor.policy_net.parameters()) + list(policy.action_net.parameters())
-    return ([] if policy.share_features_extractor else list(extractor.parameters())) + params
+    """The parameters that map an observation to the mean action (not the critic's head, not
+    log_std).  A features extractor shared with the critic is included: fitting it moves the
+    critic's input too (SB3 sets ``pi_features_extractor`` to the shared one)."""
+    return [*policy.pi_features_extractor.parameters(), *policy.mlp_extractor.policy_net.parameters(),
+            *policy.action_net.parameters()]
 
 
 def mean_action(policy: Any, obs: Any) -> Any:
     """The Gaussian policy's mean for a float tensor of observations (before clipping)."""
-    extractor = policy.features_extractor if policy.share_features_extractor else policy.pi_features_extractor
-    return policy.action_net(policy.mlp_extractor.forward_actor(extractor(obs)))
+    return policy.action_net(policy.mlp_extractor.forward_actor(policy.pi_features_extractor(obs)))
 
 
 def fit(policy: Any, obs: F32, act: F32, s: ImitationSettings, seed: int,
         log: Callable[[str], None] = print) -> list[dict[str, float]]:
-    """Fit the actor's mean to ``act`` by MSE (Adam, cosine schedule); one row per epoch."""
+    """Fit the actor's mean to ``act`` by MSE (Adam, cosine schedule); one row per epoch.
+
+    The holdout (``s.holdout`` single agent-steps, drawn anew at each fit from all the data)
+    measures the fit, not generalization: its neighbouring steps and, after round 0,
+    states an earlier fit saw are in the training set.
+    """
     import torch
 
     rng = np.random.default_rng(seed)
@@ -166,9 +172,9 @@ def fit(policy: Any, obs: F32, act: F32, s: ImitationSettings, seed: int,
             sched.step()
             total += float(loss)
         with torch.no_grad():
-            val = float(((mean_action(policy, O[hold]).clamp(-1, 1) - A[hold]) ** 2).mean()) if len(hold) else np.nan
+            val = float(((mean_action(policy, O[hold]).clamp(-1, 1) - A[hold]) ** 2).mean()) if len(hold) else None
         rows.append({"epoch": epoch, "train_mse": total / per_epoch, "holdout_mse": val})
-        log(f"  epoch {epoch}: train mse {total / per_epoch:.4f}, holdout mse {val:.4f}")
+        log(f"  epoch {epoch}: train mse {total / per_epoch:.4f}, holdout mse {val}")
     policy.set_training_mode(False)
     return rows
 
@@ -212,7 +218,3 @@ def imitate(policy: Any, s: ImitationSettings, seed: int = 0, log: Callable[[str
             log(f"  evaluation after round {r}: {rounds[-1]['eval']}")
     return {"rounds": rounds, "wall_s": sum(x["collect_s"] + x["fit_s"] for x in rounds)}
 
-
-def dataset_sizes(rounds: Sequence[dict[str, Any]]) -> list[int]:
-    """Agent-steps collected per round (for summaries)."""
-    return [int(r["agent_steps"]) for r in rounds]

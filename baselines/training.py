@@ -485,22 +485,22 @@ class ActorWarmupCallback(BaseCallback):
         super().__init__(0)
         self.steps = int(steps)
 
-    def _set(self) -> None:
+    def _freeze(self, frozen: bool) -> None:
         from .imitation import actor_parameters
 
-        frozen = self.num_timesteps < self.steps
         for p in [*actor_parameters(self.model.policy), self.model.policy.log_std]:
             p.requires_grad_(not frozen)
         self.logger.record("train/actor_frozen", float(frozen))
 
-    def _on_training_start(self) -> None:
-        self._set()
+    def _on_rollout_start(self) -> None:
+        # Decided before the rollout is counted: the update that follows uses its data.
+        self._freeze(self.num_timesteps < self.steps)
 
     def _on_step(self) -> bool:
         return True
 
-    def _on_rollout_end(self) -> None:
-        self._set()
+    def _on_training_end(self) -> None:
+        self._freeze(False)
 
 
 class TimeBudgetCallback(BaseCallback):
@@ -616,14 +616,15 @@ def policy_kwargs(p: PPOSettings, env_kwargs: Mapping[str, Any]) -> dict[str, An
     kw: dict[str, Any] = {"net_arch": list(p.net_arch), "log_std_init": p.log_std_init,
                           "activation_fn": torch.nn.ReLU if p.activation == "relu" else torch.nn.Tanh}
     if p.encoder == "slots":
-        from formation_env.config import FormationConfig
+        from formation_env.config import CONFIG_KEYS, FormationConfig, UAVWeights
 
         from .encoders import SlotEncoder
 
-        cfg = FormationConfig()
+        weights = {f.name for f in dataclasses.fields(UAVWeights)}
+        cfg = FormationConfig.from_kwargs(**{k: v for k, v in env_kwargs.items()
+                                             if k in CONFIG_KEYS or k in weights or k == "weights"})
         kw.update(features_extractor_class=SlotEncoder, share_features_extractor=False, features_extractor_kwargs={
-            "neighbours": int(env_kwargs.get("neighbours", cfg.neighbours)),
-            "obstacle_slots": int(env_kwargs.get("obstacle_slots", cfg.obstacle_slots))})
+            "neighbours": cfg.neighbours, "obstacle_slots": cfg.obstacle_slots, "slot_scale": cfg.a0 / cfg.d2})
     return kw
 
 
@@ -683,10 +684,11 @@ def train(settings: TrainSettings | None = None, out: str | Path = "runs/ppo", *
     model = make_model(s, stack.vec)
     model.set_logger(configure(str(out), list(s.log_formats) if s.log_formats is not None
                                else available_log_formats()))
-    imitation = _imitate(s, model, out if save else None)
     cbs, time_cb, eval_cb = _callbacks(s, stack, out, save, settings_json, callbacks)
     t0 = time.perf_counter()
     try:
+        imitation = _imitate(s, model, eval_cb, out if save else None)
+        t0 = time.perf_counter()
         model.learn(total_timesteps=s.timesteps, callback=CallbackList(cbs),
                     progress_bar=s.progress_bar and progress_bar_available())
     finally:
@@ -701,20 +703,23 @@ def train(settings: TrainSettings | None = None, out: str | Path = "runs/ppo", *
     return result
 
 
-def _imitate(s: TrainSettings, model: Any, out: Path | None) -> dict[str, Any] | None:
-    """Run the imitation phase into ``model.policy`` (and write ``out/imitation.json``)."""
+def _imitate(s: TrainSettings, model: Any, eval_cb: FormationEvalCallback,
+             out: Path | None) -> dict[str, Any] | None:
+    """Run the imitation phase into ``model.policy`` (and write ``out/imitation.json``); each
+    round is evaluated by ``eval_cb`` and logged as a row at timestep 0."""
     if s.imitation is None:
         return None
     from .imitation import imitate
 
+    eval_cb.init_callback(model)
+
+    def evaluate() -> dict[str, Any]:
+        row = eval_cb.evaluate()
+        model.logger.dump(0)
+        return row
+
     log = print if s.verbose else (lambda _: None)
-    env = FormationEnv(s.scenario if s.eval_scenario is None else s.eval_scenario,
-                       **_env_kwargs(s.env_kwargs, s.eval_max_cycles))
-    box = env.action_space(env.possible_agents[0])
-    cb = FormationEvalCallback(env, ActionScaling(box.low, box.high), 0, s.eval_seed, None)
-    cb.init_callback(model)  # evaluates after each round (timesteps 0), logged like PPO's evaluations
-    report = imitate(model.policy, s.imitation, seed=s.seed, log=log, env_kwargs=s.env_kwargs,
-                     evaluate=cb.evaluate)
+    report = imitate(model.policy, s.imitation, seed=s.seed, log=log, env_kwargs=s.env_kwargs, evaluate=evaluate)
     if out is not None:
         (out / IMITATION_FILE).write_text(json.dumps(report, indent=1))
         try:

@@ -33,6 +33,11 @@ from baselines.training import (
 )
 
 DEFAULT, PPO_DEFAULT, IMITATION_DEFAULT = TrainSettings(), PPOSettings(), ImitationSettings()
+#: argparse dest -> default of the flags that only apply with --imitate
+IMITATION_FLAGS = {"team_sizes": ",".join(map(str, IMITATION_DEFAULT.team_sizes)),
+                   "imitation_samples": IMITATION_DEFAULT.samples, "dagger_rounds": IMITATION_DEFAULT.dagger_rounds,
+                   "dagger_samples": IMITATION_DEFAULT.dagger_samples, "imitation_epochs": IMITATION_DEFAULT.epochs,
+                   "dart_noise": IMITATION_DEFAULT.noise}
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -67,7 +72,7 @@ def _parser() -> argparse.ArgumentParser:
     a("--num-uavs", type=int, default=None, help="team size of the PPO envs (default: the scenario's)")
     g = p.add_argument_group("imitation (behaviour cloning + DAgger of a teacher before PPO)")
     g.add_argument("--imitate", default=None, metavar="TEACHER", help="teacher policy spec, e.g. mpc (off by default)")
-    g.add_argument("--team-sizes", default=",".join(map(str, IMITATION_DEFAULT.team_sizes)),
+    g.add_argument("--team-sizes", default=IMITATION_FLAGS["team_sizes"],
                    help="team sizes drawn for the teacher's episodes")
     g.add_argument("--imitation-samples", type=int, default=IMITATION_DEFAULT.samples, help="agent-steps, round 0")
     g.add_argument("--dagger-rounds", type=int, default=IMITATION_DEFAULT.dagger_rounds)
@@ -105,17 +110,26 @@ def settings_from_args(args: argparse.Namespace) -> TrainSettings:
         if value is not None:
             env_kwargs[key] = value
     if args.random_pool is not None:
+        if args.random_pool < 1:
+            raise ValueError(f"--random-pool must be >= 1, got {args.random_pool}")
         env_kwargs["random_pool"] = range(args.random_pool)
     imitation = None
+    given = [f"--{k.replace('_', '-')}" for k, v in IMITATION_FLAGS.items() if getattr(args, k) != v]
+    if args.imitate is None and given:
+        raise ValueError(f"{', '.join(given)} need --imitate TEACHER")
     if args.imitate is not None:
         try:
             sizes = tuple(int(x) for x in args.team_sizes.split(",") if x)
         except ValueError:
             raise ValueError(f"--team-sizes must be comma-separated integers, got {args.team_sizes!r}") from None
-        imitation = ImitationSettings(
-            teacher=args.imitate, scenario=args.scenario, team_sizes=sizes, samples=args.imitation_samples,
-            noise=args.dart_noise, dagger_rounds=args.dagger_rounds, dagger_samples=args.dagger_samples,
-            epochs=args.imitation_epochs)
+        try:
+            imitation = ImitationSettings(
+                teacher=args.imitate, scenario=args.scenario, team_sizes=sizes, samples=args.imitation_samples,
+                noise=args.dart_noise, dagger_rounds=args.dagger_rounds, dagger_samples=args.dagger_samples,
+                epochs=args.imitation_epochs)
+        except ValueError as e:
+            raise ValueError(f"imitation flags: {e} (--team-sizes, --imitation-samples, --dagger-rounds, "
+                             "--dagger-samples, --imitation-epochs, --dart-noise)") from None
     return TrainSettings(
         scenario=args.scenario, timesteps=args.timesteps, seed=args.seed, backend=args.backend, n_envs=args.n_envs,
         num_cpus=args.num_cpus, max_cycles=args.max_cycles, env_kwargs=env_kwargs,

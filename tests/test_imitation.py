@@ -90,14 +90,21 @@ def test_collect_labels_every_agent_step_with_the_teacher_and_is_seeded():
 
 
 def test_learner_share_one_flies_the_learner_and_labels_stay_the_teachers():
+    from baselines.policies import PursuitPolicy
+    from baselines.sb3_policy import ActionScaling
+
     zero = lambda x: np.zeros((len(x), 2), np.float32)  # noqa: E731
-    s = ImitationSettings(**{**TINY.__dict__, "learner_share": 1.0, "noise": 0.0})
+    s = ImitationSettings(**{**TINY.__dict__, "learner_share": 1.0, "noise": 0.0, "team_sizes": (3,)})
     o_learner, a_learner, _ = collect(s, 60, seed=1, learner=zero)
     o_teacher, _, _ = collect(s, 60, seed=1)
-    # same first observations (same resets), then the flights differ; the labels are the teacher's
+    # same first observations (same resets), then the flights differ
     np.testing.assert_array_equal(o_learner[:3], o_teacher[:3])
     assert not np.array_equal(o_learner, o_teacher[:len(o_learner)])
-    assert np.abs(a_learner).max() > 0
+    # the labels on the learner's states are the (stateless) pursuit teacher's actions there
+    env = FormationEnv("paper_gathering", num_uavs=3)
+    box = env.action_space("uav_0")
+    want = ActionScaling(box.low, box.high).to_normalized(PursuitPolicy(env.cfg, 3).act_batch(o_learner))
+    np.testing.assert_allclose(a_learner, want, atol=1e-6)
 
 
 def test_fit_drives_the_actor_mean_to_the_teacher_actions():
@@ -111,6 +118,7 @@ def test_fit_drives_the_actor_mean_to_the_teacher_actions():
                                "net_arch": [64, 64]})
     obs, act, _ = collect(TINY, 400, seed=2)
     critic_before = [p.detach().clone() for p in model.policy.value_net.parameters()]
+    critic_all = [p.detach().clone() for p in critic_parameters(model.policy)]
     before = float(((mean_action(model.policy, torch.as_tensor(obs)) - torch.as_tensor(act)) ** 2).mean())
     s = ImitationSettings(**{**TINY.__dict__, "epochs": 30, "batch_size": 64, "holdout": 40})
     rows = fit(model.policy, obs, act, s, seed=0, log=lambda _: None)
@@ -119,6 +127,8 @@ def test_fit_drives_the_actor_mean_to_the_teacher_actions():
     assert rows[-1]["train_mse"] < rows[0]["train_mse"]
     for p, q in zip(model.policy.value_net.parameters(), critic_before, strict=True):
         torch.testing.assert_close(p, q)  # the critic is not touched
+    for p, q in zip(critic_parameters(model.policy), critic_all, strict=True):
+        torch.testing.assert_close(p, q)
 
 
 def _short_settings(**changes):
@@ -152,6 +162,41 @@ def test_train_with_imitation_only_saves_a_model_that_loads_with_its_encoder(tmp
     np.testing.assert_allclose(np.stack(list(got.values())), want, rtol=1e-5, atol=1e-6)
 
 
+def critic_parameters(policy):
+    return [policy.log_std, *policy.value_net.parameters(), *policy.mlp_extractor.value_net.parameters(),
+            *policy.vf_features_extractor.parameters()]
+
+
+def test_actor_parameters_include_a_shared_extractor():
+    from stable_baselines3 import PPO
+
+    from baselines.imitation import actor_parameters
+    from baselines.training import make_vector_vec_env
+
+    vec = make_vector_vec_env("paper_gathering", n_envs=1, seed=0, env_kwargs={"num_uavs": 3})
+    for share in (True, False):
+        model = PPO("MlpPolicy", vec, device="cpu", n_steps=8, batch_size=8, policy_kwargs={
+            "features_extractor_class": SlotEncoder, "share_features_extractor": share})
+        ids = {id(p) for p in actor_parameters(model.policy)}
+        assert {id(p) for p in model.policy.pi_features_extractor.parameters()} <= ids
+        assert id(model.policy.log_std) not in ids
+        assert not ids & {id(p) for p in model.policy.value_net.parameters()}
+
+
+def test_actor_warmup_of_one_rollout_freezes_the_first_update(tmp_path):
+    from baselines.imitation import actor_parameters
+    from baselines.training import make_model, make_vector_vec_env, train
+
+    s = _short_settings(imitation=None, timesteps=96, actor_warmup=96)  # one rollout: 16 steps x 2 envs x 3 UAVs
+    torch.manual_seed(0)
+    init = make_model(s, make_vector_vec_env(s.scenario, s.n_envs, s.seed, s.max_cycles, s.env_kwargs))
+    r = train(s, tmp_path)
+    assert r.timesteps == 96
+    assert all(torch.equal(p, q) for p, q in zip(actor_parameters(r.model.policy), actor_parameters(init.policy),
+                                                 strict=True))
+    assert all(p.requires_grad for p in actor_parameters(r.model.policy))  # unfrozen after training
+
+
 def test_actor_warmup_trains_the_critic_only(tmp_path):
     from baselines.imitation import actor_parameters
     from baselines.training import make_model, make_vector_vec_env, train
@@ -167,3 +212,35 @@ def test_actor_warmup_trains_the_critic_only(tmp_path):
     r2 = train(s.replace(actor_warmup=0), tmp_path / "b")
     assert not all(torch.equal(p, q) for p, q in zip(actor_parameters(r2.model.policy),
                                                      actor_parameters(init.policy), strict=True))
+
+
+def test_imitation_settings_survive_replace_and_to_dict():
+    s = _short_settings()
+    t = s.replace(imitation={"dagger_rounds": 0, "team_sizes": [5, 7]})
+    assert t.imitation.dagger_rounds == 0 and t.imitation.team_sizes == (5, 7) and t.imitation.teacher == "pursuit"
+    d = t.to_dict()
+    assert d["imitation"]["team_sizes"] == [5, 7] and d["imitation"]["scenario"] == "paper_gathering"
+    with pytest.raises(ValueError, match="imitation must be an ImitationSettings"):
+        s.replace(imitation="mpc")
+
+
+def test_cli_imitation_flags(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "train_sb3.py"
+    spec = importlib.util.spec_from_file_location("train_sb3_cli", path)
+    cli = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cli)
+    args = cli._parser().parse_args(["--imitate", "mpc", "--team-sizes", "4,9", "--dagger-rounds", "3",
+                                     "--timesteps", "0", "--encoder", "slots", "--activation", "relu",
+                                     "--random-pool", "50"])
+    s = cli.settings_from_args(args)
+    assert s.imitation.team_sizes == (4, 9) and s.imitation.dagger_rounds == 3 and s.timesteps == 0
+    assert s.ppo.encoder == "slots" and s.env_kwargs["random_pool"] == range(50)
+    for bad, msg in ((["--dagger-rounds", "3"], "--dagger-rounds need --imitate"),
+                     (["--random-pool", "0"], "--random-pool must be >= 1"),
+                     (["--imitate", "mpc", "--team-sizes", "1"], "imitation flags: .*team_sizes"),
+                     (["--imitate", "mpc", "--team-sizes", "a"], "--team-sizes must be")):
+        with pytest.raises(ValueError, match=msg):
+            cli.settings_from_args(cli._parser().parse_args(bad))

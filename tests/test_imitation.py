@@ -244,3 +244,23 @@ def test_cli_imitation_flags(tmp_path):
                      (["--imitate", "mpc", "--team-sizes", "a"], "--team-sizes must be")):
         with pytest.raises(ValueError, match=msg):
             cli.settings_from_args(cli._parser().parse_args(bad))
+
+
+def test_shipped_model_flies_an_unseen_team_size_without_cost():
+    """The shipped model (an imitation of mpc trained without 10-UAV teams) on the passage's first 150 steps."""
+    from pathlib import Path
+
+    from baselines.sb3_policy import SB3Policy
+
+    path = Path(__file__).resolve().parents[1] / "baselines" / "models" / "ppo_formation" / "model.zip"
+    policy = SB3Policy(path)
+    env = FormationEnv("paper_passage", num_uavs=10, max_cycles=150)
+    obs, _ = env.reset(seed=0)
+    cost, reward, steps = 0.0, 0.0, 0
+    while env.agents:
+        obs, rew, _, _, info = env.step(policy.act(obs))
+        cost += sum(i["cost"] for i in info.values())
+        reward += sum(rew.values())
+        steps += 1
+    assert steps == 150 and cost == 0.0
+    assert reward / (10 * steps) > 0.0  # on average inside the ellipse (J_t < 0 dominates)

@@ -217,11 +217,11 @@ def _dmpc_kernel(x0: FloatArray, U: FloatArray, st: FloatArray, ox: FloatArray, 
     candidates ``U`` (B, S, HC, 2) from ``x0`` (B, 4), in one pass: the rollout of
     :func:`_rollout_kernel` and the terms of :func:`pair_obstacle_terms`, ``uav_cost_terms``
     and :func:`consistency_term`.  ``st`` (B, H, 7) structure; ``plan`` (B, H, 2) own last
-    plan (``q[9] = 0``: none); ``vref`` (B, H) J_n1's reference speed; ``prm`` as
-    :func:`_pair_obstacle_kernel`; ``q`` = (dt, v_min, v_max, w_t, w_n1, unused, w_n2 / HP, l3, l4,
+    plan (``q[8] = 0``: none); ``vref`` (B, H) J_n1's reference speed; ``prm`` as
+    :func:`_pair_obstacle_kernel`; ``q`` = (dt, v_min, v_max, w_t, w_n1, w_n2 / HP, l3, l4,
     has_plan, consistency, consistency_steps)."""
-    dt, v_min, v_max, w_t, w_n1, w_n2, l3, l4 = q[0], q[1], q[2], q[3], q[4], q[6], q[7], q[8]
-    delta, kc = q[10], int(q[11]) if q[9] > 0 else 0
+    dt, v_min, v_max, w_t, w_n1, w_n2, l3, l4 = q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7]
+    delta, kc = q[9], int(q[10]) if q[8] > 0 else 0
     hc, H = U.shape[2], st.shape[1]
     cth, sth = np.empty(H), np.empty(H)  # the structure's rotation, per step (shared by all candidates)
     cd, sd = np.empty(hc), np.empty(hc)  # each input's heading increment as a rotation
@@ -362,7 +362,7 @@ def dmpc_kernel_args(p: UAVProblem, cfg: FormationConfig, settings: UAVMPCSettin
     plan = np.zeros((B, H, 2)) if p.own_plan is None else np.ascontiguousarray(p.own_plan, dtype=float)
     blocked = np.zeros(B, bool) if p.blocked is None else np.asarray(p.blocked, bool)
     w, st = cfg.uav_weights, settings
-    q = np.array([cfg.dt, cfg.v_min, cfg.v_max, w.w_t, w.w_n1, cfg.v0, w.w_n2 / cfg.HP_uav, cfg.l3, cfg.l4,
+    q = np.array([cfg.dt, cfg.v_min, cfg.v_max, w.w_t, w.w_n1, w.w_n2 / cfg.HP_uav, cfg.l3, cfg.l4,
                   float(p.own_plan is not None), st.consistency, st.consistency_steps])
     return (np.ascontiguousarray(p.x0, dtype=float), np.ascontiguousarray(p.structure, dtype=float),
             np.ascontiguousarray(p.others[..., 0]), np.ascontiguousarray(p.others[..., 1]), *_halfplanes(points),

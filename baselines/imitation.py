@@ -104,24 +104,23 @@ def collect(s: ImitationSettings, samples: int, seed: int, learner: Learner | No
         if N not in envs:
             envs[N] = make_env(s, N, env_kwargs)
         env = envs[N]
+        box = env.action_space(env.possible_agents[0])
+        scale, obs_dim = ActionScaling(box.low, box.high), env.observation_space(env.possible_agents[0]).shape[0]
         ep_seed = int(rng.integers(2**31))
         o, _ = env.reset(seed=ep_seed)
-        box = env.action_space(env.possible_agents[0])
-        scale = ActionScaling(box.low, box.high)
         teacher = make_policy(s.teacher, env)
-        obs_dim = env.observation_space(env.possible_agents[0]).shape[0]
         teacher.reset(ep_seed)
         while env.agents:
             agents, x = stack_observations(o, obs_dim)
             u_env = teacher.act(o)
-            u = np.stack([scale.to_normalized(u_env[a]) for a in agents]).astype(np.float32)
+            u = scale.to_normalized(np.stack([u_env[a] for a in agents]))  # elementwise: as per agent
             obs.append(x)
             act.append(u)
             run = np.clip(u + s.noise * rng.standard_normal(u.shape), -1.0, 1.0)
             if learner is not None:
                 mine = rng.random(len(agents)) < s.learner_share
                 run = np.where(mine[:, None], learner(x), run)
-            o, *_ = env.step({a: scale.to_env(run[i]) for i, a in enumerate(agents)})
+            o, *_ = env.step(dict(zip(agents, scale.to_env(run), strict=True)))
             n += len(agents)
         episodes += 1
     return np.concatenate(obs), np.concatenate(act), {"episodes": episodes, "agent_steps": n}

@@ -782,6 +782,26 @@ def read_monitor(path: str | Path) -> dict[str, np.ndarray]:
     return out
 
 
+def _pyplot() -> Any:
+    """matplotlib's pyplot on the headless Agg backend (matplotlib is optional: imported here)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save_figure(fig: Any, path: str | Path) -> Path:
+    """Lay out, write (creating the folder) and close a training figure."""
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    _pyplot().close(fig)
+    return path
+
+
 def _moving_mean(y: np.ndarray, window: int) -> tuple[np.ndarray, int]:
     w = min(window, len(y))
     return np.convolve(y, np.ones(w) / w, mode="valid"), w
@@ -789,11 +809,7 @@ def _moving_mean(y: np.ndarray, window: int) -> tuple[np.ndarray, int]:
 
 def plot_training_curve(run_dir: str | Path, path: str | Path, window: int = 400) -> Path:
     """Episode return (per agent, the env's reward) and, when logged, the summed cost vs agent-steps."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     run_dir, path = Path(run_dir), Path(path)
     mon = read_monitor(run_dir / "monitor.csv")
     if not len(mon["r"]):
@@ -828,20 +844,12 @@ def plot_training_curve(run_dir: str | Path, path: str | Path, window: int = 400
         cx.grid(alpha=0.3)
         cx.legend(loc="upper right", fontsize=8)
     axes[-1, 0].set_xlabel("agent-steps")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save_figure(fig, path)
 
 
 def plot_imitation_curve(report: str | Path, path: str | Path) -> Path:
     """Per imitation round: the evaluation's return and cost, and the holdout MSE over the fit epochs."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     rounds = json.loads(Path(report).read_text())["rounds"]
     steps = np.cumsum([r["agent_steps"] for r in rounds])
     fig, (ax, cx, mx) = plt.subplots(3, 1, figsize=(8, 8))
@@ -858,9 +866,4 @@ def plot_imitation_curve(report: str | Path, path: str | Path) -> Path:
     mx.set_ylabel("holdout MSE")
     for a in (ax, cx, mx):
         a.grid(alpha=0.3)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save_figure(fig, path)

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba.core import event as numba_event
 from numpy.typing import NDArray
 
 from .costs import UAV_TERMS, structure_obstacle_areas
@@ -44,9 +45,35 @@ EPISODE_METRICS = {
     "cost": "Safety-Gymnasium cost summed over steps and agents (per agent and step: 1 if its nearest "
             "other UAV is closer than d1, +1 if it is inside an obstacle)",
     "return_mean": "mean over agents of the episode return",
-    "policy_ms_per_step": "[ms] wall-clock time of the policy for all agents, per step",
-    "env_ms_per_step": "[ms] (reset + all env.step) time / steps; reset plans the structure (uncached on first use)",
+    "policy_ms_per_step": "[ms] wall-clock time of the policy for all agents, per step (compilation excluded)",
+    "env_ms_per_step": "[ms] (reset + all env.step) time / steps, compilation excluded; reset plans the structure "
+                       "(uncached on first use)",
+    "compile_ms": "[ms] one-time numba compilation and cache loading inside the episode (env and policy; "
+                  "in the summary: the total over episodes)",
 }
+
+
+class _CompileClock(numba_event.Listener):
+    """Wall time numba holds its compiler lock (compiling or loading a cached kernel).
+
+    Steady-state calls of compiled kernels never take the lock, so subtracting this clock
+    from a timed section leaves what a warm process pays (docs/model.md §Evaluation).
+    """
+
+    def __init__(self) -> None:
+        self.total = 0.0
+        self._depth = 0
+        self._t0 = 0.0
+
+    def on_start(self, event: numba_event.Event) -> None:
+        if self._depth == 0:
+            self._t0 = time.perf_counter()
+        self._depth += 1
+
+    def on_end(self, event: numba_event.Event) -> None:
+        self._depth -= 1
+        if self._depth == 0:
+            self.total += time.perf_counter() - self._t0
 
 
 @dataclass
@@ -66,10 +93,20 @@ class EpisodeRecord:
 
 def run_episode(env: FormationEnv, policy: Policy, seed: int | None = None,
                 video_every: int = 0) -> tuple[dict[str, Any], EpisodeRecord]:
-    """Run one episode; ``video_every > 0`` keeps every k-th rgb_array frame."""
-    t0 = time.perf_counter()
+    """Run one episode; ``video_every > 0`` keeps every k-th rgb_array frame.
+
+    The timings exclude numba's one-time compilation, reported on its own as ``compile_ms``.
+    """
+    clock = _CompileClock()
+    with numba_event.install_listener("numba:compiler_lock", clock):
+        return _run_episode(env, policy, seed, video_every, clock)
+
+
+def _run_episode(env: FormationEnv, policy: Policy, seed: int | None, video_every: int,
+                 clock: _CompileClock) -> tuple[dict[str, Any], EpisodeRecord]:
+    t0, c0 = time.perf_counter(), clock.total
     obs, _ = env.reset(seed=seed)
-    env_s, pol_s = time.perf_counter() - t0, 0.0
+    env_s, pol_s = time.perf_counter() - t0 - (clock.total - c0), 0.0
     policy.reset(seed)
     cfg, N = env.cfg, env.num_uavs
     s, x = env.world_state()
@@ -81,11 +118,12 @@ def run_episode(env: FormationEnv, policy: Policy, seed: int | None = None,
     frames = [env.render()] if video_every else []
     reached = False
     while env.agents:
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), clock.total
         act = policy.act(obs)
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), clock.total
         obs, rew, term, _, info = env.step(act)
-        env_s, pol_s = env_s + time.perf_counter() - t2, pol_s + t2 - t1
+        env_s += time.perf_counter() - t2 - (clock.total - c2)
+        pol_s += t2 - t1 - (c2 - c1)
         s, x = env.world_state()
         structures.append(s)
         uavs.append(x)
@@ -114,6 +152,7 @@ def run_episode(env: FormationEnv, policy: Policy, seed: int | None = None,
     metrics["cost"] = float(cost)
     metrics["policy_ms_per_step"] = 1e3 * pol_s / max(steps, 1)
     metrics["env_ms_per_step"] = 1e3 * env_s / max(steps, 1)
+    metrics["compile_ms"] = 1e3 * clock.total
     return metrics, rec
 
 
@@ -158,6 +197,8 @@ def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
             out["gathered_rate"] = len(g) / len(episodes)
         elif k == "min_separation":
             out[k] = float(np.min([e[k] for e in episodes]))
+        elif k == "compile_ms":
+            out[k] = float(np.sum([e[k] for e in episodes]))
         else:
             out[k] = float(np.mean([float(e[k]) for e in episodes]))
     return out

@@ -109,3 +109,25 @@ def test_cli_rejects_a_missing_rllib_checkpoint_before_running(tmp_path: Path) -
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "RLlib checkpoint directory not found" in r.stderr
     assert not out.exists()
+
+
+def test_timings_exclude_compilation_and_report_it_apart() -> None:
+    """A policy whose first act() compiles a fresh (uncached) numba kernel: the compilation shows up
+    in compile_ms and not in policy_ms_per_step; a second episode compiles nothing."""
+    import numba
+
+    @numba.njit(cache=False)
+    def _scaled(u, k):  # pragma: no cover - compiled
+        return u * k
+
+    class CompilingPolicy(RandomPolicy):
+        def act(self, obs):
+            return {a: _scaled(u, 0.5) for a, u in super().act(obs).items()}
+
+    env = FormationEnv(CROWDED)
+    first, _ = run_episode(env, CompilingPolicy(env.cfg), seed=0)
+    second, _ = run_episode(env, CompilingPolicy(env.cfg), seed=0)
+    assert first["compile_ms"] > 10.0  # compiling even a one-line kernel takes tens of ms
+    assert first["policy_ms_per_step"] * first["steps"] < first["compile_ms"] / 2
+    assert second["compile_ms"] == 0.0
+    assert summarize([first, second])["compile_ms"] == pytest.approx(first["compile_ms"])

@@ -31,10 +31,12 @@ def _f(default: Any, unit: str, doc: str) -> Any:
 COORD_LIMIT = 1e6
 #: Largest speed [m/s] anywhere in the input (config speeds, v_c0, explicit UAV starts).
 SPEED_LIMIT = 1e3
+#: Smallest v_max and v_c_max [m/s]: speeds (up to SPEED_LIMIT) are divided by them.
+SPEED_MIN = 1e-3
 #: Largest positive length scale [m] of the config (a0, b0, d2, l1, l2, lookahead, ...).
 LENGTH_LIMIT = 1e5
-#: Smallest positive length [m] and sample time [s]: d_M = distance / a must not overflow
-#: for distances up to 2 * COORD_LIMIT (a0 = 1e-300 gave inf observations).
+#: Smallest positive length [m] and sample time [s]: quotients by them stay finite
+#: (d_M = distance / a with a0 = 1e-300 gave inf observations; so would dv / dt at dt = 1e-310).
 LENGTH_MIN = 1e-3
 #: Largest magnitude of an angle given in rad (heading, theta0, explicit UAV headings).
 ANGLE_LIMIT = 1e3
@@ -212,7 +214,6 @@ class FormationConfig:
         for key in ("a0", "b0"):
             _require(getattr(self, key) >= self.axis_min,
                      f"{key} must be >= axis_min={self.axis_min} m, got {key}={getattr(self, key)}")
-        _require(self.d1 < self.d2, f"d1 must be < d2 (J_col blend), got d1={self.d1}, d2={self.d2}")
         _require(any(u > 0 for u in self.structure_u_max),
                  "at least one structure input bound (u_v_max, u_alpha_max, u_theta_max, u_a_max, u_b_max) "
                  f"must be > 0, got {self.structure_u_max}")
@@ -277,7 +278,8 @@ class FormationConfig:
 FIELD_RULES: dict[str, tuple] = {
     "dt": ("real", LENGTH_MIN, 60.0, False),
     **{k: ("int", 1, HORIZON_LIMIT) for k in ("HP_uav", "HC_uav", "HP_ell", "HC_ell")},
-    **{k: ("real", 0.0, SPEED_LIMIT, True) for k in ("v0", "v_min", "v_max", "v_c_min", "v_c_max")},
+    **{k: ("real", 0.0, SPEED_LIMIT, False) for k in ("v0", "v_min", "v_c_min")},
+    **{k: ("real", SPEED_MIN, SPEED_LIMIT, False) for k in ("v_max", "v_c_max")},
     "dalpha_max": ("real", 0.0, 10.0, False),
     "u1_max": ("real", 0.0, SPEED_LIMIT, False),
     "d1": ("real", 0.0, LENGTH_LIMIT, False),

@@ -64,13 +64,31 @@ def test_int_fields_take_integers_only(key):
     ({"v_c_min": 6.0}, ("v_c_min", "v_c_max")),
     ({"a0": 5.0}, ("a0", "axis_min")),
     ({"b0": 50.0, "axis_min": 60.0}, ("b0", "axis_min")),
-    ({"d1": 40.0}, ("d1", "d2")),
     ({"u_v_max": 0.0, "u_alpha_max": 0.0, "u_a_max": 0.0, "u_b_max": 0.0}, ("u_v_max", "u_b_max")),
 ])
 def test_consistency_errors_name_both_keys(kwargs, names):
     with pytest.raises(ValueError) as err:
         FormationConfig(**kwargs)
     assert all(n in str(err.value) for n in names), str(err.value)
+
+
+def test_d1_above_d2_is_a_valid_j_col_blend():
+    """f(d, d1, d2) is 1 below d1 and 0 above d1 + d2 for any d2 > 0: d1 >= d2 is allowed."""
+    from formation_env.geometry import f_blend
+
+    cfg = FormationConfig(d1=30.0, d2=5.0)
+    d = np.array([0.0, 29.9, 30.0, 32.5, 35.0, 50.0])
+    np.testing.assert_allclose(f_blend(d, cfg.d1, cfg.d2), [1.0, 1.0, 1.0, 0.5, 0.0, 0.0], atol=1e-12)
+    with pytest.raises(ValueError, match=r"^d2 must be a finite number in \[0.001"):
+        FormationConfig(d2=0.0)  # d2 divides in f
+
+
+def test_speeds_may_reach_zero_but_the_ceilings_divide():
+    cfg = FormationConfig(v_min=0.0, v0=0.0, v_c_min=0.0)
+    assert (cfg.v_min, cfg.v0, cfg.v_c_min) == (0.0, 0.0, 0.0)
+    for key in ("v_max", "v_c_max"):
+        with pytest.raises(ValueError, match=rf"^{key} must be a finite number in \[0.001, "):
+            FormationConfig(v_min=0.0, v0=0.0, v_c_min=0.0, **{key: 0.0})
 
 
 def test_one_free_structure_input_is_enough():

@@ -281,9 +281,6 @@ def config_overrides(draw):
     axis = kw.get("axis_min", cfg.axis_min)
     for k in ("a0", "b0"):
         kw[k] = max(kw.get(k, getattr(cfg, k)), axis)
-    d1, d2 = kw.get("d1", cfg.d1), kw.get("d2", cfg.d2)
-    if d1 >= d2:
-        kw["d1"] = d2 / 2
     # The ellipse must hold the scenarios' 5 UAVs at the J_col spacing (FormationConfig.check_team_size).
     spacing = math.sqrt(math.pi * kw["a0"] * kw["b0"] / (math.sqrt(3) / 2 * 5.5))
     d1, d2 = kw.get("d1", cfg.d1), kw.get("d2", cfg.d2)

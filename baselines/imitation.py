@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 
 from formation_env import FormationEnv
 
+from .cli import setting
 from .learned import stack_observations
 from .sb3_policy import ActionScaling
 
@@ -42,20 +43,23 @@ F32 = NDArray[np.float32]
 class ImitationSettings:
     """What :func:`imitate` does (samples count agent-steps)."""
 
-    teacher: str = "mpc"  #: a baselines.policies spec
-    scenario: Any = "random"
-    team_sizes: tuple[int, ...] = (6, 8, 12, 14, 20)  #: 10 and 16, the evaluation sizes, are left out
-    samples: int = 1_200_000  #: teacher-flown agent-steps (round 0)
-    noise: float = 0.1  #: std of the noise on the executed teacher action, scaled units (DART)
-    dagger_rounds: int = 2
-    dagger_samples: int = 800_000  #: agent-steps per DAgger round
-    learner_share: float = 0.7  #: fraction of agents the learner flies in a DAgger round
-    epochs: int = 8
-    batch_size: int = 1024
-    learning_rate: float = 1e-3  #: Adam, cosine-annealed to 0 over each fit
-    holdout: int = 20_000  #: agent-steps held out to report the validation loss
-    #: ``random`` scenario: draw the layouts from seeds 0..layouts-1 (the env's default pool has 16)
-    layouts: int | None = 1000
+    teacher: str = "mpc"  #: a baselines.policies spec (the CLI's --imitate)
+    scenario: Any = "random"  #: the CLI takes the training's --scenario
+    team_sizes: tuple[int, ...] = setting((6, 8, 12, 14, 20), "team sizes drawn for the teacher's episodes (10 and "
+                                          "16, the evaluation sizes, are left out by default)")
+    samples: int = setting(1_200_000, "teacher-flown agent-steps (round 0)", flag="--imitation-samples")
+    noise: float = setting(0.1, "std of the noise on the executed teacher action, scaled units (DART)",
+                           flag="--dart-noise")
+    dagger_rounds: int = setting(2, "DAgger rounds after behaviour cloning")
+    dagger_samples: int = setting(800_000, "agent-steps per DAgger round")
+    learner_share: float = setting(0.7, "fraction of agents the learner flies in a DAgger round")
+    epochs: int = setting(8, "fit epochs per round", flag="--imitation-epochs")
+    batch_size: int = setting(1024, "fit minibatch size", flag="--imitation-batch-size")
+    learning_rate: float = setting(1e-3, "Adam learning rate, cosine-annealed to 0 over each fit",
+                                   flag="--imitation-lr")
+    holdout: int = setting(20_000, "agent-steps held out to report the validation loss", flag="--imitation-holdout")
+    layouts: int | None = setting(1000, "random scenario: draw the layouts from seeds 0..K-1 (the env's default "
+                                  "pool has 16)", flag="--imitation-layouts", metavar="K")
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "team_sizes", tuple(int(n) for n in self.team_sizes))

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from .learned import seed_sampling, stack_observations
+from .learned import SharedPolicy
 
 #: Name of the JSON file, in the training folder, that says how the checkpoint was trained.
 SETTINGS_FILE = "formation_rllib.json"
@@ -66,7 +66,7 @@ def load_settings(checkpoint: Path) -> dict[str, Any]:
                             "(write checkpoints with scripts/train_rllib.py)")
 
 
-class RLlibPolicy:
+class RLlibPolicy(SharedPolicy):
     """The shared PPO RLModule of an RLlib checkpoint, acting for every UAV of ``env``.
 
     ``checkpoint_dir`` is an algorithm checkpoint or a training folder (its newest
@@ -94,26 +94,18 @@ class RLlibPolicy:
             raise ValueError(f"observation size {self.obs_dim} does not match the checkpoint's {trained_dim} "
                              "(trained for another HP_uav, neighbours or obstacle_slots?)")
 
-    def reset(self, seed: int | None = None) -> None:
-        seed_sampling(seed, self.deterministic)
-
-    def act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        if not observations:
-            return {}
+    def actions(self, obs: np.ndarray) -> np.ndarray:
         import torch
         from ray.rllib.core import Columns
         from ray.rllib.utils.spaces.space_utils import clip_action, unsquash_action
 
-        agents, obs = stack_observations(observations, self.obs_dim)
         with torch.no_grad():
             out = self.module.forward_inference({Columns.OBS: torch.from_numpy(obs)})
             dist = self.module.get_inference_action_dist_cls().from_logits(out[Columns.ACTION_DIST_INPUTS])
             a = (dist.to_deterministic() if self.deterministic else dist).sample().numpy()
         # The same map from module output to env action as RLlib's module-to-env connector.
         if self.settings["normalize_actions"]:
-            u = np.stack([unsquash_action(x, self.action_space) for x in a])
-        elif self.settings["clip_actions"]:
-            u = np.stack([clip_action(x, self.action_space) for x in a])
-        else:
-            u = a
-        return {ag: np.asarray(u[i], np.float32) for i, ag in enumerate(agents)}
+            return np.stack([unsquash_action(x, self.action_space) for x in a])
+        if self.settings["clip_actions"]:
+            return np.stack([clip_action(x, self.action_space) for x in a])
+        return a

@@ -9,7 +9,10 @@ env's action box in SI units (``u1`` [m/s^2], ``u2`` [rad/s]).  One batched
 ``predict`` acts for all agents at once (the policy is shared by all UAVs).
 
 Without a settings file the model's actions are taken to be in env units
-already (with a warning).
+already (with a warning).  Given the ``env`` it will act in, the policy checks
+that the env's observation layout is the one the model was trained on (recorded
+in the settings file as ``observation_layout``); a settings file without that
+record (a model saved before it was written) is checked by size only.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .learned import seed_sampling, stack_observations
+from .learned import SharedPolicy, check_observation_layout, observation_layout
 
 #: Name of the JSON file, next to the model zip, that holds the wrapper settings.
 SETTINGS_FILE = "formation_sb3.json"
@@ -87,14 +90,17 @@ def _algo_class(name: str) -> Any:
         raise ValueError(f"unknown SB3 algorithm {name!r}") from e
 
 
-class SB3Policy:
+class SB3Policy(SharedPolicy):
     """A shared SB3 policy acting for every agent (Policy interface: ``reset(seed)``, ``act(obs) -> actions``).
 
     ``deterministic=True`` (default) uses the mean action.  With
     ``deterministic=False``, ``reset(seed)`` seeds torch's global generator.
+    ``env`` (anything with ``cfg``, e.g. the :class:`formation_env.FormationEnv` it will
+    act in): check its observation layout against the model's now (ValueError naming the
+    difference) rather than fail, or silently misread, at the first ``act``.
     """
 
-    def __init__(self, path: str | Path, deterministic: bool = True, device: str = "cpu") -> None:
+    def __init__(self, path: str | Path, deterministic: bool = True, device: str = "cpu", env: Any = None) -> None:
         path = Path(path)
         if not path.exists():
             raise FileNotFoundError(f"SB3 model not found: {path}")
@@ -113,6 +119,8 @@ class SB3Policy:
             self._identity = False
         self._init(model, scaling, settings, deterministic)
         self.path = path
+        if env is not None:
+            self.check_env(env)
 
     @classmethod
     def from_model(cls, model: Any, scaling: ActionScaling, deterministic: bool = True,
@@ -129,17 +137,19 @@ class SB3Policy:
         self.deterministic = deterministic
         self.obs_dim = int(np.prod(model.observation_space.shape))
 
-    def reset(self, seed: int | None = None) -> None:
-        seed_sampling(seed, self.deterministic)
+    def check_env(self, env: Any) -> None:
+        """Raise ValueError unless ``env.cfg`` gives the observation layout (or, for a model
+        without a recorded layout, the observation size) the model was trained on."""
+        where = str(self.path or "the model")
+        check_observation_layout(self.settings.get("observation_layout"), env.cfg, where)
+        size = len(observation_layout(env.cfg))
+        if size != self.obs_dim:
+            raise ValueError(f"observation size {size} of this env does not match the {self.obs_dim} that {where} "
+                             "was trained on (trained with other HP_uav, neighbours or obstacle_slots settings?)")
 
-    def act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        if not observations:
-            return {}
-        agents, obs = stack_observations(observations, self.obs_dim)
+    def actions(self, obs: NDArray[np.float32]) -> NDArray[np.float32]:
         a, _ = self.model.predict(obs, deterministic=self.deterministic)
-        a = np.asarray(a, np.float64).reshape(len(agents), -1)
+        a = np.asarray(a, np.float64).reshape(len(obs), -1)
         if self._identity:
-            u = np.clip(a, self.scaling.low, self.scaling.high).astype(np.float32)
-        else:
-            u = self.scaling.to_env(a)
-        return {ag: u[i] for i, ag in enumerate(agents)}
+            return np.clip(a, self.scaling.low, self.scaling.high).astype(np.float32)
+        return self.scaling.to_env(a)

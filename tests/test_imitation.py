@@ -224,7 +224,7 @@ def test_imitation_settings_survive_replace_and_to_dict():
         s.replace(imitation="mpc")
 
 
-def test_cli_imitation_flags(tmp_path):
+def test_cli_imitation_flags(tmp_path, capsys):
     import importlib.util
     from pathlib import Path
 
@@ -240,10 +240,12 @@ def test_cli_imitation_flags(tmp_path):
     assert s.ppo.encoder == "slots" and s.env_kwargs["random_pool"] == range(50)
     for bad, msg in ((["--dagger-rounds", "3"], "--dagger-rounds need --imitate"),
                      (["--random-pool", "0"], "--random-pool must be >= 1"),
-                     (["--imitate", "mpc", "--team-sizes", "1"], "imitation flags: .*team_sizes"),
-                     (["--imitate", "mpc", "--team-sizes", "a"], "--team-sizes must be")):
+                     (["--imitate", "mpc", "--team-sizes", "1"], "imitation flags: .*team_sizes")):
         with pytest.raises(ValueError, match=msg):
             cli.settings_from_args(cli._parser().parse_args(bad))
+    with pytest.raises(SystemExit) as e:  # not integers: refused while parsing
+        cli._parser().parse_args(["--imitate", "mpc", "--team-sizes", "a"])
+    assert e.value.code == 2 and "argument --team-sizes: must be comma-separated integers" in capsys.readouterr().err
 
 
 def test_shipped_model_flies_an_unseen_team_size_without_cost():

@@ -14,6 +14,7 @@ import torch
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.callbacks import BaseCallback
 
+from baselines.learned import check_observation_layout
 from baselines.policies import policy_factory
 from baselines.sb3_policy import SETTINGS_FILE, ActionScaling, SB3Policy
 from baselines.sb3_vec import SB3VecEnv
@@ -298,7 +299,7 @@ def test_supersuit_copies_get_distinct_seeds_for_any_num_cpus():
     for cpus in (0, 2):
         vec, _ = make_supersuit_vec_env(SCEN, n_envs=2, num_cpus=cpus, seed=5, max_cycles=24)
         try:
-            first[cpus] = vec.reset()  # continues the generators seeded with 5 and 6
+            first[cpus] = vec.reset()  # the first reset of copy k is seeded 5 + k
         finally:
             vec.close()
     np.testing.assert_array_equal(first[0], first[2])
@@ -336,3 +337,119 @@ def test_cli_builds_settings_and_rejects_bad_arguments(tmp_path):
         with pytest.raises(SystemExit) as e:
             cli.main([*bad, "--out", str(tmp_path)])
         assert e.value.code == 2
+
+
+# ---------------------------------------------------------------------------
+# The observation layout a model records
+# ---------------------------------------------------------------------------
+
+def test_saved_model_records_its_layout_and_rejects_another(trained):
+    from formation_env.observation import observation_labels
+
+    r, _ = trained
+    settings = json.loads((r.out / SETTINGS_FILE).read_text())
+    cfg = FormationEnv(SCEN).cfg
+    assert settings["observation_layout"] == observation_labels(cfg)
+    SB3Policy(r.model_path, env=FormationEnv(SCEN, num_uavs=5))  # same layout, other team size: accepted
+    with pytest.raises(ValueError, match=r"observation layout differs .* only in the model: o3\.dx, o3\.dy"):
+        SB3Policy(r.model_path, env=FormationEnv(SCEN, neighbours=3))
+    layout = settings["observation_layout"]
+    moved = [layout[0], *layout[2:], "extra"]  # same size, s0.x_c dropped
+    with pytest.raises(ValueError, match=r"entry 1 \('s0\.y_c' there, 's0\.x_c' here\); only in the model: extra; "
+                                         r"only here: s0\.x_c"):
+        check_observation_layout(moved, cfg, "that model")
+
+
+def test_a_model_without_a_layout_record_is_checked_by_size():
+    """The shipped model predates the record: it loads, and a different observation size is refused."""
+    from pathlib import Path
+
+    shipped = Path(__file__).resolve().parents[1] / "baselines" / "models" / "ppo_formation" / "model.zip"
+    assert "observation_layout" not in json.loads((shipped.parent / SETTINGS_FILE).read_text())
+    policy = SB3Policy(shipped, env=FormationEnv("paper_passage"))
+    assert policy.obs_dim == FormationEnv("paper_passage").observation_space("uav_0").shape[0]
+    with pytest.raises(ValueError, match="observation size 131 of this env does not match the 136"):
+        SB3Policy(shipped, env=FormationEnv("paper_passage", neighbours=6))
+
+
+def test_layout_difference_names_the_horizon_blocks():
+    from formation_env.config import FormationConfig
+    from formation_env.observation import observation_labels
+
+    trained = observation_labels(FormationConfig(HP_uav=10))
+    with pytest.raises(ValueError, match=r"only in the model: s10\.x_c, .*\(8 in all\)") as e:
+        check_observation_layout(trained, FormationConfig(HP_uav=9), "m.zip")
+    assert "m.zip" in str(e.value) and "only here" not in str(e.value)
+    check_observation_layout(trained, FormationConfig(HP_uav=10), "m.zip")
+    check_observation_layout(None, FormationConfig(HP_uav=6), "a legacy model")  # no record: passes
+
+
+# ---------------------------------------------------------------------------
+# monitor.csv and the generated CLI
+# ---------------------------------------------------------------------------
+
+def test_read_monitor_reads_what_sb3_writes(tmp_path):
+    from stable_baselines3.common.monitor import ResultsWriter
+
+    from baselines.training import read_monitor
+
+    writer = ResultsWriter(str(tmp_path / "monitor.csv"), header={"t_start": 0.0}, extra_keys=("cost", "raw_return"))
+    rows = [{"r": -3.0, "l": 24, "t": 0.5, "cost": 1.0, "raw_return": -2.0},
+            {"r": -1.0, "l": 12, "t": 0.2, "cost": 0.0, "raw_return": -1.0},
+            {"r": -2.0, "l": 24, "t": 0.5, "cost": 2.0, "raw_return": -2.0}]
+    for row in rows:
+        writer.write_row(row)
+    writer.close()
+    mon = read_monitor(tmp_path / "monitor.csv")
+    np.testing.assert_array_equal(mon["t"], [0.2, 0.5, 0.5])  # sorted by time, ties in file order
+    np.testing.assert_array_equal(mon["r"], [-1.0, -3.0, -2.0])
+    np.testing.assert_array_equal(mon["cost"], [0.0, 1.0, 2.0])
+    np.testing.assert_array_equal(mon["timesteps"], [12, 36, 60])
+    assert mon["l"].dtype.kind == "i"
+    empty = ResultsWriter(str(tmp_path / "empty.monitor.csv"), header={"t_start": 0.0})
+    empty.close()
+    assert len(read_monitor(tmp_path / "empty.monitor.csv")["r"]) == 0
+
+
+def test_a_new_setting_is_one_line_and_gets_its_flag():
+    import argparse
+    import dataclasses
+
+    from baselines.cli import add_flags, changed_flags, flag_values, setting
+
+    @dataclasses.dataclass(frozen=True)
+    class Demo:
+        alpha: float = setting(0.5, "a new setting")
+        sizes: tuple[int, ...] = setting((1, 2), "layer sizes")
+        on: bool = setting(True, "switch it off", flag="--no-on")
+        budget_s: float | None = setting(None, "budget in minutes", flag="--budget", scale=60.0)
+        mode: str = setting("a", "a mode", choices=("a", "b"))
+        hidden: int = 3  # no help text: no flag
+
+    p = argparse.ArgumentParser()
+    add_flags(p, Demo, "demo")
+    args = p.parse_args(["--alpha", "0.25", "--sizes", "3,4", "--no-on", "--budget", "2", "--mode", "b"])
+    assert Demo(**flag_values(args, Demo, "demo")) == Demo(alpha=0.25, sizes=(3, 4), on=False, budget_s=120.0, mode="b")
+    assert changed_flags(args, Demo, "demo") == ["--alpha", "--sizes", "--no-on", "--budget", "--mode"]
+    assert Demo(**flag_values(p.parse_args([]), Demo, "demo")) == Demo()
+    for bad in (["--hidden", "4"], ["--sizes", "x"], ["--mode", "c"]):
+        with pytest.raises(SystemExit):
+            p.parse_args(bad)
+
+
+def test_cli_keeps_every_flag_of_the_readme_command():
+    """The README's imitation command builds the settings the shipped model records."""
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("train_sb3", root / "scripts" / "train_sb3.py")
+    cli = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cli)
+    line = next(x for x in (root / "README.md").read_text().splitlines() if "scripts/train_sb3.py --" in x)
+    argv = line.split("scripts/train_sb3.py", 1)[1].split()
+    got = cli.settings_from_args(cli._parser().parse_args(argv)).to_dict()
+    shipped = json.loads((root / "baselines" / "models" / "ppo_formation" / SETTINGS_FILE).read_text())["training"]
+    for d in (got, shipped):
+        d.pop("log_formats")
+    assert got == shipped

@@ -12,7 +12,7 @@ Without a settings file the model's actions are taken to be in env units
 already (with a warning).  Given the ``env`` it will act in, the policy checks
 that the env's observation layout is the one the model was trained on (recorded
 in the settings file as ``observation_layout``); a settings file without that
-record (a model saved before it was written) is checked by size only.
+record is checked by size only.
 """
 
 from __future__ import annotations
@@ -96,8 +96,8 @@ class SB3Policy(SharedPolicy):
     ``deterministic=True`` (default) uses the mean action.  With
     ``deterministic=False``, ``reset(seed)`` seeds torch's global generator.
     ``env`` (anything with ``cfg``, e.g. the :class:`formation_env.FormationEnv` it will
-    act in): check its observation layout against the model's now (ValueError naming the
-    difference) rather than fail, or silently misread, at the first ``act``.
+    act in): its observation layout is checked against the model's at load (ValueError naming
+    the difference) rather than fail, or be silently misread, at the first ``act``.
     """
 
     def __init__(self, path: str | Path, deterministic: bool = True, device: str = "cpu", env: Any = None) -> None:

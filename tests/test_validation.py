@@ -1,7 +1,7 @@
 """Input validation (issue 9, docs/model.md §Validation).
 
-1. Every input the issue lists gets a clear error when the env is built (the
-   message names the key and the value), aliasing is gone, and the scattered
+1. Every bad input gets a clear error when the env is built (the message names
+   the key and the value), the caller's arrays are copied, and the scattered
    start always terminates.
 2. A hypothesis fuzz over configs, scenarios and actions: finite outputs,
    observations inside their space, ``-reward == reward_scale * sum(J terms)``,
@@ -127,7 +127,7 @@ def test_env_obstacles_keyword_names_the_obstacle_input(obstacles):
 
 def test_caller_arrays_are_copied():
     """5. Changing the caller's arrays after construction changes nothing in the env."""
-    square = np.array(SQUARE)  # counter-clockwise float64: the old code kept this very array
+    square = np.array(SQUARE)  # counter-clockwise float64: the one array a no-copy check could keep
     starts = np.array([[0.0, -20.0, 4.0, 0.0], [0.0, 20.0, 4.0, 0.0]])
     e = FormationEnv(Scenario(target=(800.0, 0.0), start=(0.0, 0.0), obstacles=(square,), num_uavs=2,
                               uav_start=starts), max_cycles=3)
@@ -212,7 +212,7 @@ def test_scenario_values_are_normalized():
 
 
 def _scattered_reference(rng, n, centre, half, cfg):
-    """The scattered start before issue 9 (unbounded relaxation), for the equality check."""
+    """Rejection sampling with unbounded relaxation: the oracle of the bounded one where that ends in time."""
     sep, pos, attempt = cfg.d1 + cfg.d2, [], 0
     while len(pos) < n:
         p = centre + rng.uniform(-half, half, 2)
@@ -225,7 +225,7 @@ def _scattered_reference(rng, n, centre, half, cfg):
 
 
 @pytest.mark.parametrize(("n", "half"), [(8, 250.0), (3, 200.0), (16, 150.0), (1, 300.0)])
-def test_scattered_start_unchanged_where_it_terminated(n, half):
+def test_scattered_start_equals_unbounded_relaxation_where_that_ends(n, half):
     cfg = FormationConfig()
     for seed in range(3):
         new = _scattered(np.random.default_rng(seed), n, np.array([10.0, -5.0]), half, cfg)

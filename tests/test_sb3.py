@@ -446,7 +446,8 @@ def test_cli_keeps_every_flag_of_the_readme_command():
     spec = importlib.util.spec_from_file_location("train_sb3", root / "scripts" / "train_sb3.py")
     cli = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(cli)
-    line = next(x for x in (root / "README.md").read_text().splitlines() if "scripts/train_sb3.py --" in x)
+    line = next(x for x in (root / "README.md").read_text().splitlines()
+                if "scripts/train_sb3.py --" in x and "--imitate mpc" in x)
     argv = line.split("scripts/train_sb3.py", 1)[1].split()
     got = cli.settings_from_args(cli._parser().parse_args(argv)).to_dict()
     shipped = json.loads((root / "baselines" / "models" / "ppo_formation" / SETTINGS_FILE).read_text())["training"]

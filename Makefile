@@ -29,7 +29,7 @@ $(CLIENTS_VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(CLIENTS_VENV)
 	$(CPY) -m pip install --quiet --upgrade pip
 	$(CPY) -m pip install --quiet torch==$(TORCH_VERSION) $(TORCH_PIP_ARGS)
-	$(CPY) -m pip install --quiet -e ".[rl,dev,rllib,benchmarl]" torch==$(TORCH_VERSION)
+	$(CPY) -m pip install --quiet -e ".[rl,viz,dev,rllib,benchmarl]" torch==$(TORCH_VERSION)
 	touch $@
 
 demo: setup  ## the paper's passage scenario with the MPC baseline: metrics, video, plots in runs/demo
@@ -40,7 +40,7 @@ test: setup
 
 # RLlib (local Ray), TorchRL and BenchMARL clients; one thread per torch process on small CPUs.
 test-clients: setup-clients
-	OMP_NUM_THREADS=1 $(CPY) -m pytest tests/test_rllib.py tests/test_torchrl.py
+	OMP_NUM_THREADS=1 $(CPY) -m pytest tests/test_rllib.py tests/test_torchrl.py tests/test_benchmarl.py
 
 lint: setup
 	$(VENV)/bin/ruff check .

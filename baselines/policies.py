@@ -12,10 +12,11 @@ spec                        policy
 ``pursuit``                 :class:`PursuitPolicy`, a hand-written sanity baseline
 ``sb3:PATH``                a Stable-Baselines3 model zip (:mod:`baselines.sb3_policy`)
 ``rllib:CHECKPOINT_DIR``    an RLlib checkpoint (:mod:`baselines.rllib_policy`)
+``benchmarl:DIR``            a ``scripts/train_benchmarl.py`` run (:mod:`baselines.benchmarl_policy`)
 ==========================  ===================================================
 
 Every policy implements :class:`formation_env.policy.Policy`.  Heavy
-dependencies (SB3, Ray) are imported only when their spec is asked for.
+dependencies (SB3, Ray, BenchMARL) are imported only when their spec is asked for.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
-POLICY_NAMES = ("mpc", "mpc_eq19", "random", "pursuit", "sb3:PATH", "rllib:CHECKPOINT_DIR")
+POLICY_NAMES = ("mpc", "mpc_eq19", "random", "pursuit", "sb3:PATH", "rllib:CHECKPOINT_DIR", "benchmarl:DIR")
 
 
 def check_policy_spec(spec: str) -> None:
@@ -62,6 +63,9 @@ def check_policy_spec(spec: str) -> None:
     elif spec.startswith("rllib:"):
         if not Path(spec[6:]).is_dir():
             raise FileNotFoundError(f"RLlib checkpoint directory not found: {spec[6:]}")
+    elif spec.startswith("benchmarl:"):
+        if not Path(spec[10:]).is_dir():
+            raise FileNotFoundError(f"BenchMARL run directory not found: {spec[10:]}")
     elif spec not in ("mpc", "mpc_eq19", "random", "pursuit"):
         raise ValueError(f"unknown policy {spec!r}; choose one of {POLICY_NAMES}")
 
@@ -81,6 +85,10 @@ def make_policy(spec: str, env: Any) -> Policy:
         from .sb3_policy import SB3Policy
 
         return SB3Policy(Path(spec[4:]))
+    if spec.startswith("benchmarl:"):
+        from .benchmarl_policy import BenchMARLPolicy
+
+        return BenchMARLPolicy(Path(spec[10:]), env)
     from .rllib_policy import RLlibPolicy
 
     return RLlibPolicy(Path(spec[6:]), env)

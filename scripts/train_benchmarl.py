@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Train a BenchMARL algorithm on the batched TorchRL env (one thread, CPU-sized settings).
+r"""Train a BenchMARL algorithm on the batched TorchRL env (one thread, CPU-sized settings).
 
     OMP_NUM_THREADS=1 .venv-clients/bin/python scripts/train_benchmarl.py --algorithm mappo \
         --scenario random --frames 200000 --out runs/benchmarl
@@ -35,10 +35,10 @@ if str(ROOT) not in sys.path:  # run as a script from anywhere: baselines/ is be
 ON_POLICY = ("mappo", "ippo")
 ALGORITHMS = {"mappo": "MappoConfig", "ippo": "IppoConfig", "masac": "MasacConfig", "iddpg": "IddpgConfig"}
 #: CPU-sized defaults (docs/model.md §Batched TorchRL env has the measurements behind them): a batch
-#: of 256 sub-envs x 24 steps per iteration, 4 passes over it in minibatches of 2048 (on-policy);
-#: off-policy: 256 gradient steps on 1024-frame samples per 6144 collected frames.
-DEFAULTS = {"num_envs": 256, "frames_per_batch": 6144, "minibatch_size": 2048, "minibatch_iters": 12,
-            "off_policy_steps": 256, "off_policy_batch": 1024, "memory_size": 300_000}
+#: of 256 sub-envs x 24 steps per iteration, 4 passes (epochs) over it in minibatches of 2048, MLPs
+#: 128-128 (on-policy); off-policy: 32 gradient steps on 1024-frame samples per 6144 collected frames.
+DEFAULTS = {"num_envs": 256, "frames_per_batch": 6144, "minibatch_size": 2048, "minibatch_iters": 4,
+            "off_policy_steps": 32, "off_policy_batch": 1024, "memory_size": 300_000, "net_arch": "128,128"}
 REWARD_SCALE = 1e-4  # see the README: value targets within the clip range
 
 
@@ -54,7 +54,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                    help="frames collected per iteration")
     p.add_argument("--minibatch-size", type=int, default=DEFAULTS["minibatch_size"], help="on-policy minibatch")
     p.add_argument("--minibatch-iters", type=int, default=DEFAULTS["minibatch_iters"],
-                   help="on-policy minibatch updates per iteration")
+                   help="on-policy passes (epochs) over each batch, in minibatches")
     p.add_argument("--off-policy-steps", type=int, default=DEFAULTS["off_policy_steps"],
                    help="off-policy gradient steps per iteration")
     p.add_argument("--off-policy-batch", type=int, default=DEFAULTS["off_policy_batch"],
@@ -64,8 +64,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--reward-scale", type=float, default=REWARD_SCALE)
     p.add_argument("--eval-episodes", type=int, default=8, help="evaluation sub-envs (one episode each)")
     p.add_argument("--eval-every", type=int, default=None,
-                   help="frames between evaluations (default: about 5 per run; rounded to whole batches)")
-    p.add_argument("--net-arch", default="256,256", help="hidden layer sizes of policy and critic")
+                   help="frames between evaluations (default: half the run, so 3 evaluations; whole batches)")
+    p.add_argument("--net-arch", default=DEFAULTS["net_arch"], help="hidden layer sizes of policy and critic")
     p.add_argument("--lr", type=float, default=3e-4)
     args = p.parse_args(argv)
     if args.frames < 1 or args.num_envs < 1 or args.frames_per_batch < args.num_envs:
@@ -82,7 +82,7 @@ def experiment_config(args: argparse.Namespace, out: Path) -> Any:
 
     cfg = ExperimentConfig.get_from_yaml()
     batches = -(-args.frames // args.frames_per_batch)
-    every = args.eval_every or max(1, batches // 5) * args.frames_per_batch
+    every = args.eval_every or max(1, batches // 2) * args.frames_per_batch
     every = max(args.frames_per_batch, every // args.frames_per_batch * args.frames_per_batch)
     cfg.max_n_frames, cfg.max_n_iters = batches * args.frames_per_batch, None
     cfg.lr = args.lr

@@ -96,3 +96,57 @@ def test_rllib_wrapper_renders() -> None:
     frame = wrapped.render()  # RLlib passes its own render_mode positionally
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
     wrapped.close()
+
+
+# ---------------------------------------------- the vector route: native vector env per env runner
+def _train_rllib_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("train_rllib", ROOT / "scripts" / "train_rllib.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_team_vector_env_is_the_vector_env_flattened() -> None:
+    from formation_env.vector import FormationVectorEnv
+
+    team = _train_rllib_module().make_team_vector_env({"scenario": SCENARIO, "max_cycles": 5, "num_envs": 3})
+    ref = FormationVectorEnv(3, SCENARIO, max_cycles=5)
+    obs, _ = team.reset(seed=4)
+    obs_ref, _ = ref.reset(seed=4)
+    assert team.single_observation_space.shape == (obs_ref.shape[1] * obs_ref.shape[2],)
+    np.testing.assert_array_equal(obs, obs_ref.reshape(3, -1))
+    u = np.random.default_rng(0).uniform(-1, 1, (3, 16)).astype(np.float32)
+    obs, r, term, trunc, infos = team.step(u)
+    obs_ref, r_ref, term_ref, trunc_ref, _ = ref.step(u.reshape(3, 8, 2))
+    np.testing.assert_array_equal(obs, obs_ref.reshape(3, -1))
+    np.testing.assert_allclose(r, r_ref.mean(1))
+    assert infos == {} and (term == term_ref).all() and (trunc == trunc_ref).all()
+
+
+def test_vector_route_trains_and_its_team_module_acts(tmp_path: Path) -> None:
+    cmd = [sys.executable, str(ROOT / "scripts" / "train_rllib.py"), "--scenario", SCENARIO, "--iterations", "1",
+           "--out", str(tmp_path), "--num-cpus", "1", "--route", "vector", "--envs-per-runner", "4",
+           "--train-batch-size", "200", "--minibatch-size", "100", "--num-epochs", "1", "--max-cycles", "50",
+           "--net-arch", "32", "--seed", "3"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "RAY_DEDUP_LOGS": "0"}
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=ROOT)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    rows = [json.loads(line) for line in (tmp_path / "progress.jsonl").read_text().splitlines()]
+    assert rows[0]["env_steps"] >= 200 and np.isfinite(rows[0]["vf_loss"])
+    settings = json.loads((tmp_path / SETTINGS_FILE).read_text())
+    assert settings["route"] == "vector" and settings["module_id"] == "default_policy"
+    import torch
+    from ray.rllib.core import Columns
+    from ray.rllib.core.rl_module.rl_module import RLModule
+
+    module = RLModule.from_checkpoint(resolve_checkpoint(tmp_path) / "learner_group" / "learner" / "rl_module"
+                                      / "default_policy")
+    one = formation_env.parallel_env(SCENARIO)
+    obs, _ = one.reset(seed=0)
+    team_obs = torch.from_numpy(np.concatenate([obs[a] for a in one.possible_agents])[None])
+    out = module.forward_inference({Columns.OBS: team_obs})
+    assert out[Columns.ACTION_DIST_INPUTS].shape == (1, 2 * 8 * 2)  # mean and log-std of every UAV's 2 inputs
+    with pytest.raises(ValueError, match="observation size"):  # rllib:DIR flies per-UAV modules only
+        RLlibPolicy(tmp_path, one)

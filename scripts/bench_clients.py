@@ -14,8 +14,9 @@ Sections:
 - benchmarl: ``scripts/train_benchmarl.py`` (MAPPO, its CPU-sized defaults, ``random``): collection
   frames/s and end-to-end frames/s (start-up, training and evaluation included) as ratios to the
   pettingzoo rollout measured in this run;
-- rllib: PPO sampling env-steps/s for 0, 1 and 2 env runners: the vector route
-  (``--route vector``) vs the PettingZoo route with today's settings (one env per runner).
+- rllib: PPO env-steps/s for 0, 1 and 2 env runners, steps over iteration time (sampling and a
+  one-epoch update, so a lower bound on sampling): the vector route (``--route vector``) vs the
+  PettingZoo route with today's settings (one env per runner).
 
 Rows alternate the contenders over rounds (the machine is shared); ratios are medians of the
 per-round ratios.  A frame is one sub-env step (all UAVs), an env-step likewise.
@@ -141,8 +142,9 @@ def bench_benchmarl(quick: bool, pz_rate: float | None) -> None:
 
 
 def _rllib_rate(route: str, runners: int, iterations: int) -> float:
-    """Median sampling env-steps/s of iterations 2.. of a short train_rllib.py run (today's
-    settings on the pettingzoo route: train batch 4000, one env per runner)."""
+    """Median env-steps per second of iteration (sampling plus a one-epoch PPO update) over
+    iterations 2.. of a short train_rllib.py run (today's settings on the pettingzoo route:
+    train batch 4000, one env per runner)."""
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, str(ROOT / "scripts" / "train_rllib.py"), "--scenario", "paper_passage",
                "--route", route, "--num-env-runners", str(runners), "--iterations", str(iterations),
@@ -151,12 +153,14 @@ def _rllib_rate(route: str, runners: int, iterations: int) -> float:
         if run.returncode:
             sys.exit(f"train_rllib failed:\n{run.stderr[-3000:]}")
         rows = [json.loads(x) for x in (Path(tmp) / "progress.jsonl").read_text().splitlines()]
-    rates = [r["env_steps_per_s"] for r in rows[1:] if r["env_steps_per_s"]]
+    rates = [r["env_steps_per_iteration_s"] for r in rows[1:] if r["env_steps_per_iteration_s"]]
+    if not rates:
+        sys.exit(f"train_rllib reported no env steps after its first iteration: {rows}")
     return statistics.median(rates)
 
 
 def bench_rllib(quick: bool) -> None:
-    print("## RLlib PPO sampling env-steps/s (paper_passage; vector route: 64 sub-envs per runner)")
+    print("## RLlib PPO env-steps per iteration second (paper_passage; vector route: 64 sub-envs per runner)")
     its = 2 if quick else 3
     for runners in (0, 1, 2):
         r = _side_by_side(lambda n=runners: _rllib_rate("vector", n, its),

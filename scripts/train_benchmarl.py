@@ -151,9 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     if not timer.curve or timer.curve[-1]["frames"] != experiment.total_frames:
         experiment.evaluate()  # the final policy's evaluation
     wall_s = time.perf_counter() - T_START
-    env = experiment.test_env
-    save_policy(experiment.policy, out, env_kwargs, args.algorithm, env.num_uavs if hasattr(env, "num_uavs")
-                else len(experiment.group_map["uav"]), int(experiment.observation_spec["uav", "observation"].shape[-1]))
+    save_policy(experiment.policy, out, env_kwargs, args.algorithm, len(experiment.group_map["uav"]),
+                int(experiment.observation_spec["uav", "observation"].shape[-1]))
     frames, s = experiment.total_frames, timer.seconds
     steady = frames - args.frames_per_batch
     summary = {

@@ -149,7 +149,10 @@ def summary(i: int, result: dict[str, Any], wall: float) -> dict[str, Any]:
            "episode_len_mean": _number(runners.get("episode_len_mean")),
            **{k: _number(learner.get(k)) for k in ("vf_loss", "vf_explained_var", "policy_loss", "entropy")},
            "sample_s": sample_s, "iteration_s": wall}
+    # RLlib's sampling timer is smoothed over iterations (with remote runners it carries their start-up
+    # for a while); steps over the whole iteration, the PPO update included, is the conservative rate.
     row["env_steps_per_s"] = row["env_steps"] / sample_s if row["env_steps"] and sample_s else None
+    row["env_steps_per_iteration_s"] = row["env_steps"] / wall if row["env_steps"] and wall else None
     return row
 
 

@@ -7,6 +7,7 @@ wrapper, so ``pettingzoo.test.max_cycles_test(formation_env.formation_v0)`` work
 
 from __future__ import annotations
 
+import os
 from collections import deque
 from collections.abc import Mapping
 from typing import Any, ClassVar
@@ -22,13 +23,13 @@ from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 from .actions import check_action, check_actions
 from .config import CONFIG_KEYS, FormationConfig, check_int, check_known_keys
 from .costs import UAV_TERMS
+from .episodes import EpisodeFactory
+from .families import levels
 from .guidance import reference_path
-from .layouts import apply_layout
 from .observation import observation_bounds, observation_size
 from .rendering import Renderer, RenderFrame, episode_frame, world_extent  # pygame loads only when drawing
-from .scenarios import MAX_CYCLES_LIMIT, Scenario, check_obstacles, make_scenario, random_layout
+from .scenarios import MAX_CYCLES_LIMIT, NAMED_SCENARIOS, Scenario, check_obstacles, make_scenario
 from .simulator import Simulator, UAVFacts, structure_blocks
-from .structure_mpc import StructurePlan, plan_structure
 
 FloatArray = NDArray[np.float64]
 
@@ -126,8 +127,10 @@ class FormationEnv(ParallelEnv, EzPickle):
     The structure starts at the scenario's start (``a0 = 200 m``,
     ``b0 = 100 m``, long axis across the path); UAVs start from
     ``scenario.uav_states0(rng)`` (a line inside the ellipse or seeded
-    scattered positions).  The ``random`` scenario draws one layout of its pool
-    per reset.  All randomness comes from ``np.random.default_rng(seed)``.
+    scattered positions).  A family (``random``, or one registered with
+    :func:`formation_env.families.register_family`) draws one of its levels per
+    reset (:attr:`episodes`, a layout pool: each level drawn and planned once per
+    process).  All randomness comes from ``np.random.default_rng(seed)``.
 
     ## Episode End
 
@@ -156,7 +159,12 @@ class FormationEnv(ParallelEnv, EzPickle):
     | ``target`` | scenario's | ``(x, y)`` [m] |
     | ``weights`` | ``"default"`` | weight preset, ``"default"`` or ``"paper"`` |
     | ``max_cycles`` | scenario's (600) | truncation step |
-    | ``random_pool`` | scenario's | seeds of the layouts each reset draws from (``random``: 16 seeds; any number) |
+    | ``random_pool`` | scenario's | seeds (levels) each reset draws a layout from (``random``: 16 seeds; any number) |
+    | ``num_levels`` | 16 (test: 100) | Procgen-style levels instead of ``random_pool``: this many seeds... |
+    | ``start_level`` | 0 | ... from this one ... |
+    | ``split`` | ``"train"`` | ... below 1,000,000 (``"train"``) or in the held-out range from it (``"test"``) |
+    | ``plan_cache`` | ``None`` | disk plan cache: None (``FORMATION_ENV_PLAN_CACHE``; on), False, True, a directory |
+    | ``plan_workers`` | one per CPU | processes that plan a pool's missing levels at the first reset (0/1: none) |
     | ``render_mode`` | ``None`` | ``"human"`` or ``"rgb_array"`` |
     | ``render_camera`` | ``"follow"`` | ``"follow"`` or ``"overview"`` |
     | ``neighbours`` | 7 | nearest other UAVs observed (slots, with a mask) |
@@ -164,8 +172,8 @@ class FormationEnv(ParallelEnv, EzPickle):
     | ``reward_scale`` | 1.0 | factor of the reward (the infos keep the unscaled terms) |
     | any config key | Table I | e.g. ``dt``, ``HP_uav``, ``v_max``, ``w_t`` (2) |
 
-    (1) ``"paper_passage"`` (Fig. 7), ``"paper_gathering"`` (Fig. 6) or
-    ``"random"``.  (2) Every field of :class:`~formation_env.config.FormationConfig`
+    (1) ``"paper_passage"`` (Fig. 7), ``"paper_gathering"`` (Fig. 6), ``"random"``
+    or any registered family.  (2) Every field of :class:`~formation_env.config.FormationConfig`
     and of its weight dataclasses.
 
     Unknown keywords raise ``TypeError``.  Pickling rebuilds the env from its
@@ -193,13 +201,19 @@ class FormationEnv(ParallelEnv, EzPickle):
         weights: str = "default",
         max_cycles: int | None = None,
         random_pool: Any = None,
+        num_levels: int | None = None,
+        start_level: int = 0,
+        split: str = "train",
+        plan_cache: bool | str | os.PathLike | None = None,
+        plan_workers: int | None = None,
         render_mode: str | None = None,
         render_camera: str = "follow",
         **config: Any,
     ) -> None:
         EzPickle.__init__(self, scenario, num_uavs=num_uavs, obstacles=obstacles, target=target, weights=weights,
-                          max_cycles=max_cycles, random_pool=random_pool, render_mode=render_mode,
-                          render_camera=render_camera, **config)
+                          max_cycles=max_cycles, random_pool=random_pool, num_levels=num_levels,
+                          start_level=start_level, split=split, plan_cache=plan_cache, plan_workers=plan_workers,
+                          render_mode=render_mode, render_camera=render_camera, **config)
         check_known_keys(config, CONFIG_KEYS, "FormationEnv")
         _check_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
         _check_choice("render_camera", render_camera, RENDER_CAMERAS)
@@ -211,8 +225,15 @@ class FormationEnv(ParallelEnv, EzPickle):
         self._layout_overrides = {k: (check_obstacles(v) if k == "obstacles" else v)
                                   for k, v in given.items() if v is not None}
         extra = {} if num_uavs is None else {"num_uavs": num_uavs}
+        if (num_levels, start_level, split) != (None, 0, "train"):
+            if random_pool is not None:
+                raise ValueError("give the levels either as random_pool or as num_levels / start_level / split")
+            if isinstance(scenario, str) and scenario in NAMED_SCENARIOS:
+                raise ValueError(f"num_levels / start_level / split select a family's levels; {scenario!r} is a "
+                                 "fixed scenario")
+            random_pool = levels(num_levels, start_level, split)
         if random_pool is not None:  # the seeds each reset draws a layout from (any number, checked by Scenario)
-            iterable = hasattr(random_pool, "__iter__") and not isinstance(random_pool, (str, bytes))
+            iterable = hasattr(random_pool, "__iter__") and not isinstance(random_pool, (str, bytes, range))
             extra["random_pool"] = tuple(random_pool) if iterable else random_pool
         self.scenario = make_scenario(scenario, **extra, **self._layout_overrides)
         self.cfg.check_team_size(self.scenario.num_uavs)
@@ -221,6 +242,10 @@ class FormationEnv(ParallelEnv, EzPickle):
             # (random layouts are drawn passable); the path is cached for the planner.
             reference_path(self.scenario, self.cfg)
         self.max_cycles = self.scenario.max_cycles
+        if plan_workers is not None:
+            check_int("plan_workers", plan_workers, 0, 1024)
+        #: The episode factory (a layout pool for families), shared with the vector env built on this env.
+        self.episodes = EpisodeFactory(self.scenario, self.cfg, self._layout_overrides, plan_cache, plan_workers)
         n = self.scenario.num_uavs
         self.possible_agents = [f"uav_{i}" for i in range(n)]
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
@@ -272,7 +297,7 @@ class FormationEnv(ParallelEnv, EzPickle):
         check_int("max_cycles", self.max_cycles, 1, MAX_CYCLES_LIMIT, "steps")
         if seed is not None or self._rng is None:
             self._rng = np.random.default_rng(seed)
-        self.layout, self.plan, x0 = self._new_episode(self._rng)
+        self.layout, self.plan, x0 = self.episodes.new(self._rng, self.max_cycles)
         self._t = 0
         self._structure = self.plan.states[0]
         sim = self._sim
@@ -288,25 +313,6 @@ class FormationEnv(ParallelEnv, EzPickle):
         if self.render_mode == "human":
             self.render()
         return obs, infos
-
-    def _new_episode(self, rng: np.random.Generator) -> tuple[Scenario, StructurePlan, FloatArray]:
-        """An episode's layout, its structure plan and the initial UAV states, from ``rng`` only."""
-        layout = self._draw_layout(rng)
-        return layout, plan_structure(layout, self.cfg), np.asarray(layout.uav_states0(rng, self.cfg), float)
-
-    def _draw_layout(self, rng: np.random.Generator) -> Scenario:
-        """This episode's scenario; its max_cycles is the env's, so the plan covers the episode
-        (``max_cycles`` is a public attribute that PettingZoo's tests overwrite)."""
-        scen = self.scenario
-        if scen.random_pool:
-            pool = scen.random_pool
-            drawn = random_layout(int(pool[int(rng.integers(len(pool)))]), scen.num_uavs)
-            # The drawn route and obstacles replace the base's; every other field (goal_radius,
-            # uav_start, ...) stays, and the env's max_cycles (the family's bound) is kept below.
-            scen = apply_layout(scen, drawn).with_(**self._layout_overrides)
-        if scen.max_cycles != self.max_cycles:
-            scen = scen.with_(max_cycles=self.max_cycles)
-        return scen
 
     # -------------------------------------------------------------------- step
     def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:

@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import FormationConfig
-from .scenarios import Scenario
+from .scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 

@@ -11,9 +11,10 @@ offsets, down to gaps alternating +-150 m at 500 m (the structure slows down for
 them: docs/model.md §Guidance).  Every layout is
 passable: it is redrawn from the same seed's stream until
 :func:`formation_env.guidance.reference_path` finds a passage at least
-``2 * l1`` wide (default config).  The pool is the user's choice: any
-collection of seeds (``random_pool``), as large as wanted; every seed is a
-different layout.
+``2 * l1`` wide for the config given (the env passes its own).  The pool is the
+user's choice: any collection of seeds (``random_pool``, or ``num_levels`` /
+``start_level`` / ``split`` of :mod:`formation_env.families`), as large as wanted;
+every seed is a different layout.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from numpy.typing import NDArray
 
 from .config import FormationConfig, check_known_keys
 from .guidance import reference_path
-from .scenarios import Scenario
+from .scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 
@@ -60,12 +61,13 @@ def family_max_cycles(opt: LayoutOptions = LayoutOptions()) -> int:
     return int(longest / 3.0) + 200
 
 
-def random_layout(seed: int, num_uavs: int = 8, **options: Any) -> Scenario:
-    """One passable random layout; ``options`` override :class:`LayoutOptions` fields."""
+def random_layout(seed: int, num_uavs: int = 8, cfg: FormationConfig | None = None, **options: Any) -> Scenario:
+    """One layout passable for ``cfg`` (default: :class:`FormationConfig()`; the env passes its own);
+    ``options`` override :class:`LayoutOptions` fields."""
     check_known_keys(options, tuple(f.name for f in fields(LayoutOptions)), "random_layout")
     opt = replace(LayoutOptions(), **options)
     rng = np.random.default_rng(seed)
-    cfg = FormationConfig()
+    cfg = FormationConfig() if cfg is None else cfg
     for _ in range(opt.max_redraws):
         scen = _draw(rng, opt, seed, num_uavs)
         try:

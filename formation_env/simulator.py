@@ -26,7 +26,7 @@ from .costs import UAV_TERMS, uav_cost_terms, uav_geometry
 from .dynamics import ALPHA_C, SA, SB, THETA, XC, YC
 from .observation import AXIS_LIMIT, POSITION_LIMIT, VELOCITY_LIMIT, observation_size, others_index
 from .observation import points_in_convex_polygons as _in_each_polygon
-from .structure_mpc import StructurePlan
+from .plans import StructurePlan
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]

@@ -26,14 +26,9 @@ and caches the result.
 from __future__ import annotations
 
 import copy
-import dataclasses
-import hashlib
 import math
-import os
 import time
-from collections import OrderedDict
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -43,7 +38,22 @@ from .costs import STRUCTURE_TERMS, structure_cost_terms, total
 from .dynamics import ALPHA_C, THETA, VC, XC, YC, structure_rollout_blocked, structure_step
 from .guidance import SPEED_STEP, ReferencePath, reference_path, shape_reference, speed_ceiling
 from .optim import SamplingOptimizer, SamplingSettings, constant_primitives, shift_warm_start
-from .scenarios import Scenario
+from .plans import (  # noqa: F401  (the plan and its cache live in plans.py; re-exported for old imports)
+    _CACHE,
+    CACHE_BYTES,
+    CACHE_ENV,
+    CODE_VERSION,
+    UAV_ONLY_FIELDS,
+    StructurePlan,
+    _disk_load,
+    _disk_path,
+    _disk_store,
+    _plan_bytes,
+    _structure_cfg_key,
+    clear_plan_cache,
+    plan_key,
+)
+from .scenario import Scenario
 from .structure_kernel import evaluate_candidates, kernel_available, kernel_params, solve_structure
 
 BACKENDS = ("auto", "numba", "numpy")
@@ -202,36 +212,6 @@ def _step_view(cfg: FormationConfig, **values: float) -> FormationConfig:
 # Closed loop, planned once per scenario
 # --------------------------------------------------------------------------
 
-@dataclass
-class StructurePlan:
-    """The structure's closed-loop trajectory for a scenario.
-
-    ``states[t]`` is the state at step t (``T + 1`` rows); ``inputs[t]`` the
-    input applied at t; ``predictions[t]`` the MPC's prediction made at t
-    (``(HP_ell, 7)``, states t+1..t+HP_ell); ``reached_step`` the first step at which
-    the centre is within the goal radius (None if never).
-    """
-
-    states: FloatArray
-    inputs: FloatArray
-    predictions: FloatArray
-    costs: FloatArray
-    reached_step: int | None
-    solve_ms: FloatArray
-
-    @property
-    def T(self) -> int:
-        return len(self.inputs)
-
-    def predicted(self, t: int, horizon: int) -> FloatArray:
-        """Structure states t+1..t+horizon predicted at step t, ``(horizon, 7)``."""
-        t = min(t, self.T - 1)
-        p = self.predictions[t]
-        if horizon <= len(p):
-            return p[:horizon]
-        return np.concatenate([p, np.repeat(p[-1:], horizon - len(p), 0)], 0)
-
-
 def plan_structure(
     scenario: Scenario,
     cfg: FormationConfig,
@@ -241,13 +221,9 @@ def plan_structure(
 ) -> StructurePlan:
     """Run the structure MPC in closed loop for a scenario.
 
-    Cached in memory (least recently used, at most :data:`CACHE_BYTES` bytes) and,
-    when the environment variable ``FORMATION_ENV_PLAN_CACHE`` names a directory,
-    on disk there, shared by every process: the key hashes the scenario, every
-    config field the structure reads, the settings, the backend and the source of
-    the structure layer's modules (:data:`CODE_VERSION`), so a changed input or
-    code never reuses a stale plan.  With ``guidance="path"`` it raises
-    ValueError when no gap is wide enough (:func:`formation_env.guidance.reference_path`).
+    Cached in memory and on disk, shared by every process (:mod:`formation_env.plans`: the
+    key, the default directory, ``FORMATION_ENV_PLAN_CACHE`` to move it or turn it off).  With
+    ``guidance="path"`` it raises ValueError when no gap is wide enough (:func:`formation_env.guidance.reference_path`).
     """
     backend = _backend(backend)
     key = plan_key(scenario, cfg, settings, backend)
@@ -295,107 +271,5 @@ def _closed_loop(scenario: Scenario, cfg: FormationConfig, settings: SamplingSet
     return StructurePlan(np.array(states), np.array(inputs), np.array(preds), np.array(costs), reached, np.array(ms))
 
 
-# --------------------------------------------------------------------------
-# Plan cache
-# --------------------------------------------------------------------------
-
-CACHE_BYTES = 256 * 2**20  #: in-memory plan cache limit [bytes]
-CACHE_ENV = "FORMATION_ENV_PLAN_CACHE"  #: names the on-disk cache directory (off when unset)
-_SOURCES = ("structure_mpc", "optim", "guidance", "structure_kernel", "dynamics", "costs", "geometry", "config")
-
-
-def _code_version() -> str:
-    h = hashlib.sha256()
-    for name in _SOURCES:
-        h.update((Path(__file__).parent / f"{name}.py").read_bytes())
-    return h.hexdigest()[:16]
-
-
-#: Hash of the structure layer's source files: part of every cache key.
-CODE_VERSION = _code_version()
-
-
-def plan_key(scenario: Scenario, cfg: FormationConfig, settings: SamplingSettings, backend: str = "auto") -> str:
-    """Cache key: a hash of everything the plan depends on."""
-    parts = (scenario.structure_key(), _structure_cfg_key(cfg), settings, _backend(backend), CODE_VERSION)
-    return hashlib.sha256(repr(parts).encode()).hexdigest()[:32]
-
-
-class _ByteCache:
-    """Least-recently-used plans, evicted beyond :data:`CACHE_BYTES` bytes."""
-
-    def __init__(self) -> None:
-        self.plans: OrderedDict[str, StructurePlan] = OrderedDict()
-        self.nbytes = 0
-
-    def get(self, key: str) -> StructurePlan | None:
-        if key in self.plans:
-            self.plans.move_to_end(key)
-            return self.plans[key]
-        return None
-
-    def put(self, key: str, plan: StructurePlan) -> None:
-        if key in self.plans:
-            return
-        self.plans[key] = plan
-        self.nbytes += _plan_bytes(plan)
-        while self.nbytes > CACHE_BYTES and len(self.plans) > 1:
-            self.nbytes -= _plan_bytes(self.plans.popitem(last=False)[1])
-
-    def clear(self) -> None:
-        self.plans.clear()
-        self.nbytes = 0
-
-
-def _plan_bytes(plan: StructurePlan) -> int:
-    return sum(a.nbytes for a in (plan.states, plan.inputs, plan.predictions, plan.costs, plan.solve_ms))
-
-
-_CACHE = _ByteCache()
-
-
-def _disk_path(key: str) -> Path | None:
-    root = os.environ.get(CACHE_ENV)
-    return Path(root) / f"plan-{key}.npz" if root else None
-
-
-def _disk_load(key: str) -> StructurePlan | None:
-    path = _disk_path(key)
-    if path is None or not path.exists():
-        return None
-    try:
-        with np.load(path) as z:
-            reached = int(z["reached"])
-            return StructurePlan(z["states"], z["inputs"], z["predictions"], z["costs"],
-                                 None if reached < 0 else reached, z["solve_ms"])
-    except (OSError, ValueError, KeyError):  # a torn or foreign file: plan again and overwrite it
-        return None
-
-
-def _disk_store(key: str, plan: StructurePlan) -> None:
-    path = _disk_path(key)
-    if path is None:
-        return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, states=plan.states, inputs=plan.inputs, predictions=plan.predictions, costs=plan.costs,
-             reached=-1 if plan.reached_step is None else plan.reached_step, solve_ms=plan.solve_ms)
-    os.replace(tmp, path)  # atomic: concurrent workers never read a half-written plan
-
-
 def _within(s: FloatArray, scenario: Scenario) -> bool:
     return bool(np.hypot(s[XC] - scenario.target[0], s[YC] - scenario.target[1]) <= scenario.goal_radius)
-
-
-#: Config fields the structure layer never reads (UAV layer, observation, reward).  Every
-#: other field, including any added later, is part of the plan cache key.
-UAV_ONLY_FIELDS = frozenset({"HP_uav", "HC_uav", "v0", "v_min", "v_max", "dalpha_max", "u1_max", "d1", "d2",
-                             "l3", "l4", "neighbours", "obstacle_slots", "reward_scale", "uav_weights"})
-
-
-def _structure_cfg_key(cfg: FormationConfig) -> tuple:
-    return tuple((f.name, getattr(cfg, f.name)) for f in dataclasses.fields(cfg) if f.name not in UAV_ONLY_FIELDS)
-
-
-def clear_plan_cache() -> None:
-    _CACHE.clear()

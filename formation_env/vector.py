@@ -24,9 +24,9 @@ from numpy.typing import NDArray
 
 from .actions import check_batch_actions
 from .formation_v0 import INFO_KEYS, TRAIL_LENGTH, FormationEnv, Scenario
+from .plans import StructurePlan
 from .rendering import Renderer, episode_frame, world_extent
 from .simulator import FLAG_COLUMNS, OUT_COLUMNS, Simulator
-from .structure_mpc import StructurePlan
 
 FloatArray = NDArray[np.float64]
 _INFO_SOURCES = {k: (0, OUT_COLUMNS.index(k)) if k in OUT_COLUMNS else (1, FLAG_COLUMNS.index(k)) for k in INFO_KEYS}
@@ -142,7 +142,7 @@ class FormationVectorEnv(VectorEnv):
 
     def _load(self, b: int) -> None:
         """Start a new episode in sub-env b (observed by the next kernel run)."""
-        layout, plan, x0 = self._env._new_episode(self._rngs[b])
+        layout, plan, x0 = self._env.episodes.new(self._rngs[b], self._env.max_cycles)
         self._layouts[b], self._plans[b] = layout, plan
         self._sim.load(b, plan, layout.obstacles, x0)
         self._reach[b] = _NEVER if plan.reached_step is None else plan.reached_step

@@ -30,6 +30,8 @@ from .scenario import (  # noqa: F401  (re-exported: the value type's old home)
     UAV_START_MODES,
     VERTEX_LIMIT,
     Scenario,
+    _grid,
+    _scattered,
     check_obstacles,
     check_point,
 )

@@ -98,11 +98,11 @@ class EpisodeFactory:
 
     def _level_scenario(self, seed: int) -> Scenario:
         """The family's layout for ``seed`` with this env's other fields, checked passable."""
-        drawn = drawn_layout(self.family, seed, self.cfg)
+        drawn = drawn_layout(self.family, seed, self.cfg, self.root)  # checked passable
         # The drawn route and obstacles replace the base's; every other field (goal_radius, uav_start, ...)
         # stays, and the env's explicit overrides win.
         scen = apply_layout(self.scenario, drawn).with_(**self.overrides)
-        if self.cfg.guidance == "path":
+        if self.cfg.guidance == "path" and ("obstacles" in self.overrides or "target" in self.overrides):
             try:
                 reference_path(scen, self.cfg)  # cached: the planner reuses it
             except ValueError as e:

@@ -2,7 +2,9 @@
 
 A family is any object with a ``name`` and a ``draw(seed, cfg) -> Scenario`` method
 (:class:`ScenarioFamily`), optionally a ``max_cycles`` attribute (the truncation step that
-covers its longest route; default: the first level's ``max_cycles``).  ``draw`` must be a pure
+covers its longest route; default: the first level's ``max_cycles``) and a ``version`` (any text that
+changes with the generator's code: then its checked layouts are kept on disk beside the plans).
+``draw`` must be a pure
 function of ``(seed, cfg)``; ``cfg`` is the env's own config (the layout must be passable for its
 ``l1``: the env checks that with :func:`formation_env.guidance.reference_path` and names the level
 if not).  Register one and every env constructor takes its name::
@@ -25,14 +27,20 @@ the held-out range from :data:`TEST_LEVELS_START`, which no training split can r
 
 from __future__ import annotations
 
+import hashlib
+import json
+import warnings
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 from .config import FormationConfig, check_choice, check_int
+from .guidance import reference_path
 from .layouts import family_max_cycles, random_layout
-from .scenario import Scenario
+from .plans import atomic_write, cache_dir
+from .scenario import Scenario, scenario_from_dict, scenario_to_dict
 
 #: First seed of the held-out levels: ``split="train"`` levels lie below it, ``split="test"`` at or above.
 TEST_LEVELS_START = 1_000_000
@@ -64,12 +72,22 @@ class FunctionFamily:
         return self.fn(seed, cfg)
 
 
+def source_version(*modules: str) -> str:
+    """A hash of these modules' source files (a family's ``version`` that follows its code)."""
+    h = hashlib.sha256()
+    for name in modules:
+        h.update((Path(__file__).parent / f"{name}.py").read_bytes())
+    return h.hexdigest()[:16]
+
+
 class RandomFamily:
     """``random``: gates along a route in any direction (:func:`formation_env.layouts.random_layout`),
     redrawn from the seed's stream until passable with the env's config."""
 
     name = "random"
     max_cycles = family_max_cycles()
+    #: Drawn layouts are stored in the plan cache under this version (the generator's code).
+    version = source_version("layouts", "guidance", "scenario", "geometry", "families")
 
     def draw(self, seed: int, cfg: FormationConfig) -> Scenario:
         return random_layout(seed, cfg=cfg)
@@ -123,21 +141,57 @@ def levels(num_levels: int | None = None, start_level: int = 0, split: str = "tr
 _DRAWN: OrderedDict[tuple, Scenario] = OrderedDict()
 
 
-def drawn_layout(family: ScenarioFamily, seed: int, cfg: FormationConfig) -> Scenario:
-    """``family.draw(seed, cfg)``, drawn once per process (least recently used, :data:`DRAWN_LAYOUTS`)."""
-    key = (family, int(seed), _token(cfg))
+def drawn_layout(family: ScenarioFamily, seed: int, cfg: FormationConfig, root: Path | None = None) -> Scenario:
+    """``family.draw(seed, cfg)``, checked passable for ``cfg`` (``guidance="path"``), once per process
+    (least recently used, :data:`DRAWN_LAYOUTS`).  A family with a ``version`` attribute also keeps its
+    checked layouts in the plan cache directory ``root``, so that other processes skip the check."""
+    seed = int(seed)
+    key = (family, seed, _token(cfg))
     scen = _DRAWN.get(key)
+    if scen is not None:
+        _DRAWN.move_to_end(key)
+        return scen
+    version = getattr(family, "version", None)
+    path = None
+    if root is not None and version is not None:
+        h = hashlib.sha256(repr((family.name, str(version), seed, repr(cfg))).encode()).hexdigest()[:32]
+        path = Path(root) / f"layout-{h}.json"
+        scen = _load_layout(path)
     if scen is None:
-        scen = family.draw(int(seed), cfg)
+        scen = family.draw(seed, cfg)
         if not isinstance(scen, Scenario):
             raise TypeError(f"family {family.name!r}: draw({seed}, cfg) must return a Scenario, "
                             f"got {type(scen).__name__}")
-        _DRAWN[key] = scen
-        if len(_DRAWN) > DRAWN_LAYOUTS:
-            _DRAWN.popitem(last=False)
-    else:
-        _DRAWN.move_to_end(key)
+        if cfg.guidance == "path":
+            try:
+                reference_path(scen, cfg)  # cached: the planner reuses it
+            except ValueError as e:
+                raise ValueError(f"family {family.name!r}, level {seed} is not passable for this config: {e}") from None
+        if path is not None:
+            _store_layout(path, scen)
+    _DRAWN[key] = scen
+    if len(_DRAWN) > DRAWN_LAYOUTS:
+        _DRAWN.popitem(last=False)
     return scen
+
+
+def _load_layout(path: Path) -> Scenario | None:
+    try:
+        return scenario_from_dict(json.loads(path.read_text()))
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError, TypeError) as e:  # torn or foreign: draw it again
+        warnings.warn(f"layout cache file {path} is unreadable ({type(e).__name__}: {e}); drawing it again",
+                      RuntimeWarning, stacklevel=4)
+        path.unlink(missing_ok=True)
+        return None
+
+
+def _store_layout(path: Path, scen: Scenario) -> None:
+    d = scenario_to_dict(scen)
+    if isinstance(scen.random_pool, range) or len(scen.random_pool):
+        return  # a layout has no levels
+    atomic_write(path, json.dumps(d).encode())
 
 
 def _token(cfg: FormationConfig) -> Any:
@@ -155,7 +209,7 @@ def family_scenario(name: str, pool: Sequence[int], num_uavs: int = 8) -> Scenar
     family = get_family(name)
     if isinstance(pool, (str, bytes)) or not hasattr(pool, "__len__") or not len(pool):
         raise ValueError(f"random_pool must be a non-empty sequence of seeds, got {pool!r:.80}")
-    first = drawn_layout(family, check_int("random_pool[0]", pool[0], 0, 2**63 - 1), FormationConfig())
+    first = drawn_layout(family, check_int("random_pool[0]", pool[0], 0, 2**63 - 1), FormationConfig(), cache_dir())
     bound = getattr(family, "max_cycles", None) or first.max_cycles
     pool = pool if isinstance(pool, range) else tuple(pool)
     n = first.num_uavs if num_uavs is None else num_uavs

@@ -24,9 +24,10 @@ import tempfile
 import warnings
 import zipfile
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, BinaryIO
 
 import numpy as np
 from numpy.typing import NDArray
@@ -257,19 +258,21 @@ def _check_shapes(plan: StructurePlan) -> None:
                          f"predictions {plan.predictions.shape})")
 
 
-def _disk_store(key: str, plan: StructurePlan, root: Path | object | None = _DEFAULT) -> None:
-    """Write the plan atomically (temporary file, then rename); an unwritable directory warns once."""
-    path = _disk_path(key, root)
-    if path is None:
-        return
+def atomic_write(path: Path, data: bytes | Callable[[BinaryIO], None]) -> None:
+    """Write ``data`` (bytes, or a function writing into the open file) to a temporary file beside
+    ``path``, then rename it there (atomic: a concurrent reader sees the old file or the new one);
+    then keep the directory under its cap.  An unwritable directory warns once."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp", dir=path.parent)
         try:
             with os.fdopen(fd, "wb") as f:
-                np.savez(f, states=plan.states, inputs=plan.inputs, predictions=plan.predictions, costs=plan.costs,
-                         reached=-1 if plan.reached_step is None else plan.reached_step, solve_ms=plan.solve_ms)
-            os.replace(tmp, path)  # atomic: concurrent workers never read a half-written plan
+                if isinstance(data, bytes):
+                    f.write(data)
+                else:
+                    data(f)
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
@@ -281,11 +284,29 @@ def _disk_store(key: str, plan: StructurePlan, root: Path | object | None = _DEF
                           f"(set {CACHE_ENV} to another directory, or to 'off')", RuntimeWarning, stacklevel=3)
 
 
+def _disk_store(key: str, plan: StructurePlan, root: Path | object | None = _DEFAULT) -> None:
+    """Store the plan under ``key`` (atomically, :func:`atomic_write`)."""
+    path = _disk_path(key, root)
+    if path is None:
+        return
+
+    def write(f: BinaryIO) -> None:
+        np.savez(f, states=plan.states, inputs=plan.inputs, predictions=plan.predictions, costs=plan.costs,
+                 reached=-1 if plan.reached_step is None else plan.reached_step, solve_ms=plan.solve_ms)
+
+    atomic_write(path, write)
+
+
+def _cached_file(name: str) -> bool:
+    return ((name.startswith("plan-") and name.endswith(".npz"))
+            or (name.startswith("layout-") and name.endswith(".json")))
+
+
 def _enforce_cap(root: Path, cap: int) -> None:
-    """Delete the least recently used plan files until the directory holds at most ``cap`` bytes."""
+    """Delete the least recently used files until the directory holds at most ``cap`` bytes."""
     files = []
     for entry in os.scandir(root):
-        if entry.name.startswith("plan-") and entry.name.endswith(".npz"):
+        if _cached_file(entry.name):
             try:
                 st = entry.stat()
             except FileNotFoundError:  # deleted by another process meanwhile
@@ -300,9 +321,9 @@ def _enforce_cap(root: Path, cap: int) -> None:
 
 
 def disk_usage(root: Path | None = None) -> tuple[int, int]:
-    """``(files, bytes)`` of the plans in the disk cache (the default directory unless ``root``)."""
+    """``(files, bytes)`` of the plans and layouts in the disk cache (the default directory unless ``root``)."""
     root = cache_dir() if root is None else Path(root)
     if root is None or not root.is_dir():
         return 0, 0
-    sizes = [e.stat().st_size for e in os.scandir(root) if e.name.startswith("plan-") and e.name.endswith(".npz")]
+    sizes = [e.stat().st_size for e in os.scandir(root) if _cached_file(e.name)]
     return len(sizes), sum(sizes)

@@ -287,3 +287,21 @@ def _grid(n: int, centre: FloatArray, half: float) -> FloatArray:
     ticks = (np.arange(k) + 0.5) / k * 2 * half - half
     gx, gy = np.meshgrid(ticks, ticks)
     return centre + np.column_stack([gx.ravel(), gy.ravel()])[:n]
+
+
+def scenario_from_dict(d: dict[str, Any]) -> Scenario:
+    """A scenario from a dict of fields (e.g. parsed JSON); Scenario validates every value."""
+    if not isinstance(d, Mapping):
+        raise TypeError(f"a scenario dict must be a mapping of Scenario fields, got {type(d).__name__}")
+    check_known_keys(d, SCENARIO_FIELDS, "scenario")
+    return Scenario(**d)
+
+
+def scenario_to_dict(s: Scenario) -> dict[str, Any]:
+    """JSON-ready dict of a scenario (round-trips through :func:`scenario_from_dict`)."""
+    d = {k: getattr(s, k) for k in SCENARIO_FIELDS}
+    d["obstacles"] = [o.tolist() for o in s.obstacles]
+    d["random_pool"] = list(s.random_pool)  # a range too
+    if isinstance(s.uav_start, np.ndarray):
+        d["uav_start"] = s.uav_start.tolist()
+    return d

@@ -12,13 +12,10 @@ here so that ``from formation_env.scenarios import Scenario`` keeps working.
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from .config import check_known_keys
 from .families import family_names, family_scenario
 from .layouts import random_layout  # noqa: F401  (re-exported)
 from .scenario import (  # noqa: F401  (re-exported: the value type's old home)
@@ -34,6 +31,8 @@ from .scenario import (  # noqa: F401  (re-exported: the value type's old home)
     _scattered,
     check_obstacles,
     check_point,
+    scenario_from_dict,
+    scenario_to_dict,
 )
 
 PASSAGE_OBSTACLES = (
@@ -91,14 +90,6 @@ def make_scenario(spec: str | Scenario | Path | dict[str, Any] | None = None, **
     return scen.with_(**overrides) if overrides else scen
 
 
-def scenario_from_dict(d: dict[str, Any]) -> Scenario:
-    """A scenario from a dict of fields (e.g. parsed JSON); Scenario validates every value."""
-    if not isinstance(d, Mapping):
-        raise TypeError(f"a scenario dict must be a mapping of Scenario fields, got {type(d).__name__}")
-    check_known_keys(d, SCENARIO_FIELDS, "scenario")
-    return Scenario(**d)
-
-
 def load_scenario(path: str | Path, **overrides: Any) -> Scenario:
     """Load a scenario from a JSON object whose keys are :class:`Scenario` fields."""
     path = Path(path)
@@ -112,13 +103,3 @@ def load_scenario(path: str | Path, **overrides: Any) -> Scenario:
         raise ValueError(f"scenario file {path} must hold a JSON object, got {type(data).__name__}")
     data.setdefault("name", path.stem)
     return scenario_from_dict({**data, **overrides})
-
-
-def scenario_to_dict(s: Scenario) -> dict[str, Any]:
-    """JSON-ready dict of a scenario (round-trips through :func:`scenario_from_dict`)."""
-    d = {k: getattr(s, k) for k in SCENARIO_FIELDS}
-    d["obstacles"] = [o.tolist() for o in s.obstacles]
-    d["random_pool"] = list(s.random_pool)  # a range too
-    if isinstance(s.uav_start, np.ndarray):
-        d["uav_start"] = s.uav_start.tolist()
-    return d

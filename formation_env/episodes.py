@@ -124,12 +124,24 @@ class EpisodeFactory:
         return plan
 
     def _jobs(self) -> Iterator[tuple[Scenario, str] | None]:
-        """Each level drawn in turn: ``(scenario, key)`` if its plan is missing, else None."""
+        """Each level drawn in turn: ``(scenario, key)`` if its plan is missing, else None (a plan on
+        disk is loaded into memory while the memory cache is less than half full)."""
         for i in range(len(self.levels)):
             scen, key = self._entry(i)
+            if plans._CACHE.get(key) is not None:
+                yield None
+                continue
             path = plans._disk_path(key, self.root)
-            cached = plans._CACHE.get(key) is not None or (path is not None and path.exists())
-            yield None if cached else (scen, key)
+            if path is None or not path.exists():
+                yield scen, key
+                continue
+            if plans._CACHE.nbytes < plans._memory_limit() // 2:
+                plan = plans._disk_load(key, self.root)
+                if plan is None:  # unreadable (deleted, with a warning)
+                    yield scen, key
+                    continue
+                plans._CACHE.put(key, plan)
+            yield None
 
     def prepare(self, force: bool = False) -> int:
         """Draw every level and plan the missing ones in worker processes; returns how many were planned.

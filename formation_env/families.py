@@ -147,15 +147,18 @@ def drawn_layout(family: ScenarioFamily, seed: int, cfg: FormationConfig, root: 
     checked layouts in the plan cache directory ``root``, so that other processes skip the check."""
     seed = int(seed)
     key = (family, seed, _token(cfg))
-    scen = _DRAWN.get(key)
-    if scen is not None:
-        _DRAWN.move_to_end(key)
-        return scen
     version = getattr(family, "version", None)
     path = None
     if root is not None and version is not None:
         h = hashlib.sha256(repr((family.name, str(version), seed, repr(cfg))).encode()).hexdigest()[:32]
         path = Path(root) / f"layout-{h}.json"
+    scen = _DRAWN.get(key)
+    if scen is not None:
+        _DRAWN.move_to_end(key)
+        if path is not None and not path.exists():  # drawn for another directory
+            _store_layout(path, scen)
+        return scen
+    if path is not None:
         scen = _load_layout(path)
     if scen is None:
         scen = family.draw(seed, cfg)

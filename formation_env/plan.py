@@ -7,7 +7,8 @@ fills the plan cache (:mod:`formation_env.plans`) with the plans that
 workers, RLlib env runners, a new session) finds them.  An env does the same for the missing plans
 of its pool at its first reset (:meth:`formation_env.episodes.EpisodeFactory.prepare`).
 
-Workers are started with ``spawn`` (safe under torch's threads; each imports the package once).
+Workers are forked where that is safe (Linux, torch not imported: forking its thread pools can
+hang), else spawned (each then imports the package once, a second or two).
 Progress is a tqdm bar when tqdm is installed (the ``rl`` extra), else a line on stderr, shown only
 once planning has taken :data:`PROGRESS_AFTER_S` seconds.
 """
@@ -81,6 +82,11 @@ def _plan_one(scen: Scenario, cfg: FormationConfig, settings: SamplingSettings, 
     return key, plan
 
 
+def _context() -> multiprocessing.context.BaseContext:
+    fork = sys.platform.startswith("linux") and "torch" not in sys.modules
+    return multiprocessing.get_context("fork" if fork else "spawn")
+
+
 def default_workers() -> int:
     """One worker per CPU this process may use."""
     try:
@@ -122,8 +128,7 @@ def plan_many(jobs: Iterable[tuple[Scenario, str] | None], total: int, cfg: Form
             if ex is None and (serial or len(pending) < max(min_parallel, 2)):
                 continue
             if ex is None:
-                ctx = multiprocessing.get_context("spawn")
-                ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+                ex = ProcessPoolExecutor(max_workers=workers, mp_context=_context())
             running |= {ex.submit(_plan_one, scen, cfg, settings, key, root) for scen, key in pending}
             pending.clear()
             while len(running) >= 2 * workers:  # keep every worker busy, draw no further ahead
@@ -184,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - t0
     files, size = plans.disk_usage(root)
     print(f"{args.family}: {len(args.seeds)} levels, {n} planned in {wall:.1f} s "
-          f"({n / wall if n else 0:.2f} plans/s); cache {root}: {files} plans, {size / 2**20:.0f} MiB "
+          f"({n / wall if n else 0:.2f} plans/s); cache {root}: {files} files, {size / 2**20:.0f} MiB "
           f"(cap {plans.disk_cap() / 2**20:.0f} MiB)")
     return 0
 

@@ -19,7 +19,13 @@ Sections (each prints its figures and, where there is a reference, the ratio):
 - train: PPO agent-steps/s end to end (vector env + SB3 adapter, the training
   defaults) vs the same PPO on a zero-cost dummy VecEnv of the same shape;
 - uav: UAV-MPC ms per step (all agents batched) and its optimality gap at N = 8, 16 and 24;
-- episode: a full paper_passage episode with the MPC baseline, end to end.
+- episode: a full paper_passage episode with the MPC baseline, end to end;
+- resets: what episode ends cost on ``random`` (docs/model.md §Layout pool): a reset on random vs
+  paper_passage; the ParallelEnv's rate over whole episodes (resets included) vs its steps alone;
+  the vector env at B = 256 in steady state with autoresets vs before any end, and at B = 4096 in
+  steady state vs VMAS; the first reset of a 16-layout pool with a cold and a warm plan cache (fresh
+  processes); plans per second on 2 workers vs 1; RSS over 100,000 resets of a 1,000-layout pool;
+- train_random: PPO agent-steps/s and env share on random vs paper_passage, alternated.
 """
 
 from __future__ import annotations
@@ -348,8 +354,244 @@ def bench_episode(quick: bool) -> None:
               f"({steps * env.cfg.dt / wall:.0f}x real time)")
 
 
+# --------------------------------------------------------------------------
+# Episode ends (issue 23)
+# --------------------------------------------------------------------------
+
+def _episode_rates(env: Any, episodes: int, seed: int = 0) -> tuple[float, float, float, int]:
+    """(steps/s over whole episodes with their resets, steps/s of the steps alone, ms per reset, steps)."""
+    rng = np.random.default_rng(seed)
+    acts = [{a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.possible_agents} for _ in range(64)]
+    t_reset = t_step = 0.0
+    steps = 0
+    for _ in range(episodes):
+        t0 = time.perf_counter()
+        env.reset()
+        t1 = time.perf_counter()
+        t_reset += t1 - t0
+        while env.agents:
+            env.step(acts[steps % 64])
+            steps += 1
+        t_step += time.perf_counter() - t1
+    return steps / (t_reset + t_step), steps / t_step, 1e3 * t_reset / episodes, steps
+
+
+def _reset_ms(env: Any, n: int) -> float:
+    out = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        env.reset()
+        out.append(1e3 * (time.perf_counter() - t0))
+    return statistics.median(out)
+
+
+class _RandomVector:
+    """FormationVectorEnv on ``random``: steps before any sub-env ended, then in steady state."""
+
+    def __init__(self, B: int, seed: int = 0) -> None:
+        from formation_env.vector import FormationVectorEnv
+
+        self.B, self.env = B, FormationVectorEnv(B, scenario="random")
+        self.env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        self.acts = [rng.uniform(-1, 1, (B, self.env.num_uavs, 2)).astype(np.float32) for _ in range(8)]
+        self.i, self.ends = 0, 0
+
+    def run(self, steps: int = 4) -> int:
+        for _ in range(steps):
+            _, _, te, tr, _ = self.env.step(self.acts[self.i % 8])
+            self.i += 1
+            self.ends += int((te | tr).sum())
+        return self.B * steps
+
+    def before_any_end(self, steps: int) -> float:
+        t0 = time.perf_counter()
+        self.run(steps)
+        rate = self.B * steps / (time.perf_counter() - t0)
+        assert self.ends == 0, "a sub-env ended inside the before-any-end window"
+        return rate
+
+    def to_steady_state(self) -> None:
+        """Step until every sub-env has ended at least once."""
+        ended = np.zeros(self.B, bool)
+        while not ended.all():
+            _, _, te, tr, _ = self.env.step(self.acts[self.i % 8])
+            self.i += 1
+            ended |= te | tr
+
+
+_FIRST_RESET = """
+import sys, time
+t0 = time.perf_counter()
+import formation_env
+t1 = time.perf_counter()
+env = formation_env.parallel_env("random")
+env.reset(seed=0)
+print(t1 - t0, time.perf_counter() - t1)
+"""
+
+
+def _first_reset_s(cache_home: str) -> tuple[float, float]:
+    """(import s, constructor + first reset s) of parallel_env("random") in a fresh process."""
+    import os
+    import subprocess
+
+    env = {**os.environ, "XDG_CACHE_HOME": cache_home, "OMP_NUM_THREADS": "1"}
+    env.pop("FORMATION_ENV_PLAN_CACHE", None)
+    out = subprocess.run([sys.executable, "-c", _FIRST_RESET], capture_output=True, text=True, env=env, check=True)
+    a, b = out.stdout.split()
+    return float(a), float(b)
+
+
+def _open_field(seed: int, cfg: Any) -> Any:
+    """A cheap family for the memory row: no obstacles, the target 300 to 600 m away in any direction."""
+    from formation_env import Scenario
+
+    rng = np.random.default_rng(seed)
+    r, h = rng.uniform(300.0, 600.0), rng.uniform(-np.pi, np.pi)
+    return Scenario(name=f"open[{seed}]", start=(0.0, 0.0), target=(r * np.cos(h), r * np.sin(h)),
+                    uav_start="scattered", scatter=200.0, max_cycles=40)
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * 4096 / 2**20
+
+
+def bench_resets(quick: bool) -> None:
+    import os
+    import tempfile
+
+    from formation_env import parallel_env
+    from formation_env.families import FunctionFamily, register_family
+    from formation_env.plan import plan_many
+    from formation_env.plans import plan_key
+    from formation_env.vector import FormationVectorEnv
+
+    print("## episode ends on random (16-layout pool, plans in the user's cache after the first run)")
+    rnd, pas = parallel_env("random"), parallel_env("paper_passage")
+    rnd.reset(seed=0)
+    pas.reset(seed=0)
+    n = 30 if quick else 100
+    r_ms, p_ms = _reset_ms(rnd, n), _reset_ms(pas, n)
+    print(f"  reset (plan cached): random {r_ms:.3f} ms, paper_passage {p_ms:.3f} ms; ratio {r_ms / p_ms:.2f}x")
+    rows = [_episode_rates(rnd, 4 if quick else 12, seed=k) for k in range(2 if quick else 3)]
+    ratio = statistics.median(w / s for w, s, _, _ in rows)
+    w, st, ms, steps = rows[-1]
+    print(f"  ParallelEnv random, whole episodes incl. resets: {w:.0f} steps/s; steps alone: {st:.0f} steps/s; "
+          f"ratio {ratio:.3f} (median of {len(rows)} rounds; target >= 0.95; {ms:.2f} ms per reset, "
+          f"{steps} steps in the last round)")
+
+    ratios, befores, steadies = [], [], []
+    for k in range(1 if quick else 2):
+        v = _RandomVector(256, seed=k)
+        v.run(2)  # warm
+        before = v.before_any_end(100)
+        v.to_steady_state()
+        v.ends = 0
+        steady = _rate(v.run, 1.0 if quick else 2.0)
+        befores.append(before)
+        steadies.append(steady)
+        ratios.append(steady / before)
+    print(f"  FormationVectorEnv B=256 random: before any end {statistics.median(befores):.0f} env-steps/s, "
+          f"steady state with autoresets {statistics.median(steadies):.0f} ({v.ends} ends in the last window); "
+          f"ratio {statistics.median(ratios):.2f} (target >= 0.8)")
+
+    big = _RandomVector(4096)
+    t0 = time.perf_counter()
+    big.to_steady_state()
+    settle = time.perf_counter() - t0
+    ref = _vmas_stepper(4096)
+    ref()
+    big.ends = 0
+    r = _side_by_side(lambda: _rate(big.run, 1.0), lambda: _rate(ref, 1.0), 2 if quick else 3)
+    print(f"  B=4096 random in steady state (after every sub-env ended once, {settle:.0f} s): {r['ours']:.0f} "
+          f"env-steps/s ({big.ends} autoresets), VMAS simple_spread N={N_UAVS} 1 thread {r['ref']:.0f}; "
+          f"ratio {_ratio_line(r)} (target >= 3.5x)")
+
+    with tempfile.TemporaryDirectory() as home:
+        cold = _first_reset_s(home)
+        warm = _first_reset_s(home)
+    print(f"  first reset of parallel_env('random') (16 levels) in a fresh process: cold cache {cold[1]:.1f} s, "
+          f"warm cache {warm[1]:.2f} s (ratio {cold[1] / warm[1]:.0f}x; import {warm[0]:.1f} s not included)")
+
+    from formation_env.config import FormationConfig
+    from formation_env.layouts import random_layout
+    from formation_env.structure_mpc import StructureMPCSettings
+
+    cfg, st, k = FormationConfig(), StructureMPCSettings(), 4 if quick else 8
+    rates = {}
+    for workers, first in ((1, 500), (2, 600)):  # fresh layouts, different for each
+        jobs = []
+        for s in range(first, first + k):
+            scen = random_layout(s).with_(max_cycles=1466)
+            jobs.append((scen, plan_key(scen, cfg, st)))
+        with tempfile.TemporaryDirectory() as root:
+            t0 = time.perf_counter()
+            plan_many(iter(jobs), k, cfg, st, root, workers=workers, progress=False)
+            rates[workers] = k / (time.perf_counter() - t0)
+    print(f"  planning {k} fresh random layouts: {rates[2]:.2f} plans/s on 2 workers, {rates[1]:.2f} serially; "
+          f"ratio {rates[2] / rates[1]:.2f}x (worker start included; {os.cpu_count()} CPUs)")
+
+    register_family(FunctionFamily("bench_open", _open_field, max_cycles=40), replace=True)
+    total = 20_000 if quick else 100_000
+    with tempfile.TemporaryDirectory() as root:
+        e = parallel_env("bench_open", num_levels=1000, num_uavs=8, plan_cache=root, plan_workers=2)
+        t0 = time.perf_counter()
+        e.reset(seed=0)
+        prep = time.perf_counter() - t0
+        marks = {}
+        for i in range(1, total + 1):
+            e.reset()
+            if i in (total // 10, total):
+                marks[i] = _rss_mb()
+        v = FormationVectorEnv(256, "bench_open", num_levels=1000, num_uavs=8, plan_cache=root)
+        vm = {}
+        for i in range(1, total // 256 + 1):
+            v.reset(seed=i)
+            if i in (total // 2560, total // 256):
+                vm[i * 256] = _rss_mb()
+    (a, ra), (b, rb) = sorted(marks.items())
+    (c, rc), (d, rd) = sorted(vm.items())
+    print(f"  memory, a pool of 1,000 layouts (planned in {prep:.0f} s): RSS {ra:.0f} MiB after {a} ParallelEnv "
+          f"resets, {rb:.0f} MiB after {b}; vector env B=256: {rc:.0f} MiB after {c} sub-env resets, "
+          f"{rd:.0f} MiB after {d} (plan table {len(v._sim.table)} layouts)")
+
+
+def bench_train_random(quick: bool) -> None:
+    from baselines.training import EnvTimeCallback, TrainSettings, build_env, make_model
+
+    stacks, models = {}, {}
+    for name in ("random", "paper_passage"):
+        s = TrainSettings(scenario=name, verbose=0)
+        stacks[name] = (s, build_env(s, None))  # random: its first reset plans (or loads) the 16 levels
+        models[name] = make_model(s, stacks[name][1].vec)
+    rollout = {k: s.ppo.n_steps * st.vec.num_envs for k, (s, st) in stacks.items()}
+    for k, m in models.items():
+        m.learn(rollout[k], reset_num_timesteps=True)  # warm-up
+    splits: dict[str, list] = {k: [] for k in models}
+
+    def learn(name: str) -> float:
+        cb = EnvTimeCallback(stacks[name][1].env_time)
+        m = models[name]
+        n0, t0 = m.num_timesteps, time.perf_counter()
+        m.learn((2 if quick else 4) * rollout[name], callback=cb, reset_num_timesteps=False)
+        splits[name].append(cb)
+        return (m.num_timesteps - n0) / (time.perf_counter() - t0)
+
+    r = _side_by_side(lambda: learn("random"), lambda: learn("paper_passage"), 2 if quick else 4)
+    share = {k: statistics.median(c.env_s / c.wall_s for c in v) for k, v in splits.items()}
+    print("## PPO (the training defaults) on random vs paper_passage, alternated, 1 torch thread")
+    print(f"  random: {r['ours']:.0f} agent-steps/s, env share {100 * share['random']:.1f} % (target <= 5 %); "
+          f"paper_passage: {r['ref']:.0f} agent-steps/s, env share {100 * share['paper_passage']:.1f} %")
+    print(f"  ratio random / paper_passage: {_ratio_line(r)} (target >= 0.9)")
+    for _, st in stacks.values():
+        st.vec.close()
+
+
 SECTIONS = {"area": bench_area, "structure": bench_structure, "env": bench_env, "vector": bench_vector,
-            "train": bench_train, "uav": bench_uav, "episode": bench_episode}
+            "train": bench_train, "uav": bench_uav, "episode": bench_episode,
+            "resets": bench_resets, "train_random": bench_train_random}
 
 
 def main(argv: list[str] | None = None) -> int:

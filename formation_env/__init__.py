@@ -3,6 +3,7 @@
 
 from . import registration
 from .config import WEIGHT_PRESETS, FormationConfig, StructureWeights, UAVWeights, default_config
+from .families import FunctionFamily, ScenarioFamily, register_family
 from .formation_v0 import FormationEnv, env, parallel_env, raw_env
 from .gym_views import JointControlEnv, OneLearnerEnv
 from .observation import decode_observation, encode_observations
@@ -16,10 +17,12 @@ __all__ = [
     "FormationConfig",
     "FormationEnv",
     "FormationVectorEnv",
+    "FunctionFamily",
     "JointControlEnv",
     "OneLearnerEnv",
     "Policy",
     "Scenario",
+    "ScenarioFamily",
     "StructureWeights",
     "UAVWeights",
     "as_policy",
@@ -32,6 +35,7 @@ __all__ = [
     "make_scenario",
     "parallel_env",
     "raw_env",
+    "register_family",
 ]
 
 registration.register_all()

@@ -469,12 +469,13 @@ def bench_resets(quick: bool) -> None:
     from formation_env.vector import FormationVectorEnv
 
     print("## episode ends on random (16-layout pool, plans in the user's cache after the first run)")
-    rnd, pas = parallel_env("random"), parallel_env("paper_passage")
-    rnd.reset(seed=0)
-    pas.reset(seed=0)
+    rnd, pas, gat = parallel_env("random"), parallel_env("paper_passage"), parallel_env("paper_gathering")
+    for e in (rnd, pas, gat):
+        e.reset(seed=0)
     n = 30 if quick else 100
-    r_ms, p_ms = _reset_ms(rnd, n), _reset_ms(pas, n)
-    print(f"  reset (plan cached): random {r_ms:.3f} ms, paper_passage {p_ms:.3f} ms; ratio {r_ms / p_ms:.2f}x")
+    r_ms, p_ms, g_ms = _reset_ms(rnd, n), _reset_ms(pas, n), _reset_ms(gat, n)
+    print(f"  reset (plan cached): random {r_ms:.3f} ms, paper_passage {p_ms:.3f} ms (ratio {r_ms / p_ms:.2f}x), "
+          f"paper_gathering {g_ms:.3f} ms (ratio {r_ms / g_ms:.2f}x; random and gathering draw scattered starts)")
     rows = [_episode_rates(rnd, 4 if quick else 12, seed=k) for k in range(2 if quick else 3)]
     ratio = statistics.median(w / s for w, s, _, _ in rows)
     w, st, ms, steps = rows[-1]

@@ -112,3 +112,19 @@ def test_the_command_fills_the_cache_that_the_env_then_finds(tmp_path: Path) -> 
     bad = subprocess.run([*cmd[:5], "3-4"], capture_output=True, text=True, cwd=ROOT,
                          env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert bad.returncode != 0 and "--seeds" in bad.stderr
+
+
+def test_progress_falls_back_to_a_stderr_line_without_tqdm(monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    import formation_env.plan as plan_mod
+
+    monkeypatch.setitem(sys.modules, "tqdm.auto", None)  # import fails
+    monkeypatch.setattr(plan_mod, "PROGRESS_AFTER_S", 0.0)
+    bar = plan_mod.Progress(3, "planning")
+    for _ in range(3):
+        bar.update()
+    bar.close()
+    assert "planning: 3/3" in capsys.readouterr().err
+    quiet = plan_mod.Progress(3, "planning", enabled=False)
+    quiet.update(3)
+    quiet.close()
+    assert capsys.readouterr().err == ""

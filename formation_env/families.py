@@ -87,7 +87,7 @@ class RandomFamily:
     name = "random"
     max_cycles = family_max_cycles()
     #: Drawn layouts are stored in the plan cache under this version (the generator's code).
-    version = source_version("layouts", "guidance", "scenario", "geometry", "families")
+    version = source_version("layouts", "guidance", "scenario", "geometry")
 
     def draw(self, seed: int, cfg: FormationConfig) -> Scenario:
         return random_layout(seed, cfg=cfg)

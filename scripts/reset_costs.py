@@ -54,6 +54,8 @@ def _warm_random() -> None:
 
 def parallel_rows(n: int) -> None:
     rnd, pas = parallel_env("random"), parallel_env("paper_passage")
+    for s in range(64):  # every layout's first use (the simulator's tables) happens before the clock
+        rnd.reset(seed=s)
     pas.reset(seed=0)
     seeds = iter(range(10**6))
     r_ms = _ms(lambda: rnd.reset(seed=next(seeds)), n)
@@ -83,6 +85,8 @@ def load_rows(n: int) -> None:
     for name in ("random", "paper_passage"):
         v = FormationVectorEnv(4, scenario=name)
         v.reset(seed=0)
+        for k in range(64):  # first uses of each layout, untimed
+            v._load(k % 4)
         ks = iter(range(10**6))
         print(f"  {name}: {_ms(lambda: v._load(next(ks) % 4), n):.3f} ms")
 

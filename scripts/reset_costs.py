@@ -77,7 +77,8 @@ def parallel_rows(n: int) -> None:
     lay = random_layout(3)
     scen = rnd.scenario
     print(f"  random_layout(seed) alone: {_ms(lambda: random_layout(3), n):.2f} ms;  "
-          f"cached plan_structure lookup: {_ms(lambda: plan_structure(lay.with_(max_cycles=scen.max_cycles), cfg), n):.2f} ms")
+          f"cached plan_structure lookup: {_ms(lambda: plan_structure(lay.with_(max_cycles=scen.max_cycles), cfg), n):.2f}"
+          " ms")
 
 
 def load_rows(n: int) -> None:
@@ -88,7 +89,7 @@ def load_rows(n: int) -> None:
         for k in range(64):  # first uses of each layout, untimed
             v._load(k % 4)
         ks = iter(range(10**6))
-        print(f"  {name}: {_ms(lambda: v._load(next(ks) % 4), n):.3f} ms")
+        print(f"  {name}: {_ms(lambda v=v, ks=ks: v._load(next(ks) % 4), n):.3f} ms")
 
 
 def steady_rows(B: int, quick: bool) -> None:

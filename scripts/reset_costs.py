@@ -75,10 +75,9 @@ def parallel_rows(n: int) -> None:
     print(f"  step paper_passage: {step_us:.1f} us; a 600-step episode's steps: {0.6 * step_us:.1f} ms")
     cfg = FormationConfig()
     lay = random_layout(3)
-    scen = rnd.scenario
+    episode = lay.with_(max_cycles=rnd.scenario.max_cycles)
     print(f"  random_layout(seed) alone: {_ms(lambda: random_layout(3), n):.2f} ms;  "
-          f"cached plan_structure lookup: {_ms(lambda: plan_structure(lay.with_(max_cycles=scen.max_cycles), cfg), n):.2f}"
-          " ms")
+          f"cached plan_structure lookup: {_ms(lambda: plan_structure(episode, cfg), n):.2f} ms")
 
 
 def load_rows(n: int) -> None:

@@ -20,8 +20,10 @@ import multiprocessing
 import os
 import sys
 import time
+import warnings
 from collections.abc import Callable, Iterable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
@@ -117,30 +119,51 @@ def plan_many(jobs: Iterable[tuple[Scenario, str] | None], total: int, cfg: Form
         bar.update()
 
     ex: ProcessPoolExecutor | None = None
-    running: set[Future] = set()
+    running: dict[Future, tuple[Scenario, str]] = {}
     pending: list[tuple[Scenario, str]] = []
+
+    def collect(limit: int) -> bool:
+        """Finish plans until at most ``limit`` run; True if the workers broke (their jobs go back to
+        ``pending``): e.g. a spawned worker re-ran an unguarded ``__main__`` script."""
+        while len(running) > limit:
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for f in finished:
+                job = running.pop(f)
+                try:
+                    finish(*f.result())
+                except BrokenProcessPool as e:
+                    warnings.warn(f"planning workers failed ({e}); planning in this process instead",
+                                  RuntimeWarning, stacklevel=4)
+                    pending.extend([job, *running.values()])
+                    running.clear()
+                    return True
+        return False
+
     try:
         for job in jobs:
             if job is None:
                 bar.update()
                 continue
+            if serial:
+                finish(*_plan_one(job[0], cfg, settings, job[1], root))
+                continue
             pending.append(job)
-            if ex is None and (serial or len(pending) < max(min_parallel, 2)):
+            if ex is None and len(pending) < max(min_parallel, 2):
                 continue
             if ex is None:
                 ex = ProcessPoolExecutor(max_workers=workers, mp_context=_context())
-            running |= {ex.submit(_plan_one, scen, cfg, settings, key, root) for scen, key in pending}
-            pending.clear()
-            while len(running) >= 2 * workers:  # keep every worker busy, draw no further ahead
-                finished, running = wait(running, return_when=FIRST_COMPLETED)
-                for f in finished:
-                    finish(*f.result())
-        for scen, key in pending:  # too few for workers
+            submitted = 0
+            try:
+                for j in pending:
+                    running[ex.submit(_plan_one, j[0], cfg, settings, j[1], root)] = j
+                    submitted += 1
+            except BrokenProcessPool:
+                serial = True
+            del pending[:submitted]
+            serial = collect(2 * workers - 1) or serial  # keep every worker busy, draw no further ahead
+        collect(0)
+        for scen, key in pending:  # too few for workers, or the workers broke
             finish(*_plan_one(scen, cfg, settings, key, root))
-        while running:
-            finished, running = wait(running, return_when=FIRST_COMPLETED)
-            for f in finished:
-                finish(*f.result())
         return done
     finally:
         if ex is not None:

@@ -128,3 +128,31 @@ def test_progress_falls_back_to_a_stderr_line_without_tqdm(monkeypatch: pytest.M
     quiet.update(3)
     quiet.close()
     assert capsys.readouterr().err == ""
+
+
+_PARENT = os.getpid()
+
+
+def _crash_in_workers(*args: object) -> object:
+    """_plan_one that kills a worker process (as a worker that cannot start would) but plans in the parent."""
+    import formation_env.plan as plan_mod
+
+    if os.getpid() != _PARENT:
+        os._exit(3)
+    return plan_mod._real_plan_one(*args)
+
+
+def test_broken_workers_fall_back_to_planning_in_this_process(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import formation_env.plan as plan_mod
+
+    if plan_mod._context().get_start_method() != "fork":
+        pytest.skip("the crash is injected through a forked worker")
+    cfg, st = FormationConfig(), StructureMPCSettings()
+    scens = [random_layout(s).with_(max_cycles=6) for s in (40, 41, 42)]
+    jobs = [(s, pc.plan_key(s, cfg, st)) for s in scens]
+    monkeypatch.setattr(plan_mod, "_real_plan_one", plan_mod._plan_one, raising=False)
+    monkeypatch.setattr(plan_mod, "_plan_one", _crash_in_workers)
+    got: dict[str, pc.StructurePlan] = {}
+    with pytest.warns(RuntimeWarning, match="planning in this process"):
+        n = plan_many(iter(jobs), 3, cfg, st, tmp_path, workers=2, on_plan=got.__setitem__, progress=False)
+    assert n == 3 and set(got) == {k for _, k in jobs}

@@ -62,11 +62,13 @@ class ScenarioFamily(Protocol):
 
 @dataclass(frozen=True)
 class FunctionFamily:
-    """A family from a function ``fn(seed, cfg) -> Scenario`` (``max_cycles``: the family's bound)."""
+    """A family from a function ``fn(seed, cfg) -> Scenario`` (``max_cycles``: the family's bound;
+    ``version``: set it, e.g. with :func:`source_version`, to keep its checked layouts on disk)."""
 
     name: str
     fn: Callable[[int, FormationConfig], Scenario]
     max_cycles: int | None = None
+    version: str | None = None
 
     def draw(self, seed: int, cfg: FormationConfig) -> Scenario:
         return self.fn(seed, cfg)

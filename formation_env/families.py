@@ -1,0 +1,226 @@
+"""Scenario families (docs/model.md §Scenarios): named generators of layouts, one per seed.
+
+A family is any object with a ``name`` and a ``draw(seed, cfg) -> Scenario`` method
+(:class:`ScenarioFamily`), optionally a ``max_cycles`` attribute (the truncation step that
+covers its longest route; default: the first level's ``max_cycles``) and a ``version`` (any text that
+changes with the generator's code: then its checked layouts are kept on disk beside the plans).
+``draw`` must be a pure
+function of ``(seed, cfg)``; ``cfg`` is the env's own config (the layout must be passable for its
+``l1``: the env checks that with :func:`formation_env.guidance.reference_path` and names the level
+if not).  Register one and every env constructor takes its name::
+
+    import numpy as np
+    from formation_env import Scenario, parallel_env
+    from formation_env.families import FunctionFamily, register_family
+
+    def one_wall(seed, cfg):
+        y = np.random.default_rng(seed).uniform(-300, 300)
+        return Scenario(name=f"one_wall[{seed}]", target=(2000.0, 0.0), uav_start="scattered",
+                        obstacles=[[(900, y + 150), (1100, y + 150), (1100, y + 600), (900, y + 600)]])
+
+    register_family(FunctionFamily("one_wall", one_wall))
+    env = parallel_env("one_wall", num_levels=100)
+
+Levels follow Procgen: ``num_levels`` seeds from ``start_level``; ``split="test"`` shifts them into
+the held-out range from :data:`TEST_LEVELS_START`, which no training split can reach.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import warnings
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+from .config import FormationConfig, check_choice, check_int
+from .guidance import reference_path
+from .layouts import family_max_cycles, random_layout
+from .plans import atomic_write, cache_dir
+from .scenario import Scenario, scenario_from_dict, scenario_to_dict
+
+#: First seed of the held-out levels: ``split="train"`` levels lie below it, ``split="test"`` at or above.
+TEST_LEVELS_START = 1_000_000
+SPLITS = ("train", "test")
+#: Levels when ``num_levels`` is not given: the training pool of the README, and a larger test set.
+DEFAULT_LEVELS = {"train": 16, "test": 100}
+#: Drawn layouts kept per process (a few kB each), least recently used first out.
+DRAWN_LAYOUTS = 16_384
+
+
+@runtime_checkable
+class ScenarioFamily(Protocol):
+    """A named generator of layouts: ``draw(seed, cfg)`` is a pure function of its arguments."""
+
+    name: str
+
+    def draw(self, seed: int, cfg: FormationConfig) -> Scenario: ...
+
+
+@dataclass(frozen=True)
+class FunctionFamily:
+    """A family from a function ``fn(seed, cfg) -> Scenario`` (``max_cycles``: the family's bound;
+    ``version``: set it, e.g. with :func:`source_version`, to keep its checked layouts on disk)."""
+
+    name: str
+    fn: Callable[[int, FormationConfig], Scenario]
+    max_cycles: int | None = None
+    version: str | None = None
+
+    def draw(self, seed: int, cfg: FormationConfig) -> Scenario:
+        return self.fn(seed, cfg)
+
+
+def source_version(*modules: str) -> str:
+    """A hash of these modules' source files (a family's ``version`` that follows its code)."""
+    h = hashlib.sha256()
+    for name in modules:
+        h.update((Path(__file__).parent / f"{name}.py").read_bytes())
+    return h.hexdigest()[:16]
+
+
+class RandomFamily:
+    """``random``: gates along a route in any direction (:func:`formation_env.layouts.random_layout`),
+    redrawn from the seed's stream until passable with the env's config."""
+
+    name = "random"
+    max_cycles = family_max_cycles()
+    #: Drawn layouts are stored in the plan cache under this version (the generator's code).
+    version = source_version("layouts", "guidance", "scenario", "geometry")
+
+    def draw(self, seed: int, cfg: FormationConfig) -> Scenario:
+        return random_layout(seed, cfg=cfg)
+
+
+_FAMILIES: dict[str, ScenarioFamily] = {}
+
+
+def register_family(family: ScenarioFamily, *, replace: bool = False) -> ScenarioFamily:
+    """Make ``family`` available by its name to every env constructor; returns it.
+
+    A name already taken raises unless ``replace=True``; the fixed scenarios' names are reserved."""
+    if not isinstance(family, ScenarioFamily):
+        raise TypeError(f"a family needs a name and a draw(seed, cfg) method, got {family!r:.80}")
+    name = family.name
+    if not isinstance(name, str) or not name or name.endswith(".json"):
+        raise ValueError(f"a family's name must be a non-empty string not ending in .json, got {name!r}")
+    if name in ("paper_passage", "paper_gathering"):
+        raise ValueError(f"{name!r} is a fixed scenario's name")
+    if name in _FAMILIES and not replace and _FAMILIES[name] is not family:
+        raise ValueError(f"a family named {name!r} is already registered (pass replace=True to replace it)")
+    _FAMILIES[name] = family
+    return family
+
+
+def get_family(name: str) -> ScenarioFamily:
+    """The registered family called ``name``."""
+    if name not in _FAMILIES:
+        raise ValueError(f"unknown scenario family {name!r}; registered: {sorted(_FAMILIES)} "
+                         "(formation_env.families.register_family adds one)")
+    return _FAMILIES[name]
+
+
+def family_names() -> tuple[str, ...]:
+    return tuple(_FAMILIES)
+
+
+def levels(num_levels: int | None = None, start_level: int = 0, split: str = "train") -> range:
+    """The seeds of a split: ``num_levels`` from ``start_level`` (Procgen's names), below
+    :data:`TEST_LEVELS_START` for ``"train"``, from it for ``"test"``."""
+    check_choice("split", split, SPLITS)
+    n = DEFAULT_LEVELS[split] if num_levels is None else check_int("num_levels", num_levels, 1, TEST_LEVELS_START)
+    start = check_int("start_level", start_level, 0, TEST_LEVELS_START - 1)
+    if split == "train" and start + n > TEST_LEVELS_START:
+        raise ValueError(f"train levels must lie below the held-out range: start_level + num_levels = {start + n} "
+                         f"> TEST_LEVELS_START = {TEST_LEVELS_START}")
+    base = TEST_LEVELS_START if split == "test" else 0
+    return range(base + start, base + start + n)
+
+
+_DRAWN: OrderedDict[tuple, Scenario] = OrderedDict()
+
+
+def drawn_layout(family: ScenarioFamily, seed: int, cfg: FormationConfig, root: Path | None = None) -> Scenario:
+    """``family.draw(seed, cfg)``, checked passable for ``cfg`` (``guidance="path"``), once per process
+    (least recently used, :data:`DRAWN_LAYOUTS`).  A family with a ``version`` attribute also keeps its
+    checked layouts in the plan cache directory ``root``, so that other processes skip the check."""
+    seed = int(seed)
+    key = (family, seed, _token(cfg))
+    version = getattr(family, "version", None)
+    path = None
+    if root is not None and version is not None:
+        h = hashlib.sha256(repr((family.name, str(version), seed, repr(cfg))).encode()).hexdigest()[:32]
+        path = Path(root) / f"layout-{h}.json"
+    scen = _DRAWN.get(key)
+    if scen is not None:
+        _DRAWN.move_to_end(key)
+        if path is not None and not path.exists():  # drawn for another directory
+            _store_layout(path, scen)
+        return scen
+    if path is not None:
+        scen = _load_layout(path)
+    if scen is None:
+        scen = family.draw(seed, cfg)
+        if not isinstance(scen, Scenario):
+            raise TypeError(f"family {family.name!r}: draw({seed}, cfg) must return a Scenario, "
+                            f"got {type(scen).__name__}")
+        if cfg.guidance == "path":
+            try:
+                reference_path(scen, cfg)  # cached: the planner reuses it
+            except ValueError as e:
+                raise ValueError(f"family {family.name!r}, level {seed} is not passable for this config: {e}") from None
+        if path is not None:
+            _store_layout(path, scen)
+    _DRAWN[key] = scen
+    if len(_DRAWN) > DRAWN_LAYOUTS:
+        _DRAWN.popitem(last=False)
+    return scen
+
+
+def _load_layout(path: Path) -> Scenario | None:
+    try:
+        return scenario_from_dict(json.loads(path.read_text()))
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError, TypeError) as e:  # torn or foreign: draw it again
+        warnings.warn(f"layout cache file {path} is unreadable ({type(e).__name__}: {e}); drawing it again",
+                      RuntimeWarning, stacklevel=4)
+        path.unlink(missing_ok=True)
+        return None
+
+
+def _store_layout(path: Path, scen: Scenario) -> None:
+    d = scenario_to_dict(scen)
+    if isinstance(scen.random_pool, range) or len(scen.random_pool):
+        return  # a layout has no levels
+    atomic_write(path, json.dumps(d).encode())
+
+
+def _token(cfg: FormationConfig) -> Any:
+    try:
+        hash(cfg)
+        return cfg
+    except TypeError:  # an unhashable field: its text identifies it
+        return repr(cfg)
+
+
+def family_scenario(name: str, pool: Sequence[int], num_uavs: int = 8) -> Scenario:
+    """The base scenario of family ``name`` over the levels ``pool``: its first level (drawn with the
+    default config: each reset replaces the route and obstacles), named after the family, with the
+    family's ``max_cycles``."""
+    family = get_family(name)
+    if isinstance(pool, (str, bytes)) or not hasattr(pool, "__len__") or not len(pool):
+        raise ValueError(f"random_pool must be a non-empty sequence of seeds, got {pool!r:.80}")
+    first = drawn_layout(family, check_int("random_pool[0]", pool[0], 0, 2**63 - 1), FormationConfig(), cache_dir())
+    bound = getattr(family, "max_cycles", None) or first.max_cycles
+    pool = pool if isinstance(pool, range) else tuple(pool)
+    n = first.num_uavs if num_uavs is None else num_uavs
+    if n != first.num_uavs and not isinstance(first.uav_start, str):  # an explicit start fits one team size
+        raise ValueError(f"family {name!r} starts {first.num_uavs} UAVs at fixed positions; num_uavs={n} does not fit")
+    return replace(first, name=name, random_pool=pool, family=name, max_cycles=bound, num_uavs=n)
+
+
+register_family(RandomFamily())

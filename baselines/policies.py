@@ -84,7 +84,7 @@ def make_policy(spec: str, env: Any) -> Policy:
     if spec.startswith("sb3:"):
         from .sb3_policy import SB3Policy
 
-        return SB3Policy(Path(spec[4:]))
+        return SB3Policy(Path(spec[4:]), env=env)
     if spec.startswith("benchmarl:"):
         from .benchmarl_policy import BenchMARLPolicy
 

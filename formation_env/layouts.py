@@ -52,7 +52,7 @@ class LayoutOptions:
     tilt: float = 0.25  #: largest rotation of a gate (the ellipse does not rotate: u_theta_max = 0)
     near_end_block: float = 0.3  #: probability of an extra block near the start, and again near the target
     heading: tuple[float, float] = (-math.pi, math.pi)  #: route heading range
-    max_redraws: int = 50  #: attempts before giving up on a seed (never needed so far)
+    max_redraws: int = 50  #: attempts before giving up on a seed
 
 
 def family_max_cycles(opt: LayoutOptions = LayoutOptions()) -> int:

@@ -26,7 +26,7 @@ from .geometry import ellipse_boundary, mahalanobis
 if TYPE_CHECKING:
     from .config import FormationConfig
     from .scenarios import Scenario
-    from .structure_mpc import StructurePlan
+    from .plans import StructurePlan
 
 RENDER_MODES = ("human", "rgb_array")
 CAMERAS = ("follow", "overview")

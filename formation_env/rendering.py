@@ -25,8 +25,8 @@ from .geometry import ellipse_boundary, mahalanobis
 
 if TYPE_CHECKING:
     from .config import FormationConfig
-    from .scenarios import Scenario
     from .plans import StructurePlan
+    from .scenarios import Scenario
 
 RENDER_MODES = ("human", "rgb_array")
 CAMERAS = ("follow", "overview")

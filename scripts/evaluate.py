@@ -18,6 +18,7 @@ from pathlib import Path
 
 from baselines.policies import POLICY_NAMES, check_policy_spec, policy_factory
 from formation_env.evaluation import comparison_table, evaluate
+from formation_env.families import family_names
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,6 +31,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--weights", default="default", help="weight preset: default | paper")
     p.add_argument("--max-cycles", type=int, default=None)
     p.add_argument("--num-uavs", type=int, default=None, help="team size (default: the scenario's)")
+    p.add_argument("--split", default="test", choices=("train", "test"),
+                   help="levels of a scenario family (e.g. random): the held-out test split by default")
+    p.add_argument("--num-levels", type=int, default=None, help="levels of a family (default: one per episode)")
     p.add_argument("--video", action="store_true", help="write a GIF/MP4 of the first episode")
     p.add_argument("--no-plots", action="store_true")
     args = p.parse_args(argv)
@@ -48,6 +52,8 @@ def main(argv: list[str] | None = None) -> int:
         env_kw["max_cycles"] = args.max_cycles
     if args.num_uavs is not None:
         env_kw["num_uavs"] = args.num_uavs
+    if args.scenario in family_names():  # a family: measure generalization on held-out levels by default
+        env_kw.update(split=args.split, num_levels=args.num_levels or args.episodes)
     results = []
     for spec in policies:
         sub = out if len(policies) == 1 else out / spec.replace(":", "_").replace("/", "_")

@@ -131,3 +131,16 @@ def test_timings_exclude_compilation_and_report_it_apart() -> None:
     assert first["policy_ms_per_step"] * first["steps"] < first["compile_ms"] / 2
     assert second["compile_ms"] == 0.0
     assert summarize([first, second])["compile_ms"] == pytest.approx(first["compile_ms"])
+
+
+def test_cli_evaluates_a_family_on_held_out_levels_by_default(tmp_path: Path) -> None:
+    def pool(*extra: str) -> list[int]:
+        out = tmp_path / "_".join(extra or ("default",))
+        cmd = [sys.executable, str(ROOT / "scripts" / "evaluate.py"), "--policy", "random", "--scenario", "random",
+               "--episodes", "2", "--max-cycles", "5", "--out", str(out), "--no-plots", *extra]
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr
+        return json.loads((out / "metrics.json").read_text())["scenario_spec"]["random_pool"]
+
+    assert pool() == [1_000_000, 1_000_001]  # the test split, one level per episode
+    assert pool("--split", "train", "--num-levels", "3") == [0, 1, 2]

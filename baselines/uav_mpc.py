@@ -64,9 +64,20 @@ from formation_env.costs import (
     uav_cost_terms,
     uav_geometry,
 )
-from formation_env.dynamics import ALPHA, ALPHA_C, THETA, VC, XC, YC, V, uav_rollout_blocked
+from formation_env.dynamics import ALPHA, ALPHA_C, SA, SB, THETA, VC, XC, YC, V, uav_rollout_blocked
 from formation_env.observation import decode_observation
 from formation_env.optim import SamplingOptimizer, SamplingSettings, constant_primitives, shift_warm_start
+from formation_env.primitives import (
+    blend,
+    constraint_penalty,
+    g,
+    j_n1_step,
+    j_n2_step,
+    j_u_step,
+    mahalanobis,
+    uav_move,
+    uav_step,
+)
 
 FloatArray = NDArray[np.float64]
 MODES = ("dmpc", "eq19")
@@ -198,13 +209,10 @@ def _pair_obstacle_step(x: float, y: float, ox: FloatArray, oy: FloatArray, nx: 
         dd = dx * dx + dy * dy
         if dd < R * R:
             d = math.sqrt(dd)
-            col += 0.5 * (1.0 + math.cos(math.pi * min(max((d - d1) / d2, 0.0), 1.0)))
-            if d < d_safe:
-                sep += tw * (1.0 + (d_safe - d) / d_safe)
+            col += blend(d, d1, d2)
+            sep += constraint_penalty(d, d_safe, tw)
     for m in range(nx.shape[0]):
-        c = x * nx[m] + y * ny[m] + r[m]
-        if c < margin:
-            obs += tw * (1.0 + (margin - c) / margin)
+        obs += constraint_penalty(x * nx[m] + y * ny[m] + r[m], margin, tw)
     return col, sep, obs
 
 
@@ -236,25 +244,14 @@ def _dmpc_kernel(x0: FloatArray, U: FloatArray, st: FloatArray, ox: FloatArray, 
             jt = jn1 = jn2 = col = sep = obs = cons = 0.0
             for k in range(H):
                 u = min(k, hc - 1)
-                x += dt * v * ca
-                y += dt * v * sa
-                v = min(max(v + dt * U[b, s, u, 0], v_min), v_max)
+                x, y, v = uav_move(x, y, v, ca, sa, U[b, s, u, 0], dt, v_min, v_max)
                 a += dt * U[b, s, u, 1]  # unwrapped: only the wrapped error below enters a cost
                 ca, sa = ca * cd[u] - sa * sd[u], sa * cd[u] + ca * sd[u]
-                dx, dy = x - st[b, k, XC], y - st[b, k, YC]
-                e1 = (cth[k] * dx + sth[k] * dy) / st[b, k, 5]
-                e2 = (-sth[k] * dx + cth[k] * dy) / st[b, k, 6]
-                dm = math.sqrt(e1 * e1 + e2 * e2)
-                jt += tw_t[k] * (dm if dm > 1.0 else dm - 1.0)
-                jn1 += (v - vref[b, k]) ** 2
+                dm = mahalanobis(x, y, st[b, k, XC], st[b, k, YC], cth[k], sth[k], st[b, k, SA], st[b, k, SB])
+                jt += tw_t[k] * g(dm)
+                jn1 += j_n1_step(v, vref[b, k])
                 if not (blocked[b] and dm > 1.0):
-                    err = a - st[b, k, ALPHA_C]
-                    while err > math.pi:
-                        err -= 2.0 * math.pi
-                    while err <= -math.pi:
-                        err += 2.0 * math.pi
-                    fb = min(max((dm - l3) / l4, 0.0), 1.0)
-                    jn2 += (1.0 if fb == 0.0 else 0.5 * (1.0 + math.cos(math.pi * fb))) * err * err
+                    jn2 += j_n2_step(dm, a - st[b, k, ALPHA_C], l3, l4)
                 c1, c2, c3 = _pair_obstacle_step(x, y, ox[b, k], oy[b, k], nx[b], ny[b], r[b], tw_c[k], prm)
                 col += c1
                 sep += c2
@@ -265,7 +262,7 @@ def _dmpc_kernel(x0: FloatArray, U: FloatArray, st: FloatArray, ox: FloatArray, 
                         cons += tw_c[k] * (1.0 + depth)
             ju = 0.0
             for i in range(hc):
-                ju += U[b, s, i, 0] ** 2 + U[b, s, i, 1] ** 2
+                ju += j_u_step(U[b, s, i, 0], U[b, s, i, 1])
             out[0, b, s] = w_t * jt
             out[1, b, s] = prm[2] * col
             out[2, b, s] = w_n1 * jn1
@@ -293,11 +290,7 @@ def _rollout_kernel(x0: FloatArray, U: FloatArray, H: int, prm: FloatArray,
             x, y, v, a = x0[b, 0], x0[b, 1], x0[b, 2], x0[b, 3]
             for k in range(H):
                 u = min(k, hc - 1)
-                x += dt * v * math.cos(a)
-                y += dt * v * math.sin(a)
-                v = min(max(v + dt * U[b, s, u, 0], v_min), v_max)
-                a += dt * U[b, s, u, 1]
-                a = math.pi - (math.pi - a) % (2.0 * math.pi)
+                x, y, v, a = uav_step(x, y, v, a, U[b, s, u, 0], U[b, s, u, 1], dt, v_min, v_max)
                 out[b, s, k, 0], out[b, s, k, 1], out[b, s, k, 2], out[b, s, k, 3] = x, y, v, a
 
 

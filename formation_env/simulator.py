@@ -26,6 +26,7 @@ from .costs import UAV_TERMS, uav_cost_terms, uav_geometry
 from .dynamics import ALPHA_C, SA, SB, THETA, XC, YC
 from .observation import AXIS_LIMIT, POSITION_LIMIT, VELOCITY_LIMIT, observation_size, others_index
 from .observation import points_in_convex_polygons as _in_each_polygon
+from .primitives import blend, clip, closest_point_convex, g, j_n1_step, j_n2_step, j_u_step, mahalanobis, uav_step
 from .structure_mpc import StructurePlan
 
 FloatArray = NDArray[np.float64]
@@ -127,41 +128,15 @@ def kernel_params(cfg: FormationConfig) -> FloatArray:
                      POSITION_LIMIT, AXIS_LIMIT, VELOCITY_LIMIT], dtype=np.float64)
 
 
-@nb.njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
-def _clip(x: float, lo: float, hi: float) -> float:
-    return min(max(x, lo), hi)
-
-
-@nb.njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
-def _blend(x: float, start: float, width: float) -> float:
-    """f of Fig. 2 (:func:`formation_env.geometry.f_blend`); 1 and 0 outside the blend are exact."""
-    s = (x - start) / width
-    if s >= 1.0:
-        return 0.0
-    if s <= 0.0:
-        return 1.0
-    return 0.5 * (1.0 + np.cos(np.pi * s))
-
-
-@nb.njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
-def _wrap(x: float) -> float:
-    """(-pi, pi] (:func:`formation_env.dynamics.wrap_angle`; Python's float % is numpy's mod)."""
-    return np.pi - (np.pi - x) % (2.0 * np.pi)
-
-
 @nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
 def _advance(x, u, p, ua):
     """Clip the actions of one env (N, 2) into ``ua`` and advance its UAVs ``x`` (N, 4) by eq. (13)."""
-    dt = p[_P_DT]
     for i in range(x.shape[0]):
-        u1 = _clip(u[i, 0], -p[_P_U1], p[_P_U1])
-        u2 = _clip(u[i, 1], -p[_P_U2], p[_P_U2])
+        u1 = clip(u[i, 0], -p[_P_U1], p[_P_U1])
+        u2 = clip(u[i, 1], -p[_P_U2], p[_P_U2])
         ua[i, 0], ua[i, 1] = u1, u2
-        v, a = x[i, 2], x[i, 3]
-        x[i, 0] = x[i, 0] + dt * v * np.cos(a)
-        x[i, 1] = x[i, 1] + dt * v * np.sin(a)
-        x[i, 2] = _clip(v + dt * u1, p[_P_VMIN], p[_P_VMAX])
-        x[i, 3] = _wrap(a + dt * u2)
+        x[i, 0], x[i, 1], x[i, 2], x[i, 3] = uav_step(x[i, 0], x[i, 1], x[i, 2], x[i, 3], u1, u2, p[_P_DT],
+                                                      p[_P_VMIN], p[_P_VMAX])
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
@@ -191,33 +166,8 @@ def _closest_points(px, py, verts, nverts, first, count, dist, qx, qy):
     the point in ``qx, qy``; inside: the point itself); returns whether it is inside any."""
     inside_any = False
     for m in range(count):
-        poly, nv = first + m, nverts[first + m]
-        inside, best = True, np.inf
-        bx, by = px, py
-        vx, vy = verts[poly, 0, 0], verts[poly, 0, 1]
-        for k in range(nv):
-            kn = k + 1 if k + 1 < nv else 0
-            wx, wy = verts[poly, kn, 0], verts[poly, kn, 1]
-            ex, ey = wx - vx, wy - vy
-            rx, ry = px - vx, py - vy
-            # Outside a convex polygon the closest point lies on an edge the point is outside
-            # of (or on the line of): the edges it is strictly inside of are skipped.
-            if ex * ry - ey * rx <= 0.0:
-                if ex * ry - ey * rx < 0.0:
-                    inside = False
-                ee = ex * ex + ey * ey
-                # clip(proj / ee, 0, 1), dividing only when the projection falls inside the edge.
-                proj = rx * ex + ry * ey
-                t = 0.0 if (proj <= 0.0 or ee <= 0.0) else (1.0 if proj >= ee else proj / ee)
-                cx, cy = vx + t * ex, vy + t * ey
-                d = (px - cx) ** 2 + (py - cy) ** 2
-                if d < best:
-                    best, bx, by = d, cx, cy
-            vx, vy = wx, wy
-        if inside:
-            best, bx, by = 0.0, px, py
-            inside_any = True
-        dist[m], qx[m], qy[m] = best, bx, by
+        inside, dist[m], qx[m], qy[m] = closest_point_convex(px, py, verts[first + m], nverts[first + m])
+        inside_any = inside_any or inside
     return inside_any
 
 
@@ -261,15 +211,13 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
             for j in range(i + 1, N):
                 d2j = (x[j, 0] - x[i, 0]) ** 2 + (x[j, 1] - x[i, 1]) ** 2
                 pd2[i, j] = pd2[j, i] = d2j
-                pf[i, j] = pf[j, i] = 0.0 if d2j >= far2 else _blend(np.sqrt(d2j), d1, d2)
+                pf[i, j] = pf[j, i] = 0.0 if d2j >= far2 else blend(np.sqrt(d2j), d1, d2)
         for i in range(N):
             px, py, v = x[i, 0], x[i, 1], x[i, 2]
             c, s = cs[i, 0], cs[i, 1]
             ob = obs[b, i]
             # Facts: Mahalanobis distance (eq. 16), the others (squared distances for the order).
-            dx, dy = px - sx, py - sy
-            mu, mv = (ct * dx + st * dy) / sa, (-st * dx + ct * dy) / sb
-            d_M = np.sqrt(mu * mu + mv * mv)
+            d_M = mahalanobis(px, py, sx, sy, ct, st, sa, sb)
             m = 0
             near2, col = np.inf, 0.0
             for j in range(N):
@@ -280,12 +228,12 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
                     col += pf[i, j]
             nearest = np.sqrt(near2)
             # Observation: own speed, structure blocks, neighbours, obstacles.
-            ob[0] = _clip(v * inv_v, 0.0, 1.0)
+            ob[0] = clip(v * inv_v, 0.0, 1.0)
             for k in range(K):
                 ddx, ddy = feats[r, k, 0] - px, feats[r, k, 1] - py
                 q = 1 + 8 * k
-                ob[q] = _clip((c * ddx + s * ddy) * inv_L, -lim, lim)
-                ob[q + 1] = _clip((c * ddy - s * ddx) * inv_L, -lim, lim)
+                ob[q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
+                ob[q + 1] = clip((c * ddy - s * ddx) * inv_L, -lim, lim)
                 ob[q + 2] = feats[r, k, 2] * c + feats[r, k, 3] * s
                 ob[q + 3] = feats[r, k, 3] * c - feats[r, k, 2] * s
                 ob[q + 4] = feats[r, k, 4]
@@ -299,10 +247,10 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
                     oj = order[j] if order[j] < i else order[j] + 1  # slot index -> agent index
                     ddx, ddy = x[oj, 0] - px, x[oj, 1] - py
                     dvx, dvy = vel[oj, 0] - vel[i, 0], vel[oj, 1] - vel[i, 1]
-                    ob[q] = _clip((c * ddx + s * ddy) * inv_L, -lim, lim)
-                    ob[q + 1] = _clip((c * ddy - s * ddx) * inv_L, -lim, lim)
-                    ob[q + 2] = _clip((c * dvx + s * dvy) * inv_v, -vlim, vlim)
-                    ob[q + 3] = _clip((c * dvy - s * dvx) * inv_v, -vlim, vlim)
+                    ob[q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
+                    ob[q + 1] = clip((c * ddy - s * ddx) * inv_L, -lim, lim)
+                    ob[q + 2] = clip((c * dvx + s * dvy) * inv_v, -vlim, vlim)
+                    ob[q + 3] = clip((c * dvy - s * dvx) * inv_v, -vlim, vlim)
                     ob[q + 4] = 1.0
                 else:
                     for z in range(5):
@@ -314,20 +262,18 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
                 q = o_ob + 3 * j
                 if j < kept:
                     ddx, ddy = oqx[order[j]] - px, oqy[order[j]] - py
-                    ob[q] = _clip((c * ddx + s * ddy) * inv_L, -lim, lim)
-                    ob[q + 1] = _clip((c * ddy - s * ddx) * inv_L, -lim, lim)
+                    ob[q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
+                    ob[q + 1] = clip((c * ddy - s * ddx) * inv_L, -lim, lim)
                     ob[q + 2] = 1.0
                 else:
                     ob[q] = ob[q + 1] = ob[q + 2] = 0.0
             # J_d terms (eq. 17 to 24 with H = 1 and unit time weights), cost, reward.
             if stepping:
-                g = d_M if d_M > 1.0 else d_M - 1.0
-                herr = _wrap(x[i, 3] - salpha)
-                j_t = p[_P_WT] * g
+                j_t = p[_P_WT] * g(d_M)
                 j_col = p[_P_WCOL] * col
-                j_n1 = p[_P_WN1] * (v - p[_P_V0]) ** 2
-                j_n2 = p[_P_WN2] * (_blend(d_M, p[_P_L3], p[_P_L4]) * herr**2)
-                j_u = (ua[i, 0] ** 2 + ua[i, 1] ** 2) / p[_P_HC]
+                j_n1 = p[_P_WN1] * j_n1_step(v, p[_P_V0])
+                j_n2 = p[_P_WN2] * j_n2_step(d_M, x[i, 3] - salpha, p[_P_L3], p[_P_L4])
+                j_u = j_u_step(ua[i, 0], ua[i, 1]) / p[_P_HC]
                 out[0, b, i], out[1, b, i], out[2, b, i], out[3, b, i], out[4, b, i] = j_t, j_col, j_n1, j_n2, j_u
                 out[5, b, i] = (1.0 if nearest < d1 else 0.0) + (1.0 if in_obs else 0.0)
                 out[8, b, i] = -(p[_P_SCALE] * ((((j_t + j_col) + j_n1) + j_n2) + j_u))

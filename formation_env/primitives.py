@@ -1,0 +1,231 @@
+"""The compiled primitives: each formula the numba kernels share, written once.
+
+The simulator's step kernel (:mod:`formation_env.simulator`), the UAV-MPC kernels
+(:mod:`baselines.uav_mpc`) and the structure kernel call these scalar functions;
+the numpy references (:mod:`formation_env.dynamics`, :mod:`formation_env.geometry`,
+:mod:`formation_env.costs`, :mod:`formation_env.observation`) do not: they stay the
+independent oracle that tests/test_primitives.py checks each primitive against.
+
+Every primitive is inlined into its caller at numba's IR level (``inline="always"``),
+so it is compiled with the caller's flags (the simulator's ``fastmath`` and
+``error_model``) and costs no call: switching a kernel to a primitive leaves its
+arithmetic, operation by operation, as it was.  Scalars in, scalars (or tuples) out:
+no array is allocated.  Units as in the references: m, m/s, rad, s.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+
+_inline = nb.njit(cache=True, inline="always")
+
+
+# --------------------------------------------------------------------------
+# Scalars
+# --------------------------------------------------------------------------
+
+@_inline
+def clip(x: float, lo: float, hi: float) -> float:
+    """``min(max(x, lo), hi)`` (``np.clip`` for one value)."""
+    return min(max(x, lo), hi)
+
+
+@_inline
+def wrap_angle(x: float) -> float:
+    """``x`` [rad] wrapped to (-pi, pi], as :func:`formation_env.dynamics.wrap_angle` (Python's float
+    ``%`` is numpy's ``mod``: the sign of the divisor)."""
+    return math.pi - (math.pi - x) % (2.0 * math.pi)
+
+
+@_inline
+def blend(x: float, start: float, width: float) -> float:
+    """The weighting function f of Fig. 2 (:func:`formation_env.geometry.f_blend`): 1 for
+    ``x <= start``, 0 for ``x >= start + width``, a cosine in between.  The 1 and 0 outside
+    the blend are exact and cost no cosine."""
+    s = (x - start) / width
+    if s >= 1.0:
+        return 0.0
+    if s <= 0.0:
+        return 1.0
+    return 0.5 * (1.0 + math.cos(math.pi * s))
+
+
+# --------------------------------------------------------------------------
+# Dynamics: eq. (3) and eq. (13)
+# --------------------------------------------------------------------------
+
+@_inline
+def structure_step(x: float, y: float, v: float, alpha: float, theta: float, a: float, b: float,
+                   u_v: float, u_alpha: float, u_theta: float, u_a: float, u_b: float,
+                   dt: float, v_min: float, v_max: float, axis_min: float):
+    """One step of eq. (3) (:func:`formation_env.dynamics.structure_step`): the state
+    ``(x_c, y_c, v_c, alpha_c, theta, a, b)`` after the inputs ``(u_v, u_alpha, u_theta, u_a, u_b)``;
+    ``v_c`` stays in ``[v_min, v_max]``, the semi-axes ``>= axis_min``."""
+    return (x + dt * v * math.cos(alpha), y + dt * v * math.sin(alpha), clip(v + dt * u_v, v_min, v_max),
+            alpha + dt * u_alpha, theta + dt * u_theta, max(a + dt * u_a, axis_min), max(b + dt * u_b, axis_min))
+
+
+@_inline
+def uav_move(x: float, y: float, v: float, c: float, s: float, u1: float, dt: float, v_min: float,
+             v_max: float):
+    """Position and speed of eq. (13) for the heading given as ``c, s = cos alpha, sin alpha``
+    (a kernel that carries the heading as a rotation calls this; :func:`uav_step` otherwise):
+    ``(x + dt v cos alpha, y + dt v sin alpha, clip(v + dt u1, v_min, v_max))``."""
+    return x + dt * v * c, y + dt * v * s, clip(v + dt * u1, v_min, v_max)
+
+
+@_inline
+def uav_step(x: float, y: float, v: float, alpha: float, u1: float, u2: float, dt: float, v_min: float,
+             v_max: float):
+    """One step of eq. (13) (:func:`formation_env.dynamics.uav_step`): ``(x, y, v, alpha)`` after
+    ``(u1, u2)``, the speed clipped to ``[v_min, v_max]``, the heading wrapped to (-pi, pi]."""
+    x1, y1, v1 = uav_move(x, y, v, math.cos(alpha), math.sin(alpha), u1, dt, v_min, v_max)
+    return x1, y1, v1, wrap_angle(alpha + dt * u2)
+
+
+# --------------------------------------------------------------------------
+# Geometry
+# --------------------------------------------------------------------------
+
+@_inline
+def mahalanobis(px: float, py: float, cx: float, cy: float, c: float, s: float, a: float, b: float) -> float:
+    """d_M of eq. (16) (:func:`formation_env.geometry.mahalanobis`) of ``(px, py)`` to the ellipse of
+    centre ``(cx, cy)``, semi-axes ``a, b`` and orientation ``c, s = cos theta, sin theta``."""
+    dx, dy = px - cx, py - cy
+    u = (c * dx + s * dy) / a
+    w = (-s * dx + c * dy) / b
+    return math.sqrt(u * u + w * w)
+
+
+@_inline
+def ellipse_half_extents(a: float, b: float, c: float, s: float):
+    """Half-sizes ``(hx, hy)`` [m] of the axis-aligned bounding box of the ellipse with semi-axes
+    ``a, b`` and orientation ``c, s = cos theta, sin theta``."""
+    return math.sqrt((a * c) ** 2 + (b * s) ** 2), math.sqrt((a * s) ** 2 + (b * c) ** 2)
+
+
+@_inline
+def edge_cross(vx: float, vy: float, wx: float, wy: float, px: float, py: float) -> float:
+    """``(w - v) x (p - v)``: positive when ``p`` is left of the edge ``v -> w`` (inside, for a CCW polygon)."""
+    return (wx - vx) * (py - vy) - (wy - vy) * (px - vx)
+
+
+@_inline
+def in_convex_polygon(px: float, py: float, verts, nv: int) -> bool:
+    """Whether ``(px, py)`` lies in (or on) the convex CCW polygon ``verts[:nv]`` ``(V, 2)``
+    (:func:`formation_env.observation.points_in_convex_polygons`): left of or on every edge."""
+    vx, vy = verts[nv - 1, 0], verts[nv - 1, 1]
+    for k in range(nv):
+        wx, wy = verts[k, 0], verts[k, 1]
+        if edge_cross(vx, vy, wx, wy, px, py) < 0.0:
+            return False
+        vx, vy = wx, wy
+    return True
+
+
+@_inline
+def segment_closest(px: float, py: float, vx: float, vy: float, ex: float, ey: float):
+    """The point of the segment ``v + t e``, ``t`` in [0, 1], closest to ``(px, py)`` (the projection
+    clamped; dividing only when it falls inside the segment, so 0 and 1 are exact)."""
+    rx, ry = px - vx, py - vy
+    ee = ex * ex + ey * ey
+    proj = rx * ex + ry * ey
+    t = 0.0 if (proj <= 0.0 or ee <= 0.0) else (1.0 if proj >= ee else proj / ee)
+    return vx + t * ex, vy + t * ey
+
+
+@_inline
+def closest_point_convex(px: float, py: float, verts, nv: int):
+    """The point of the convex CCW polygon ``verts[:nv]`` closest to ``(px, py)``:
+    ``(inside, squared distance, qx, qy)`` (inside or on it: the point itself, distance 0), as
+    :func:`formation_env.observation.closest_points_on_polygons` (the first of equally close edges wins)."""
+    inside, best = True, math.inf
+    bx, by = px, py
+    vx, vy = verts[0, 0], verts[0, 1]
+    for k in range(nv):
+        kn = k + 1 if k + 1 < nv else 0
+        wx, wy = verts[kn, 0], verts[kn, 1]
+        cross = edge_cross(vx, vy, wx, wy, px, py)
+        # Outside a convex polygon the closest point lies on an edge the point is outside of
+        # (or on the line of): the edges it is strictly inside of are skipped.
+        if cross <= 0.0:
+            if cross < 0.0:
+                inside = False
+            cx, cy = segment_closest(px, py, vx, vy, wx - vx, wy - vy)
+            d = (px - cx) ** 2 + (py - cy) ** 2
+            if d < best:
+                best, bx, by = d, cx, cy
+        vx, vy = wx, wy
+    if inside:
+        return True, 0.0, px, py
+    return False, best, bx, by
+
+
+@_inline
+def disc_segment(ax: float, ay: float, dx: float, dy: float):
+    """Where the segment ``a + t d``, ``t`` in [0, 1], lies in the unit disc: ``(t1, t2)`` clipped to
+    [0, 1] (the piece inside is ``t1 < t < t2``), ``(0, 0)`` when its line misses the circle or
+    ``d = 0`` (as :func:`formation_env.geometry.unit_disc_polygon_area` splits each edge)."""
+    dd = dx * dx + dy * dy
+    ad = ax * dx + ay * dy
+    disc = ad * ad - dd * (ax * ax + ay * ay - 1.0)
+    if not (disc > 0 and dd > 0):
+        return 0.0, 0.0
+    sq = math.sqrt(disc)
+    return clip((-ad - sq) / dd, 0.0, 1.0), clip((-ad + sq) / dd, 0.0, 1.0)
+
+
+@_inline
+def sector(px: float, py: float, qx: float, qy: float) -> float:
+    """Signed area of the unit-disc sector between the directions ``p`` and ``q``."""
+    return 0.5 * math.atan2(px * qy - py * qx, px * qx + py * qy)
+
+
+# --------------------------------------------------------------------------
+# Per-step cost terms, unweighted (formation_env.costs sums them over the horizon)
+# --------------------------------------------------------------------------
+
+@_inline
+def g(d_M: float) -> float:
+    """Eq. (18), J_t's summand: ``d_M`` outside the ellipse, ``d_M - 1`` inside (:func:`formation_env.costs.g`)."""
+    return d_M if d_M > 1.0 else d_M - 1.0
+
+
+@_inline
+def j_n1_step(v: float, v_ref: float) -> float:
+    """Eq. (22)'s summand ``(v - v_ref)^2`` [m^2/s^2]."""
+    return (v - v_ref) ** 2
+
+
+@_inline
+def j_n2_step(d_M: float, heading_err: float, l3: float, l4: float) -> float:
+    """Eq. (23, 24)'s summand ``f(d_M, l3, l4) wrap(alpha - alpha_c)^2`` (``heading_err`` unwrapped)."""
+    e = wrap_angle(heading_err)
+    return blend(d_M, l3, l4) * e**2
+
+
+@_inline
+def j_u_step(u1: float, u2: float) -> float:
+    """Eq. (21)'s summand ``u1^2 + u2^2``."""
+    return u1**2 + u2**2
+
+
+@_inline
+def constraint_penalty(clearance: float, limit: float, weight: float) -> float:
+    """One entry of :func:`formation_env.costs.J_constraint` (before ``w``): ``weight (1 + depth)``
+    when ``clearance < limit``, ``depth = (limit - clearance) / limit``; 0 otherwise."""
+    if clearance < limit:
+        return weight * (1.0 + (limit - clearance) / limit)
+    return 0.0
+
+
+@_inline
+def structure_step_terms(x: float, y: float, a: float, b: float, gx: float, gy: float, area0: float,
+                         a0: float, b0: float, l1: float, l2: float):
+    """The unweighted summands of J_target, J_v, J_ab and J_abmin (eq. 7 to 10) at one predicted
+    structure state (centre ``x, y``, semi-axes ``a, b``) with the target point ``(gx, gy)``."""
+    dx, dy = x - gx, y - gy
+    return (math.sqrt(dx * dx + dy * dy), abs(math.pi * a * b - area0), abs(a - a0) / a0 + abs(b - b0) / b0,
+            blend(a, l1, l2) + blend(b, l1, l2))

@@ -45,7 +45,9 @@ the role of the communication channel between them (:class:`PlanChannel`).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numba
 import numpy as np
@@ -169,6 +171,49 @@ class UAVProblem:
                           sub(self.obstacle_points), sub(self.own_plan), sub(self.blocked))
 
 
+#: The kernels' parameter vectors, declared by name with their values (for a config, the settings and a
+#: problem); the kernels read them at the offsets ``_R_*`` (``prm``) and ``_Q_*`` (``q``) generated below.
+PAIR_PARAMS: dict[str, Callable[[FormationConfig, UAVMPCSettings, Any], float]] = {
+    "d1": lambda c, st, p: c.d1,  # [m]
+    "d2": lambda c, st, p: c.d2,  # [m]
+    "w_col": lambda c, st, p: c.uav_weights.w_col,
+    "d_safe": lambda c, st, p: c.d1 + st.separation_margin,  # [m]
+    "obstacle_margin": lambda c, st, p: st.obstacle_margin,  # [m]
+    "w_hard": lambda c, st, p: st.w_hard,
+}
+DMPC_PARAMS: dict[str, Callable[[FormationConfig, UAVMPCSettings, Any], float]] = {
+    "dt": lambda c, st, p: c.dt,  # [s]
+    "v_min": lambda c, st, p: c.v_min,  # [m/s]
+    "v_max": lambda c, st, p: c.v_max,  # [m/s]
+    "w_t": lambda c, st, p: c.uav_weights.w_t,
+    "w_n1": lambda c, st, p: c.uav_weights.w_n1,
+    "w_n2/HP": lambda c, st, p: c.uav_weights.w_n2 / c.HP_uav,
+    "l3": lambda c, st, p: c.l3,
+    "l4": lambda c, st, p: c.l4,
+    "has_plan": lambda c, st, p: float(p is not None and p.own_plan is not None),
+    "consistency": lambda c, st, p: st.consistency,  # [m]
+    "consistency_steps": lambda c, st, p: st.consistency_steps,
+}
+#: The fused kernel's terms, in its output order.
+DMPC_TERMS = ("J_t", "J_col", "J_n1", "J_n2", "J_u", "J_sep", "J_obs", "J_cons")
+_R = {k: i for i, k in enumerate(PAIR_PARAMS)}
+_R_D1, _R_D2, _R_WCOL, _R_DSAFE = _R["d1"], _R["d2"], _R["w_col"], _R["d_safe"]
+_R_MARGIN, _R_WHARD = _R["obstacle_margin"], _R["w_hard"]
+_Q = {k: i for i, k in enumerate(DMPC_PARAMS)}
+_Q_DT, _Q_VMIN, _Q_VMAX, _Q_WT, _Q_WN1 = _Q["dt"], _Q["v_min"], _Q["v_max"], _Q["w_t"], _Q["w_n1"]
+_Q_WN2, _Q_L3, _Q_L4, _Q_HAS_PLAN = _Q["w_n2/HP"], _Q["l3"], _Q["l4"], _Q["has_plan"]
+_Q_CONS, _Q_CONS_STEPS = _Q["consistency"], _Q["consistency_steps"]
+_T = {k: i for i, k in enumerate(DMPC_TERMS)}
+_T_JT, _T_JCOL, _T_JN1, _T_JN2, _T_JU = _T["J_t"], _T["J_col"], _T["J_n1"], _T["J_n2"], _T["J_u"]
+_T_JSEP, _T_JOBS, _T_JCONS = _T["J_sep"], _T["J_obs"], _T["J_cons"]
+
+
+def _params(table: dict[str, Callable[..., float]], cfg: FormationConfig, st: UAVMPCSettings | None,
+            p: Any) -> FloatArray:
+    """A parameter vector: ``table``'s values in its order."""
+    return np.array([f(cfg, st, p) for f in table.values()], dtype=np.float64)
+
+
 @numba.njit(cache=True)
 def _pair_obstacle_kernel(px: FloatArray, py: FloatArray, ox: FloatArray, oy: FloatArray, nx: FloatArray,
                           ny: FloatArray, r: FloatArray, tw: FloatArray, prm: FloatArray,
@@ -176,7 +221,7 @@ def _pair_obstacle_kernel(px: FloatArray, py: FloatArray, ox: FloatArray, oy: Fl
     """J_col, J_sep, J_obs ``out`` (3, B, S) for predicted positions ``px, py`` (B, S, H),
     the others' (B, H, M) and the obstacle half-planes ``nx, ny, r`` (B, L) (normal,
     distance of the closest point), the constraints' time weights ``tw`` (H,);
-    ``prm`` = (d1, d2, w_col, d_safe, obs_margin, w_hard).
+    ``prm``: :data:`PAIR_PARAMS`.
     Equal to the numpy terms of :mod:`formation_env.costs` (only pairs within range are visited)."""
     for b in range(px.shape[0]):
         for s in range(px.shape[1]):
@@ -189,9 +234,9 @@ def _pair_obstacle_kernel(px: FloatArray, py: FloatArray, ox: FloatArray, oy: Fl
                 col += c1
                 sep += c2
                 obs += c3
-            out[0, b, s] = prm[2] * col
-            out[1, b, s] = prm[5] * sep
-            out[2, b, s] = prm[5] * obs
+            out[0, b, s] = prm[_R_WCOL] * col
+            out[1, b, s] = prm[_R_WHARD] * sep
+            out[2, b, s] = prm[_R_WHARD] * obs
 
 
 @numba.njit(cache=True, inline="always")
@@ -199,7 +244,7 @@ def _pair_obstacle_step(x: float, y: float, ox: FloatArray, oy: FloatArray, nx: 
                         r: FloatArray, tw: float, prm: FloatArray) -> tuple[float, float, float]:  # pragma: no cover
     """Unweighted sum f(d_ij), separation and half-plane penalties of one predicted position
     against the others' positions ``ox, oy`` (M,) and the half-planes ``nx, ny, r`` (L,)."""
-    d1, d2, d_safe, margin = prm[0], prm[1], prm[3], prm[4]
+    d1, d2, d_safe, margin = prm[_R_D1], prm[_R_D2], prm[_R_DSAFE], prm[_R_MARGIN]
     R = max(d1 + d2, d_safe)
     col = 0.0
     sep = 0.0
@@ -225,11 +270,11 @@ def _dmpc_kernel(x0: FloatArray, U: FloatArray, st: FloatArray, ox: FloatArray, 
     candidates ``U`` (B, S, HC, 2) from ``x0`` (B, 4), in one pass: the rollout of
     :func:`_rollout_kernel` and the terms of :func:`pair_obstacle_terms`, ``uav_cost_terms``
     and :func:`consistency_term`.  ``st`` (B, H, 7) structure; ``plan`` (B, H, 2) own last
-    plan (``q[8] = 0``: none); ``vref`` (B, H) J_n1's reference speed; ``prm`` as
-    :func:`_pair_obstacle_kernel`; ``q`` = (dt, v_min, v_max, w_t, w_n1, w_n2 / HP, l3, l4,
-    has_plan, consistency, consistency_steps)."""
-    dt, v_min, v_max, w_t, w_n1, w_n2, l3, l4 = q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7]
-    delta, kc = q[9], int(q[10]) if q[8] > 0 else 0
+    plan (``has_plan = 0``: none); ``vref`` (B, H) J_n1's reference speed; ``prm``:
+    :data:`PAIR_PARAMS`; ``q``: :data:`DMPC_PARAMS`."""
+    dt, v_min, v_max, w_t, w_n1 = q[_Q_DT], q[_Q_VMIN], q[_Q_VMAX], q[_Q_WT], q[_Q_WN1]
+    w_n2, l3, l4 = q[_Q_WN2], q[_Q_L3], q[_Q_L4]
+    delta, kc = q[_Q_CONS], int(q[_Q_CONS_STEPS]) if q[_Q_HAS_PLAN] > 0 else 0
     hc, H = U.shape[2], st.shape[1]
     cth, sth = np.empty(H), np.empty(H)  # the structure's rotation, per step (shared by all candidates)
     cd, sd = np.empty(hc), np.empty(hc)  # each input's heading increment as a rotation
@@ -256,34 +301,29 @@ def _dmpc_kernel(x0: FloatArray, U: FloatArray, st: FloatArray, ox: FloatArray, 
                 col += c1
                 sep += c2
                 obs += c3
-                if k < kc:
-                    depth = max(math.hypot(x - plan[b, k, 0], y - plan[b, k, 1]) - delta, 0.0) / max(delta, 1e-9)
-                    if depth > 0:
-                        cons += tw_c[k] * (1.0 + depth)
+                if k < kc:  # as consistency_term: clearance 2 delta - deviation >= delta
+                    dev = math.hypot(x - plan[b, k, 0], y - plan[b, k, 1])
+                    cons += constraint_penalty(2.0 * delta - dev, delta, tw_c[k])
             ju = 0.0
             for i in range(hc):
                 ju += j_u_step(U[b, s, i, 0], U[b, s, i, 1])
-            out[0, b, s] = w_t * jt
-            out[1, b, s] = prm[2] * col
-            out[2, b, s] = w_n1 * jn1
-            out[3, b, s] = w_n2 * jn2
-            out[4, b, s] = ju / hc
-            out[5, b, s] = prm[5] * sep
-            out[6, b, s] = prm[5] * obs
-            out[7, b, s] = prm[5] * cons
-
-
-#: The fused kernel's terms, in its output order.
-DMPC_TERMS = ("J_t", "J_col", "J_n1", "J_n2", "J_u", "J_sep", "J_obs", "J_cons")
+            out[_T_JT, b, s] = w_t * jt
+            out[_T_JCOL, b, s] = prm[_R_WCOL] * col
+            out[_T_JN1, b, s] = w_n1 * jn1
+            out[_T_JN2, b, s] = w_n2 * jn2
+            out[_T_JU, b, s] = ju / hc
+            out[_T_JSEP, b, s] = prm[_R_WHARD] * sep
+            out[_T_JOBS, b, s] = prm[_R_WHARD] * obs
+            out[_T_JCONS, b, s] = prm[_R_WHARD] * cons
 
 
 @numba.njit(cache=True)
 def _rollout_kernel(x0: FloatArray, U: FloatArray, H: int, prm: FloatArray,
                     out: FloatArray) -> None:  # pragma: no cover
     """Eq. (13) for blocked inputs ``U`` (B, S, HC, 2) from ``x0`` (B, 4) into ``out``
-    (B, S, H, 4), the last input held; ``prm`` = (dt, v_min, v_max).  Equal (to
-    rounding) to :func:`formation_env.dynamics.uav_rollout_blocked`."""
-    dt, v_min, v_max = prm[0], prm[1], prm[2]
+    (B, S, H, 4), the last input held; ``prm``: :data:`DMPC_PARAMS` (it reads dt, v_min, v_max).
+    Equal (to rounding) to :func:`formation_env.dynamics.uav_rollout_blocked`."""
+    dt, v_min, v_max = prm[_Q_DT], prm[_Q_VMIN], prm[_Q_VMAX]
     hc = U.shape[2]
     for b in range(x0.shape[0]):
         for s in range(U.shape[1]):
@@ -299,7 +339,7 @@ def rollout(x0: FloatArray, U: FloatArray, H: int, cfg: FormationConfig) -> Floa
     ``U`` (B, S, HC, 2): :func:`formation_env.dynamics.uav_rollout_blocked` compiled."""
     out = np.empty(U.shape[:2] + (H, 4))
     _rollout_kernel(np.ascontiguousarray(x0, dtype=float), np.ascontiguousarray(U, dtype=float), H,
-                    np.array([cfg.dt, cfg.v_min, cfg.v_max]), out)
+                    _params(DMPC_PARAMS, cfg, UAVMPCSettings(), None), out)
     return out
 
 
@@ -343,8 +383,7 @@ def _halfplanes(points: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]
 
 
 def _pair_params(cfg: FormationConfig, st: UAVMPCSettings) -> FloatArray:
-    return np.array([cfg.d1, cfg.d2, cfg.uav_weights.w_col, cfg.d1 + st.separation_margin, st.obstacle_margin,
-                     st.w_hard])
+    return _params(PAIR_PARAMS, cfg, st, None)
 
 
 def dmpc_kernel_args(p: UAVProblem, cfg: FormationConfig, settings: UAVMPCSettings) -> tuple:
@@ -354,9 +393,8 @@ def dmpc_kernel_args(p: UAVProblem, cfg: FormationConfig, settings: UAVMPCSettin
     points = np.full((B, 0, 2), np.inf) if p.obstacle_points is None else p.obstacle_points
     plan = np.zeros((B, H, 2)) if p.own_plan is None else np.ascontiguousarray(p.own_plan, dtype=float)
     blocked = np.zeros(B, bool) if p.blocked is None else np.asarray(p.blocked, bool)
-    w, st = cfg.uav_weights, settings
-    q = np.array([cfg.dt, cfg.v_min, cfg.v_max, w.w_t, w.w_n1, w.w_n2 / cfg.HP_uav, cfg.l3, cfg.l4,
-                  float(p.own_plan is not None), st.consistency, st.consistency_steps])
+    st = settings
+    q = _params(DMPC_PARAMS, cfg, st, p)
     return (np.ascontiguousarray(p.x0, dtype=float), np.ascontiguousarray(p.structure, dtype=float),
             np.ascontiguousarray(p.others[..., 0]), np.ascontiguousarray(p.others[..., 1]), *_halfplanes(points),
             plan, blocked, np.ascontiguousarray(speed_reference(p.structure, cfg, st)), horizon_weights(H),
@@ -369,7 +407,7 @@ def dmpc_terms(p: UAVProblem, U: FloatArray, cfg: FormationConfig, settings: UAV
     (equal to :meth:`UAVMPC.terms` with ``use_kernel=False``); ``args``: this problem's
     :func:`dmpc_kernel_args`, if already prepared."""
     x0, *rest = dmpc_kernel_args(p, cfg, settings) if args is None else args
-    out = np.empty((8, len(x0), U.shape[1]))
+    out = np.empty((len(DMPC_TERMS), len(x0), U.shape[1]))
     _dmpc_kernel(x0, np.ascontiguousarray(U, dtype=float), *rest, out)
     n = len(DMPC_TERMS) if p.own_plan is not None else len(DMPC_TERMS) - 1
     return {k: out[i] for i, k in enumerate(DMPC_TERMS[:n])}

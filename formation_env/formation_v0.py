@@ -360,13 +360,9 @@ class FormationEnv(ParallelEnv, EzPickle):
         return dict(zip(self.possible_agents, obs, strict=True))
 
     def _infos(self) -> dict[str, dict[str, Any]]:
-        """The flat per-agent infos: each J_d term, the safety cost and the facts."""
-        rows, flags = self._sim.out[:, 0].T.tolist(), self._sim.flags[:, 0].T.tolist()
-        return {
-            a: {"J_t": r[0], "J_col": r[1], "J_n1": r[2], "J_n2": r[3], "J_u": r[4], "cost": r[5], "inside": f[0],
-                "d_M": r[6], "nearest_distance": r[7], "in_obstacle": f[1]}
-            for a, r, f in zip(self.agents, rows, flags, strict=True)
-        }
+        """The flat per-agent infos :data:`INFO_KEYS`: each J_d term, the safety cost and the facts
+        (the simulator's output columns of those names)."""
+        return self._sim.agent_infos(0, self.agents, INFO_KEYS)
 
     def world_state(self) -> tuple[FloatArray, FloatArray]:
         """The structure state ``(7,)`` and the UAV states ``(N, 4)``, float64 copies (what

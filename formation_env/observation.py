@@ -1,33 +1,20 @@
-"""Egocentric observations: the numpy reference encoder and the decoder, batch-first.
+"""Egocentric observations: the layout table, the numpy reference encoder and the decoder, batch-first.
 
 The agent frame has its origin at the agent's position and its x axis along
 the agent's heading alpha.  Lengths are divided by ``L = cfg.a0`` and speeds by
-``cfg.v_max``.  Layout for one agent (``K = HP_uav + 1`` structure blocks,
-``J = cfg.neighbours`` neighbour slots, ``S = cfg.obstacle_slots`` obstacle slots),
-``D = 1 + 8K + 5J + 3S`` whatever the number of UAVs:
+``cfg.v_max``.  One agent's observation is the blocks of :data:`OBSERVATION_BLOCKS`
+in order: the own block once, ``K = HP_uav + 1`` structure blocks, ``J = cfg.neighbours``
+neighbour slots and ``S = cfg.obstacle_slots`` obstacle slots, D entries whatever the
+number of UAVs.  The table below, the offsets, the bounds, the labels and
+the decoder are generated from :data:`OBSERVATION_BLOCKS` (docs/model.md §Observations)::
 
-=========================  =====================================================  ==========
-index                      content                                                bounds
-=========================  =====================================================  ==========
-``0``                      own speed ``v / v_max``                                 [0, 1]
-``1 + 8k + 0, 1``          structure centre at t+k in the agent frame, ``/ L``    ±POSITION_LIMIT
-``1 + 8k + 2, 3``          ``cos, sin`` of ``theta - alpha`` (first axis)         [-1, 1]
-``1 + 8k + 4, 5``          semi-axes ``a / L``, ``b / L``                         [0, AXIS_LIMIT]
-``1 + 8k + 6, 7``          ``cos, sin`` of ``alpha_c - alpha`` (heading)          [-1, 1]
-``o + 5j + 0, 1``          j-th nearest other UAV, position ``/ L``               ±POSITION_LIMIT
-``o + 5j + 2, 3``          its velocity minus own velocity ``/ v_max``            ±VELOCITY_LIMIT
-``o + 5j + 4``             present (1) or empty slot (0)                          [0, 1]
-``w + 3m + 0, 1``          closest point of the m-th nearest obstacle ``/ L``     ±POSITION_LIMIT
-``w + 3m + 2``             present (1) or empty slot (0)                          [0, 1]
-=========================  =====================================================  ==========
+{table}
 
-with ``o = 1 + 8K`` and ``w = o + 5J``.  Block ``k = 0`` is the current
-structure state, ``k = 1..HP_uav`` the structure's prediction made at t.
-Neighbours and obstacles come nearest first; ties keep the lower agent
-(obstacle) index.  Empty slots (fewer others or obstacles than slots) are all
-zero.  The closest point of a convex obstacle is the agent itself when the
-agent is inside (0, 0, present).  Every value is clipped to its bounds
-(:func:`observation_bounds`).
+Block ``k = 0`` is the current structure state, ``k = 1..HP_uav`` the structure's
+prediction made at t.  Neighbours and obstacles come nearest first; ties keep the lower
+agent (obstacle) index.  Empty slots (fewer others or obstacles than slots) are all
+zero.  The closest point of a convex obstacle is the agent itself when the agent is
+inside (0, 0, present).  Every value is clipped to its bounds (:func:`observation_bounds`).
 
 :func:`encode_observations` is the reference (the oracle of the compiled
 simulator, :mod:`formation_env.simulator`); :func:`decode_observation` inverts
@@ -39,6 +26,9 @@ when no value was clipped).
 from __future__ import annotations
 
 import functools
+import itertools
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,57 +38,177 @@ from .dynamics import ALPHA, ALPHA_C, SA, SB, THETA, VC, XC, YC, V, X, Y
 
 FloatArray = NDArray[np.float64]
 
-#: Numbers per structure block, neighbour slot and obstacle slot.
-STRUCTURE_BLOCK = 8
-NEIGHBOUR_BLOCK = 5
-OBSTACLE_BLOCK = 3
 #: Declared bounds (in the encoded units): positions / L, semi-axes / L, velocity differences / v_max.
 POSITION_LIMIT = 5.0
 AXIS_LIMIT = 2.0
 VELOCITY_LIMIT = 2.0
+#: The SI unit each encoded value is divided by: its name and its value for a config.
+UNITS: dict[str, Callable[[FormationConfig], float]] = {
+    "1": lambda cfg: 1.0,
+    "L": lambda cfg: cfg.a0,  # [m]
+    "v_max": lambda cfg: cfg.v_max,  # [m/s]
+}
+
+
+@dataclass(frozen=True)
+class Field:
+    """One entry of a block: its label, its bounds in encoded units, the unit it is divided by."""
+
+    name: str
+    low: float
+    high: float
+    unit: str  #: a key of :data:`UNITS`
+    doc: str
+
+
+@dataclass(frozen=True)
+class Block:
+    """A block of the observation, repeated ``count(cfg)`` times (label prefix ``name`` + index;
+    a block that occurs once has bare labels)."""
+
+    name: str
+    count: Callable[[FormationConfig], int]
+    fields: tuple[Field, ...]
+    repeat: str = "1"  #: the symbol of the count in the docs
+    symbol: str = ""  #: the symbol of the block's index in the docs
+
+    @property
+    def size(self) -> int:
+        return len(self.fields)
+
+    def index(self, field: str) -> int:
+        """Position of ``field`` inside the block."""
+        return [f.name for f in self.fields].index(field)
+
+
+def _xy(what: str, lim: float = POSITION_LIMIT, unit: str = "L", names: tuple[str, str] = ("dx", "dy")
+        ) -> tuple[Field, Field]:
+    return tuple(Field(n, -lim, lim, unit, f"{what}, {c} in the agent frame") for n, c in zip(names, "xy", strict=True))
+
+
+#: The observation layout, declared once (docs/model.md §Observations).
+OBSERVATION_BLOCKS: tuple[Block, ...] = (
+    Block("own", lambda cfg: 1, (Field("v", 0.0, 1.0, "v_max", "own speed"),)),
+    Block("s", lambda cfg: cfg.HP_uav + 1, (
+        *_xy("structure centre at t+k", names=("x_c", "y_c")),
+        Field("cos_theta", -1.0, 1.0, "1", "cos(theta - alpha), the first axis relative to the heading"),
+        Field("sin_theta", -1.0, 1.0, "1", "sin(theta - alpha)"),
+        Field("a", 0.0, AXIS_LIMIT, "L", "semi-axis a"),
+        Field("b", 0.0, AXIS_LIMIT, "L", "semi-axis b"),
+        Field("cos_alpha_c", -1.0, 1.0, "1", "cos(alpha_c - alpha), the structure's heading, relative"),
+        Field("sin_alpha_c", -1.0, 1.0, "1", "sin(alpha_c - alpha)"),
+    ), "K", "k"),
+    Block("o", lambda cfg: cfg.neighbours, (
+        *_xy("j-th nearest other UAV's position"),
+        *_xy("its velocity minus own velocity", VELOCITY_LIMIT, "v_max", ("dvx", "dvy")),
+        Field("present", 0.0, 1.0, "1", "slot filled (1) or empty (0)"),
+    ), "J", "j"),
+    Block("w", lambda cfg: cfg.obstacle_slots, (
+        *_xy("closest point of the m-th nearest obstacle"),
+        Field("present", 0.0, 1.0, "1", "slot filled (1) or empty (0)"),
+    ), "S", "m"),
+)
+BLOCKS = {blk.name: blk for blk in OBSERVATION_BLOCKS}
+#: Numbers per structure block, neighbour slot and obstacle slot.
+STRUCTURE_BLOCK, NEIGHBOUR_BLOCK, OBSTACLE_BLOCK = (BLOCKS[k].size for k in "sow")
+
+
+def observation_offsets(cfg: FormationConfig) -> dict[str, tuple[int, int, int]]:
+    """``(start, count, size)`` of each block by name."""
+    out, start = {}, 0
+    for blk in OBSERVATION_BLOCKS:
+        n = blk.count(cfg)
+        out[blk.name] = (start, n, blk.size)
+        start += n * blk.size
+    return out
+
+
+def layout_array(cfg: FormationConfig) -> NDArray[np.int64]:
+    """The compiled step's view of the layout: ``(start, count, size)`` of each block, in
+    :data:`OBSERVATION_BLOCKS` order, flat."""
+    return np.array([v for blk in observation_offsets(cfg).values() for v in blk], np.int64)
 
 
 def num_structure_blocks(cfg: FormationConfig) -> int:
     """Current state plus HP_uav predictions."""
-    return cfg.HP_uav + 1
+    return BLOCKS["s"].count(cfg)
 
 
 def observation_size(cfg: FormationConfig, num_uavs: int | None = None) -> int:
     """Length D of one agent's observation (independent of ``num_uavs``)."""
-    return 1 + STRUCTURE_BLOCK * num_structure_blocks(cfg) + NEIGHBOUR_BLOCK * cfg.neighbours \
-        + OBSTACLE_BLOCK * cfg.obstacle_slots
+    return sum(n * size for _, n, size in observation_offsets(cfg).values())
 
 
 def block_offsets(cfg: FormationConfig) -> tuple[int, int]:
     """Start indices of the neighbour slots and of the obstacle slots."""
-    o = 1 + STRUCTURE_BLOCK * num_structure_blocks(cfg)
-    return o, o + NEIGHBOUR_BLOCK * cfg.neighbours
+    off = observation_offsets(cfg)
+    return off["o"][0], off["w"][0]
+
+
+def _entries(cfg: FormationConfig) -> list[tuple[str, Field]]:
+    """``(label, field)`` of every entry, in order."""
+    out = []
+    for blk in OBSERVATION_BLOCKS:
+        n = blk.count(cfg)
+        for k in range(n):
+            prefix = "" if blk.repeat == "1" else f"{blk.name}{k}."
+            out += [(prefix + f.name, f) for f in blk.fields]
+    return out
 
 
 def observation_labels(cfg: FormationConfig, num_uavs: int | None = None) -> list[str]:
-    """A name for each entry of the observation (for tables and debugging)."""
-    names = ["v"]
-    fields = ("x_c", "y_c", "cos_theta", "sin_theta", "a", "b", "cos_alpha_c", "sin_alpha_c")
-    for k in range(num_structure_blocks(cfg)):
-        names += [f"s{k}.{f}" for f in fields]
-    for j in range(cfg.neighbours):
-        names += [f"o{j}.{f}" for f in ("dx", "dy", "dvx", "dvy", "present")]
-    for m in range(cfg.obstacle_slots):
-        names += [f"w{m}.{f}" for f in ("dx", "dy", "present")]
-    return names
+    """A name for each entry of the observation (for tables, debugging and the layout a saved model records)."""
+    return [label for label, _ in _entries(cfg)]
 
 
 def observation_bounds(cfg: FormationConfig) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
     """Declared ``(low, high)`` of every entry (the table of the module docstring)."""
-    block = np.array([[-POSITION_LIMIT, POSITION_LIMIT]] * 2 + [[-1.0, 1.0]] * 2 + [[0.0, AXIS_LIMIT]] * 2
-                     + [[-1.0, 1.0]] * 2)
-    neighbour = np.array([[-POSITION_LIMIT, POSITION_LIMIT]] * 2 + [[-VELOCITY_LIMIT, VELOCITY_LIMIT]] * 2
-                         + [[0.0, 1.0]])
-    obstacle = np.array([[-POSITION_LIMIT, POSITION_LIMIT]] * 2 + [[0.0, 1.0]])
-    rows = [np.array([[0.0, 1.0]]), np.tile(block, (num_structure_blocks(cfg), 1)),
-            np.tile(neighbour, (cfg.neighbours, 1)), np.tile(obstacle, (cfg.obstacle_slots, 1))]
-    lo_hi = np.concatenate(rows, 0).astype(np.float32)
+    lo_hi = np.array([(f.low, f.high) for _, f in _entries(cfg)], np.float32).reshape(-1, 2)
     return np.ascontiguousarray(lo_hi[:, 0]), np.ascontiguousarray(lo_hi[:, 1])
+
+
+def decode_fields(obs: NDArray, cfg: FormationConfig) -> dict[str, FloatArray]:
+    """Every field of observations ``(..., D)`` in SI units (times its unit) by ``block.field``:
+    ``(...)`` for a block that occurs once, ``(..., count)`` otherwise."""
+    obs = np.asarray(obs, float)
+    out = {}
+    for blk in OBSERVATION_BLOCKS:
+        start, n, size = observation_offsets(cfg)[blk.name]
+        part = obs[..., start:start + n * size].reshape(obs.shape[:-1] + (n, size))
+        for i, f in enumerate(blk.fields):
+            col = part[..., i] * UNITS[f.unit](cfg)
+            out[f"{blk.name}.{f.name}"] = col[..., 0] if blk.repeat == "1" else col
+    return out
+
+
+def observation_table(indent: str = "    ") -> str:
+    """The layout as a reST table (the module docstring's and docs/model.md §Observations')."""
+    rows, starts = [], []
+    for blk in OBSERVATION_BLOCKS:
+        start = "0" if not starts else f"o_{blk.name}"
+        for i, f in enumerate(blk.fields):
+            where = start if blk.repeat == "1" else f"{start} + {blk.size}{blk.symbol} + {i}"
+            scale = "" if f.unit == "1" else f" / {f.unit}"
+            rows.append((where, f"{blk.name}.{f.name}: {f.doc}{scale}", f"[{f.low:g}, {f.high:g}]"))
+        starts.append((start, blk))
+    head = ("index", "content", "bounds")
+    w = [max(len(r[i]) for r in [head, *rows]) for i in range(3)]
+    rule = "  ".join("=" * n for n in w)
+
+    def fmt(r: tuple[str, str, str]) -> str:
+        return "  ".join(c.ljust(n) for c, n in zip(r, w, strict=True)).rstrip()
+
+    def size(blk: Block) -> str:
+        return f"{blk.size}{blk.repeat}" if blk.repeat != "1" else f"{blk.size}"
+
+    sizes = [f"o_{b.name} = {size(a) if s == '0' else f'{s} + {size(a)}'}"
+             for (s, a), (_, b) in itertools.pairwise(starts)]
+    total = " + ".join(size(blk) for blk in OBSERVATION_BLOCKS)
+    lines = [rule, fmt(head), rule, *map(fmt, rows), rule, "", f"with {', '.join(sizes)}, and D = {total}."]
+    return "\n".join(indent + x if x else x for x in lines)
+
+
+__doc__ = __doc__.format(table=observation_table())
 
 
 @functools.lru_cache(maxsize=64)
@@ -247,33 +357,32 @@ def decode_observation(obs: NDArray, cfg: FormationConfig, num_uavs: int | None 
     if obs.shape[-1] != D:
         raise ValueError(f"observation has length {obs.shape[-1]}, expected {D} "
                          f"(HP_uav={cfg.HP_uav}, neighbours={cfg.neighbours}, obstacle_slots={cfg.obstacle_slots})")
-    K, L = num_structure_blocks(cfg), cfg.a0
-    o, w = block_offsets(cfg)
-    lead = obs.shape[:-1]
-    v = obs[..., 0] * cfg.v_max
-    blk = obs[..., 1:o].reshape(lead + (K, STRUCTURE_BLOCK))
+    f = decode_fields(obs, cfg)
+    K, lead = num_structure_blocks(cfg), obs.shape[:-1]
+    v = f["own.v"]
     structure = np.empty(lead + (K, 7))
-    structure[..., XC] = blk[..., 0] * L
-    structure[..., YC] = blk[..., 1] * L
-    structure[..., THETA] = np.arctan2(blk[..., 3], blk[..., 2])
-    structure[..., SA] = blk[..., 4] * L
-    structure[..., SB] = blk[..., 5] * L
-    structure[..., ALPHA_C] = np.arctan2(blk[..., 7], blk[..., 6])
+    structure[..., XC] = f["s.x_c"]
+    structure[..., YC] = f["s.y_c"]
+    structure[..., THETA] = np.arctan2(f["s.sin_theta"], f["s.cos_theta"])
+    structure[..., SA] = f["s.a"]
+    structure[..., SB] = f["s.b"]
+    structure[..., ALPHA_C] = np.arctan2(f["s.sin_alpha_c"], f["s.cos_alpha_c"])
     step = np.diff(structure[..., [XC, YC]], axis=-2)
     speed = np.hypot(step[..., 0], step[..., 1]) / cfg.dt
     structure[..., VC] = np.concatenate([speed, speed[..., -1:]], -1) if K > 1 else 0.0
-    nb = obs[..., o:w].reshape(lead + (cfg.neighbours, NEIGHBOUR_BLOCK))
-    ob = obs[..., w:].reshape(lead + (cfg.obstacle_slots, OBSTACLE_BLOCK))
-    others_mask, obstacle_mask = nb[..., 4] > 0.5, ob[..., 2] > 0.5
+    others_mask, obstacle_mask = f["o.present"] > 0.5, f["w.present"] > 0.5
+    others = np.stack([f["o.dx"], f["o.dy"]], -1)
+    others_vel = np.stack([f["o.dvx"], f["o.dvy"]], -1)
+    points = np.stack([f["w.dx"], f["w.dy"]], -1)
     own = np.zeros(lead + (4,))
     own[..., V] = v
     return {
         "v": v,
         "own": own,
         "structure": structure,
-        "others": np.where(others_mask[..., None], nb[..., :2] * L, np.inf),
-        "others_vel": np.where(others_mask[..., None], nb[..., 2:4] * cfg.v_max, 0.0),
+        "others": np.where(others_mask[..., None], others, np.inf),
+        "others_vel": np.where(others_mask[..., None], others_vel, 0.0),
         "others_mask": others_mask,
-        "obstacle_points": np.where(obstacle_mask[..., None], ob[..., :2] * L, np.inf),
+        "obstacle_points": np.where(obstacle_mask[..., None], points, np.inf),
         "obstacle_mask": obstacle_mask,
     }

@@ -215,9 +215,9 @@ def j_u_step(u1: float, u2: float) -> float:
 @_inline
 def constraint_penalty(clearance: float, limit: float, weight: float) -> float:
     """One entry of :func:`formation_env.costs.J_constraint` (before ``w``): ``weight (1 + depth)``
-    when ``clearance < limit``, ``depth = (limit - clearance) / limit``; 0 otherwise."""
+    when ``clearance < limit``, ``depth = (limit - clearance) / max(limit, 1e-9)``; 0 otherwise."""
     if clearance < limit:
-        return weight * (1.0 + (limit - clearance) / limit)
+        return weight * (1.0 + (limit - clearance) / max(limit, 1e-9))
     return 0.0
 
 

@@ -13,9 +13,11 @@ terms (the oracle; the J_d terms themselves come from
 
 from __future__ import annotations
 
+import functools
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numba as nb
 import numpy as np
@@ -24,7 +26,7 @@ from numpy.typing import NDArray
 from .config import FormationConfig
 from .costs import UAV_TERMS, uav_cost_terms, uav_geometry
 from .dynamics import ALPHA_C, SA, SB, THETA, XC, YC
-from .observation import AXIS_LIMIT, POSITION_LIMIT, VELOCITY_LIMIT, observation_size, others_index
+from .observation import AXIS_LIMIT, POSITION_LIMIT, VELOCITY_LIMIT, layout_array, observation_size, others_index
 from .observation import points_in_convex_polygons as _in_each_polygon
 from .primitives import blend, clip, closest_point_convex, g, j_n1_step, j_n2_step, j_u_step, mahalanobis, uav_step
 from .structure_mpc import StructurePlan
@@ -116,16 +118,44 @@ _FASTMATH = {"arcp", "nsz"}
 #: Columns of :attr:`Simulator.out`, then of :attr:`Simulator.flags`.
 OUT_COLUMNS = (*UAV_TERMS, "cost", "d_M", "nearest_distance", "reward")
 FLAG_COLUMNS = ("inside", "in_obstacle")
-_P_DT, _P_U1, _P_U2, _P_VMIN, _P_VMAX, _P_V0, _P_WT, _P_WCOL, _P_WN1, _P_WN2, _P_D1, _P_D2, _P_L3, _P_L4, \
-    _P_HC, _P_L, _P_SCALE, _P_POS, _P_AXIS, _P_VEL = range(20)
+_O = {k: i for i, k in enumerate(OUT_COLUMNS)}
+_O_JT, _O_JCOL, _O_JN1, _O_JN2, _O_JU = _O["J_t"], _O["J_col"], _O["J_n1"], _O["J_n2"], _O["J_u"]
+_O_COST, _O_DM, _O_NEAR, _O_REWARD = _O["cost"], _O["d_M"], _O["nearest_distance"], _O["reward"]
+_F_INSIDE, _F_IN_OBSTACLE = FLAG_COLUMNS.index("inside"), FLAG_COLUMNS.index("in_obstacle")
+
+#: The float parameters of :func:`step_kernel` by name, each with its value for a config [SI units];
+#: the kernel reads them at the offsets ``_P_*`` generated below.
+KERNEL_PARAMS: dict[str, Callable[[FormationConfig], float]] = {
+    "dt": lambda c: c.dt,  # [s]
+    "u1_max": lambda c: c.u1_max,  # [m/s^2]
+    "dalpha_max": lambda c: c.dalpha_max,  # [rad/s]
+    "v_min": lambda c: c.v_min,  # [m/s]
+    "v_max": lambda c: c.v_max,  # [m/s]
+    "v0": lambda c: c.v0,  # [m/s]
+    "w_t": lambda c: c.uav_weights.w_t,
+    "w_col": lambda c: c.uav_weights.w_col,
+    "w_n1": lambda c: c.uav_weights.w_n1,
+    "w_n2/HP": lambda c: c.uav_weights.w_n2 / c.HP_uav,  # eq. (23): w_n2^0 / HP
+    "d1": lambda c: c.d1,  # [m]
+    "d2": lambda c: c.d2,  # [m]
+    "l3": lambda c: c.l3,
+    "l4": lambda c: c.l4,
+    "HC": lambda c: c.HC_uav,
+    "L": lambda c: c.a0,  # [m] the observation's length unit
+    "reward_scale": lambda c: c.reward_scale,
+    "position_limit": lambda c: POSITION_LIMIT,
+    "velocity_limit": lambda c: VELOCITY_LIMIT,
+}
+_P = {k: i for i, k in enumerate(KERNEL_PARAMS)}
+_P_DT, _P_U1, _P_U2, _P_VMIN, _P_VMAX = _P["dt"], _P["u1_max"], _P["dalpha_max"], _P["v_min"], _P["v_max"]
+_P_V0, _P_WT, _P_WCOL, _P_WN1, _P_WN2 = _P["v0"], _P["w_t"], _P["w_col"], _P["w_n1"], _P["w_n2/HP"]
+_P_D1, _P_D2, _P_L3, _P_L4, _P_HC = _P["d1"], _P["d2"], _P["l3"], _P["l4"], _P["HC"]
+_P_L, _P_SCALE, _P_POS, _P_VEL = _P["L"], _P["reward_scale"], _P["position_limit"], _P["velocity_limit"]
 
 
 def kernel_params(cfg: FormationConfig) -> FloatArray:
-    """The float parameters of :func:`step_kernel` (index names ``_P_*``)."""
-    w = cfg.uav_weights
-    return np.array([cfg.dt, cfg.u1_max, cfg.dalpha_max, cfg.v_min, cfg.v_max, cfg.v0, w.w_t, w.w_col, w.w_n1,
-                     w.w_n2 / cfg.HP_uav, cfg.d1, cfg.d2, cfg.l3, cfg.l4, cfg.HC_uav, cfg.a0, cfg.reward_scale,
-                     POSITION_LIMIT, AXIS_LIMIT, VELOCITY_LIMIT], dtype=np.float64)
+    """The float parameters of :func:`step_kernel`: :data:`KERNEL_PARAMS` evaluated for ``cfg``."""
+    return np.array([f(cfg) for f in KERNEL_PARAMS.values()], dtype=np.float64)
 
 
 @nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
@@ -172,15 +202,17 @@ def _closest_points(px, py, verts, nverts, first, count, dist, qx, qy):
 
 
 @nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_idx, p, nslots,
+def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_idx, p, layout,
                 obs, out, flags):
-    """The batched step (see the comment above); fills ``obs`` (B, N, D), ``out`` (9, B, N) and
-    ``flags`` (2, B, N) of the envs whose mode is not 0."""
+    """The batched step (see the comment above); fills ``obs`` (B, N, D), ``out`` (len(OUT_COLUMNS), B, N)
+    and ``flags`` (len(FLAG_COLUMNS), B, N) of the envs whose mode is not 0.  ``layout``:
+    :func:`formation_env.observation.layout_array` (start, count, size of each observation block)."""
     n_env, N = states.shape[0], states.shape[1]
     K = feats.shape[1]
-    n_nb, n_ob = nslots[0], nslots[1]
-    o_nb = 1 + 8 * K
-    o_ob = o_nb + 5 * n_nb
+    o_own = layout[0]
+    o_s, z_s = layout[3], layout[5]
+    o_nb, n_nb, z_nb = layout[6], layout[7], layout[8]
+    o_ob, n_ob, z_ob = layout[9], layout[10], layout[11]
     ua = np.zeros((N, 2))
     cs = np.empty((N, 2))
     vel = np.empty((N, 2))
@@ -228,10 +260,10 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
                     col += pf[i, j]
             nearest = np.sqrt(near2)
             # Observation: own speed, structure blocks, neighbours, obstacles.
-            ob[0] = clip(v * inv_v, 0.0, 1.0)
+            ob[o_own] = clip(v * inv_v, 0.0, 1.0)
             for k in range(K):
                 ddx, ddy = feats[r, k, 0] - px, feats[r, k, 1] - py
-                q = 1 + 8 * k
+                q = o_s + z_s * k
                 ob[q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
                 ob[q + 1] = clip((c * ddy - s * ddx) * inv_L, -lim, lim)
                 ob[q + 2] = feats[r, k, 2] * c + feats[r, k, 3] * s
@@ -242,7 +274,7 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
                 ob[q + 7] = feats[r, k, 7] * c - feats[r, k, 6] * s
             kept = _nearest_first(dist, N - 1, n_nb, order)
             for j in range(n_nb):
-                q = o_nb + 5 * j
+                q = o_nb + z_nb * j
                 if j < kept:
                     oj = order[j] if order[j] < i else order[j] + 1  # slot index -> agent index
                     ddx, ddy = x[oj, 0] - px, x[oj, 1] - py
@@ -253,20 +285,21 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
                     ob[q + 3] = clip((c * dvy - s * dvx) * inv_v, -vlim, vlim)
                     ob[q + 4] = 1.0
                 else:
-                    for z in range(5):
+                    for z in range(z_nb):
                         ob[q + z] = 0.0
             n_poly = poly_idx[b, 1]
             in_obs = _closest_points(px, py, verts, nverts, poly_idx[b, 0], n_poly, odist, oqx, oqy)
             kept = _nearest_first(odist, n_poly, n_ob, order)
             for j in range(n_ob):
-                q = o_ob + 3 * j
+                q = o_ob + z_ob * j
                 if j < kept:
                     ddx, ddy = oqx[order[j]] - px, oqy[order[j]] - py
                     ob[q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
                     ob[q + 1] = clip((c * ddy - s * ddx) * inv_L, -lim, lim)
                     ob[q + 2] = 1.0
                 else:
-                    ob[q] = ob[q + 1] = ob[q + 2] = 0.0
+                    for z in range(z_ob):
+                        ob[q + z] = 0.0
             # J_d terms (eq. 17 to 24 with H = 1 and unit time weights), cost, reward.
             if stepping:
                 j_t = p[_P_WT] * g(d_M)
@@ -274,15 +307,15 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
                 j_n1 = p[_P_WN1] * j_n1_step(v, p[_P_V0])
                 j_n2 = p[_P_WN2] * j_n2_step(d_M, x[i, 3] - salpha, p[_P_L3], p[_P_L4])
                 j_u = j_u_step(ua[i, 0], ua[i, 1]) / p[_P_HC]
-                out[0, b, i], out[1, b, i], out[2, b, i], out[3, b, i], out[4, b, i] = j_t, j_col, j_n1, j_n2, j_u
-                out[5, b, i] = (1.0 if nearest < d1 else 0.0) + (1.0 if in_obs else 0.0)
-                out[8, b, i] = -(p[_P_SCALE] * ((((j_t + j_col) + j_n1) + j_n2) + j_u))
+                out[_O_COST, b, i] = (1.0 if nearest < d1 else 0.0) + (1.0 if in_obs else 0.0)
+                out[_O_REWARD, b, i] = -(p[_P_SCALE] * ((((j_t + j_col) + j_n1) + j_n2) + j_u))
             else:
-                for z in range(6):
-                    out[z, b, i] = 0.0
-                out[8, b, i] = 0.0
-            out[6, b, i], out[7, b, i] = d_M, nearest
-            flags[0, b, i], flags[1, b, i] = d_M <= 1.0, in_obs
+                j_t = j_col = j_n1 = j_n2 = j_u = 0.0
+                out[_O_COST, b, i] = out[_O_REWARD, b, i] = 0.0
+            out[_O_JT, b, i], out[_O_JCOL, b, i], out[_O_JN1, b, i] = j_t, j_col, j_n1
+            out[_O_JN2, b, i], out[_O_JU, b, i] = j_n2, j_u
+            out[_O_DM, b, i], out[_O_NEAR, b, i] = d_M, nearest
+            flags[_F_INSIDE, b, i], flags[_F_IN_OBSTACLE, b, i] = d_M <= 1.0, in_obs
 
 
 # --------------------------------------------------------------------------
@@ -369,6 +402,12 @@ class PlanTable:
             first, first_poly = first + e.plan.T + 1, first_poly + e.num_polys
 
 
+@functools.lru_cache(maxsize=8)
+def _info_columns(keys: tuple[str, ...]) -> tuple[int, ...]:
+    """Positions of ``keys`` in the columns of :data:`OUT_COLUMNS` followed by :data:`FLAG_COLUMNS`."""
+    return tuple((*OUT_COLUMNS, *FLAG_COLUMNS).index(k) for k in keys)
+
+
 def _pad(polys: FloatArray, vmax: int) -> FloatArray:
     """Polygons ``(P, V, 2)`` padded to ``vmax`` vertices by repeating the last one (the kernel reads only
     the true vertex counts)."""
@@ -382,7 +421,7 @@ class Simulator:
     """The UAVs of ``num_envs`` envs, each replaying its own structure plan among its own obstacles.
 
     Arrays (``B = num_envs``): :attr:`states` (B, N, 4), :attr:`obs` (B, N, D) float32,
-    :attr:`out` (9, B, N) with rows :data:`OUT_COLUMNS` and :attr:`flags` (2, B, N) bool
+    :attr:`out` (len(OUT_COLUMNS), B, N) with rows :data:`OUT_COLUMNS` and :attr:`flags` (len(FLAG_COLUMNS), B, N) bool
     with rows :data:`FLAG_COLUMNS`; :attr:`mode` (B,) says what the next :meth:`run` does to each env
     (0 nothing, 1 step, 2 observe after :meth:`load`); :attr:`rows` (B,) is each env's current
     plan step as a table row (:attr:`t` is the step itself).  ``dtype`` is the dtype of the
@@ -408,7 +447,7 @@ class Simulator:
         self.out = np.zeros((len(OUT_COLUMNS), B, N))
         self.flags = np.zeros((len(FLAG_COLUMNS), B, N), bool)
         self.params = kernel_params(cfg)
-        self.nslots = np.array([cfg.neighbours, cfg.obstacle_slots], np.int64)
+        self.layout = layout_array(cfg)
         self.table = PlanTable(cfg)
         self._keys: list[tuple | None] = [None] * B
         self._no_actions = np.zeros((B, N, 2), dtype)
@@ -466,6 +505,13 @@ class Simulator:
             np.copyto(new, current)
         return new
 
+    def agent_infos(self, b: int, agents: Sequence[str], keys: Sequence[str]) -> dict[str, dict[str, Any]]:
+        """Env ``b``'s per-agent infos: for each agent, the columns ``keys`` of :data:`OUT_COLUMNS`
+        and :data:`FLAG_COLUMNS` by name, as Python floats and bools."""
+        cols = _info_columns(tuple(keys))
+        rows = [r + f for r, f in zip(self.out[:, b].T.tolist(), self.flags[:, b].T.tolist(), strict=True)]
+        return {a: {k: r[c] for k, c in zip(keys, cols, strict=True)} for a, r in zip(agents, rows, strict=True)}
+
     def run(self, actions: FloatArray | None = None, fresh: bool = False) -> None:
         """Advance the rows of the stepping envs (mode 1) and run the kernel on ``actions`` (B, N, 2).
 
@@ -477,5 +523,5 @@ class Simulator:
             self.obs, self.out, self.flags = (self._fresh(a, idle) for a in (self.obs, self.out, self.flags))
         tab = self.table
         step_kernel(self.states, self._no_actions if actions is None else actions, self.mode, self.rows,
-                    tab.struct, tab.feats, tab.verts, tab.nverts, self.poly_idx, self.params, self.nslots,
+                    tab.struct, tab.feats, tab.verts, tab.nverts, self.poly_idx, self.params, self.layout,
                     self.obs, self.out, self.flags)

@@ -1,0 +1,238 @@
+"""Tests at the seams, where a differential test is blind to what both sides share:
+
+- the vector env against the ParallelEnv on episodes that reach the target and on episodes that truncate;
+- the cache keys (guidance path, structure plan) against what the cached computation reads, for every
+  field of FormationConfig (enumerated, so a new field cannot be forgotten);
+- pinned values of the horizon and constraint weights (shared by the UAV-MPC kernel and its numpy reference).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+
+import formation_env
+from baselines.uav_mpc import UAVMPC, UAVMPCSettings, UAVProblem, constraint_weights, dmpc_terms
+from formation_env import guidance, structure_mpc
+from formation_env.config import FormationConfig
+from formation_env.costs import J_c, J_constraint, horizon_weights
+from formation_env.formation_v0 import INFO_KEYS
+from formation_env.scenarios import make_scenario
+from formation_env.vector import FormationVectorEnv
+
+# --------------------------------------------------------------------------
+# Vector env == ParallelEnv, on episodes that terminate and episodes that truncate
+# --------------------------------------------------------------------------
+
+#: A target 200 m ahead: the structure plan reaches it at step 16 (paper_gathering's obstacles).
+NEAR_TARGET = {"target": (200.0, 0.0), "num_uavs": 3}
+
+
+def _stack(d: dict[str, Any], agents: list[str]) -> np.ndarray:
+    return np.stack([np.asarray(d[a]) for a in agents])
+
+
+@pytest.mark.parametrize(("max_cycles", "ending"), [(60, "terminated"), (10, "truncated")])
+def test_vector_env_equals_parallel_env_on_episodes_that_reach_the_target_or_truncate(max_cycles: int,
+                                                                                       ending: str) -> None:
+    """Each sub-env equals its ParallelEnv step by step over at least two episodes per sub-env, and every
+    episode ends the way the plan says: reaching the target terminates (and is not a truncation), the
+    step limit truncates."""
+    scen = make_scenario("paper_gathering").with_(max_cycles=max_cycles, **NEAR_TARGET)
+    B, seed = 2, 5
+    v = FormationVectorEnv(B, scenario=scen)
+    envs = [formation_env.parallel_env(scen) for _ in range(B)]
+    obs, infos = v.reset(seed=seed)
+    for k, e in enumerate(envs):
+        o, _ = e.reset(seed=seed + k)
+        assert np.array_equal(obs[k], _stack(o, e.possible_agents))
+    reach = envs[0].plan.reached_step  # None: not within the plan's max_cycles steps
+    assert (reach is not None) == (ending == "terminated"), reach
+    length = max_cycles if reach is None else reach
+    rng = np.random.default_rng(1)
+    counts = {"terminated": np.zeros(B, int), "truncated": np.zeros(B, int)}
+    lengths: list[int] = []
+    t_ep = np.zeros(B, int)
+    for t in range(2 * (length + 1) + 3):
+        act = rng.uniform(-1.5, 1.5, v.action_space.shape).astype(np.float32)
+        obs, rew, term, trunc, infos = v.step(act)
+        for k, e in enumerate(envs):
+            agents = e.possible_agents
+            if e.agents:
+                o, r, te, tr, i = e.step({a: act[k, j] for j, a in enumerate(agents)})
+                assert bool(term[k]) == all(te.values()) == any(te.values()), (t, k)
+                assert bool(trunc[k]) == all(tr.values()) == any(tr.values()), (t, k)
+                assert rew[k].tolist() == [r[a] for a in agents], (t, k)
+                t_ep[k] += 1
+                if term[k] or trunc[k]:
+                    assert not (term[k] and trunc[k])
+                    counts["terminated" if term[k] else "truncated"][k] += 1
+                    lengths.append(int(t_ep[k]))
+                    t_ep[k] = 0
+            else:  # the next-step autoreset
+                o, i = e.reset()
+                assert not term[k] and not trunc[k] and np.all(rew[k] == 0.0), (t, k)
+            assert np.array_equal(obs[k], _stack(o, agents)), (t, k)
+            for key in INFO_KEYS:
+                assert np.array_equal(infos[key][k], [i[a][key] for a in agents]), (t, k, key)
+    other = "truncated" if ending == "terminated" else "terminated"
+    assert np.all(counts[ending] >= 2) and np.all(counts[other] == 0), counts
+    assert set(lengths) == {length}, lengths
+
+
+# --------------------------------------------------------------------------
+# Cache keys: every config field the cached computation reads is in its key
+# --------------------------------------------------------------------------
+
+def _field_names(cfg: FormationConfig) -> list[str]:
+    return [f.name for f in dataclasses.fields(cfg)]
+
+
+def _candidates(value: Any) -> list[Any]:
+    if isinstance(value, bool):
+        return [not value]
+    if isinstance(value, int):
+        return [value + 1, value - 1]
+    if isinstance(value, float):
+        return [value * 1.1 + 0.01, value * 0.9 - 0.01, value + 1.0]
+    if isinstance(value, str):
+        return [c for c in ("path", "literal") if c != value]
+    raise TypeError(value)
+
+
+def perturbed_configs(base: FormationConfig) -> Iterator[tuple[str, FormationConfig]]:
+    """``(name, config)`` with one field (or one weight, ``structure_weights.w_c``) changed to a valid
+    other value, for every field of FormationConfig and of its weight dataclasses."""
+    for name in _field_names(base):
+        value = getattr(base, name)
+        if dataclasses.is_dataclass(value):
+            for sub in dataclasses.fields(value):
+                for c in _candidates(getattr(value, sub.name)):
+                    try:
+                        yield f"{name}.{sub.name}", dataclasses.replace(
+                            base, **{name: dataclasses.replace(value, **{sub.name: c})})
+                        break
+                    except ValueError:
+                        continue
+                else:
+                    raise AssertionError(f"no valid perturbation of {name}.{sub.name}: add one to _candidates")
+            continue
+        for c in _candidates(value):
+            try:
+                yield name, dataclasses.replace(base, **{name: c})
+                break
+            except ValueError:
+                continue
+        else:
+            raise AssertionError(f"no valid perturbation of {name}: add one to _candidates")
+
+
+def _spy(cfg: FormationConfig) -> tuple[FormationConfig, set[str]]:
+    """A copy of ``cfg`` that records which fields are read after its construction."""
+    reads: set[str] = set()
+    names = set(_field_names(cfg))
+    on = [False]
+
+    class Spy(FormationConfig):
+        def __getattribute__(self, name: str) -> Any:
+            if on[0] and name in names:
+                reads.add(name)
+            return object.__getattribute__(self, name)
+
+    spy = Spy(**{n: getattr(cfg, n) for n in names})
+    on[0] = True
+    return spy, reads
+
+
+def test_perturbations_cover_every_config_field() -> None:
+    base = FormationConfig()
+    changed = {name.split(".")[0] for name, _ in perturbed_configs(base)}
+    assert changed == set(_field_names(base))
+
+
+def test_guidance_path_cache_key_holds_every_field_the_path_reads() -> None:
+    """reference_path is cached by a key: a field the planner reads must change the key (else a path
+    planned for one value is served for another: the key without l1 accepts a 150 m gap at l1 = 85
+    after a call at l1 = 70)."""
+    scen = make_scenario("paper_passage")
+    base = FormationConfig()
+    spy, reads = _spy(base)
+    guidance._plan(scen, spy)
+    assert "l1" in reads and "a0" in reads
+    guidance._PATHS.clear()
+    ref = guidance.reference_path(scen, base)
+    for name, cfg in perturbed_configs(base):
+        before = len(guidance._PATHS)
+        try:
+            got = guidance.reference_path(scen, cfg)
+        except ValueError:
+            got = None
+        new_entry = len(guidance._PATHS) > before
+        if name.split(".")[0] in reads:
+            assert new_entry or got is None, f"the path reads {name} but its cache key does not change with it"
+        else:
+            assert got is not None and np.array_equal(got, ref), name
+        guidance._PATHS.clear()
+        guidance.reference_path(scen, base)
+
+
+def test_structure_plan_key_holds_every_field_the_plan_reads() -> None:
+    """plan_key hashes every config field but UAV_ONLY_FIELDS: the closed loop must read none of those,
+    and each other field must change the key."""
+    scen = make_scenario("paper_gathering").with_(max_cycles=6)
+    base = FormationConfig()
+    settings = structure_mpc.StructureMPCSettings()
+    guidance._PATHS.clear()  # a cached path would hide the guidance's reads
+    spy, reads = _spy(base)
+    structure_mpc._closed_loop(scen, spy, settings, structure_mpc._backend("auto"))
+    assert reads, "the spy saw nothing"
+    assert not reads & structure_mpc.UAV_ONLY_FIELDS, sorted(reads & structure_mpc.UAV_ONLY_FIELDS)
+    key = structure_mpc.plan_key(scen, base, settings)
+    for name, cfg in perturbed_configs(base):
+        top = name.split(".")[0]
+        changed = structure_mpc.plan_key(scen, cfg, settings) != key
+        assert changed == (top not in structure_mpc.UAV_ONLY_FIELDS), name
+
+
+# --------------------------------------------------------------------------
+# Pinned weights
+# --------------------------------------------------------------------------
+
+def test_horizon_and_constraint_weights_are_pinned() -> None:
+    """(HP - k) / HP (eq. 11, 17) and ((H + 1 - k) / H)^2 (the dmpc's hard constraints), k = 1..H."""
+    np.testing.assert_allclose(horizon_weights(4), [0.75, 0.5, 0.25, 0.0], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(horizon_weights(1), [0.0], atol=0)
+    np.testing.assert_allclose(constraint_weights(4), [1.0, 0.5625, 0.25, 0.0625], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(constraint_weights(1), [1.0], atol=0)
+    np.testing.assert_allclose(constraint_weights(10)[[0, 4, 9]], [1.0, 0.36, 0.01], rtol=1e-14)
+    # J_constraint: w * tw_k * (1 + (limit - clearance) / limit) per violating entry
+    clear = np.array([[3.0], [1.0], [2.0]])  # (H=3, M=1): step 2 violates by half the limit
+    assert float(J_constraint(clear, 2.0, 10.0, [1.0, 0.5, 0.25])) == pytest.approx(10.0 * 0.5 * 1.5, rel=1e-15)
+    areas = np.array([[1.0, 2.0], [4.0, 0.0], [8.0, 8.0]])  # (HP=3, L=2)
+    assert float(J_c(areas, 2.0)) == pytest.approx(2.0 * (3.0 * 2 / 3 + 4.0 * 1 / 3 + 0.0), rel=1e-15)
+
+
+def test_dmpc_separation_penalty_is_pinned_by_hand() -> None:
+    """One other UAV, on the own path at predicted step 2 only: J_sep (the fused kernel and the numpy
+    reference) is w_hard * ((H + 1 - 2) / H)^2 * (1 + depth), computed here by hand."""
+    cfg = FormationConfig()
+    st = UAVMPCSettings()
+    H, v = cfg.HP_uav, 4.0
+    x0 = np.array([[0.0, 0.0, v, 0.0]])
+    structure = np.zeros((1, H, 7))
+    structure[..., 2], structure[..., 5], structure[..., 6] = v, 1e4, 1e4  # huge ellipse: J_t ~ const
+    others = np.full((1, H, 1, 2), 1e6)
+    gap = 5.0  # [m] from the own position at step 2 (x = 2 v dt), along y
+    others[0, 1, 0] = (2 * v * cfg.dt, gap)
+    p = UAVProblem(x0, structure, others, predicted=True)
+    U = np.zeros((1, 1, cfg.HC_uav, 2))
+    d_safe = cfg.d1 + st.separation_margin
+    want = st.w_hard * ((H + 1 - 2) / H) ** 2 * (1.0 + (d_safe - gap) / d_safe)
+    assert float(dmpc_terms(p, U, cfg, st)["J_sep"][0, 0]) == pytest.approx(want, rel=1e-12)
+    mpc = UAVMPC(cfg, st)
+    mpc.use_kernel = False
+    assert float(mpc.terms(p, U)["J_sep"][0, 0]) == pytest.approx(want, rel=1e-12)

@@ -34,9 +34,13 @@ def clip(x: float, lo: float, hi: float) -> float:
 
 @_inline
 def wrap_angle(x: float) -> float:
-    """``x`` [rad] wrapped to (-pi, pi], as :func:`formation_env.dynamics.wrap_angle` (Python's float
-    ``%`` is numpy's ``mod``: the sign of the divisor)."""
-    return math.pi - (math.pi - x) % (2.0 * math.pi)
+    """``x`` [rad] wrapped to (-pi, pi]: ``pi - (pi - x) mod 2 pi``, as :func:`formation_env.dynamics.wrap_angle`
+    (Python's float ``%`` is numpy's ``mod``: the sign of the divisor).  Where ``pi - x`` is already in
+    [0, 2 pi) the modulo returns it unchanged, so it is skipped there (the same value, without an fmod)."""
+    y = math.pi - x
+    if 0.0 <= y < 2.0 * math.pi:
+        return math.pi - y
+    return math.pi - y % (2.0 * math.pi)
 
 
 @_inline

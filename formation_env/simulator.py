@@ -403,9 +403,13 @@ class PlanTable:
 
 
 @functools.lru_cache(maxsize=8)
-def _info_columns(keys: tuple[str, ...]) -> tuple[int, ...]:
-    """Positions of ``keys`` in the columns of :data:`OUT_COLUMNS` followed by :data:`FLAG_COLUMNS`."""
-    return tuple((*OUT_COLUMNS, *FLAG_COLUMNS).index(k) for k in keys)
+def _info_row(keys: tuple[str, ...]) -> Callable[[list, list], dict[str, Any]]:
+    """``(out_row, flag_row) -> {key: value}`` for ``keys`` of :data:`OUT_COLUMNS` and :data:`FLAG_COLUMNS`:
+    a dict display generated from the column names (a step builds one per agent; a display is
+    3x faster than ``dict(zip(...))``)."""
+    def item(k: str) -> str:
+        return f"{k!r}: out[{OUT_COLUMNS.index(k)}]" if k in OUT_COLUMNS else f"{k!r}: flag[{FLAG_COLUMNS.index(k)}]"
+    return eval(f"lambda out, flag: {{{', '.join(map(item, keys))}}}")  # the names come from the tables above
 
 
 def _pad(polys: FloatArray, vmax: int) -> FloatArray:
@@ -508,9 +512,9 @@ class Simulator:
     def agent_infos(self, b: int, agents: Sequence[str], keys: Sequence[str]) -> dict[str, dict[str, Any]]:
         """Env ``b``'s per-agent infos: for each agent, the columns ``keys`` of :data:`OUT_COLUMNS`
         and :data:`FLAG_COLUMNS` by name, as Python floats and bools."""
-        cols = _info_columns(tuple(keys))
-        rows = [r + f for r, f in zip(self.out[:, b].T.tolist(), self.flags[:, b].T.tolist(), strict=True)]
-        return {a: {k: r[c] for k, c in zip(keys, cols, strict=True)} for a, r in zip(agents, rows, strict=True)}
+        row = _info_row(tuple(keys))
+        rows = zip(self.out[:, b].T.tolist(), self.flags[:, b].T.tolist(), strict=True)
+        return {a: row(r, f) for a, (r, f) in zip(agents, rows, strict=True)}
 
     def run(self, actions: FloatArray | None = None, fresh: bool = False) -> None:
         """Advance the rows of the stepping envs (mode 1) and run the kernel on ``actions`` (B, N, 2).

@@ -96,8 +96,8 @@ MUTANTS: tuple[Mutant, ...] = (
     # --- compiled primitives
     Mutant("primitives: blend cosine sign", "formation_env/primitives.py",
            "return 0.5 * (1.0 + math.cos(math.pi * s))", "return 0.5 * (1.0 - math.cos(math.pi * s))", PRIM),
-    Mutant("primitives: wrap to [0, 2 pi)", "formation_env/primitives.py",
-           "return math.pi - (math.pi - x) % (2.0 * math.pi)", "return x % (2.0 * math.pi)", PRIM),
+    Mutant("primitives: wrap of a far angle to [0, 2 pi)", "formation_env/primitives.py",
+           "    return math.pi - y % (2.0 * math.pi)", "    return y % (2.0 * math.pi)", PRIM),
     Mutant("primitives: speed ceiling v_max + 1", "formation_env/primitives.py",
            "clip(v + dt * u1, v_min, v_max)", "clip(v + dt * u1, v_min, v_max + 1.0)", PRIM),
     Mutant("primitives: closest point keeps the farthest edge", "formation_env/primitives.py",

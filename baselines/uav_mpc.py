@@ -334,12 +334,15 @@ def _rollout_kernel(x0: FloatArray, U: FloatArray, H: int, prm: FloatArray,
                 out[b, s, k, 0], out[b, s, k, 1], out[b, s, k, 2], out[b, s, k, 3] = x, y, v, a
 
 
+_DEFAULT_SETTINGS = UAVMPCSettings()
+
+
 def rollout(x0: FloatArray, U: FloatArray, H: int, cfg: FormationConfig) -> FloatArray:
     """Predicted states ``(B, S, H, 4)`` for own states ``x0`` (B, 4) and blocked inputs
     ``U`` (B, S, HC, 2): :func:`formation_env.dynamics.uav_rollout_blocked` compiled."""
     out = np.empty(U.shape[:2] + (H, 4))
     _rollout_kernel(np.ascontiguousarray(x0, dtype=float), np.ascontiguousarray(U, dtype=float), H,
-                    _params(DMPC_PARAMS, cfg, UAVMPCSettings(), None), out)
+                    _params(DMPC_PARAMS, cfg, _DEFAULT_SETTINGS, None), out)
     return out
 
 

@@ -76,25 +76,13 @@ class FormationEnv(ParallelEnv, EzPickle):
     ## Observation Space
 
     Per agent ``Box(low, high, (D,), float32)``, egocentric (origin at the
-    agent, x axis along its heading), lengths / ``a0``, speeds / ``v_max``,
-    ``D = 1 + 8K + 5J + 3S`` with ``K = HP_uav + 1`` structure blocks,
-    ``J = neighbours`` and ``S = obstacle_slots`` (136 for the defaults, for
-    any number of UAVs).  Values are clipped to the declared bounds:
+    agent, x axis along its heading), lengths / ``a0``, speeds / ``v_max``:
+    the blocks of :data:`formation_env.observation.OBSERVATION_BLOCKS`, whose
+    table (index, content, bounds) is in :mod:`formation_env.observation`,
+    generated from that declaration (``D = 136`` for the defaults, for any
+    number of UAVs).  Values are clipped to the declared bounds.
 
-    | index | observation | bounds |
-    |---|---|---|
-    | 0 | own speed ``v / v_max`` | [0, 1] |
-    | 1 + 8k + (0, 1) | structure centre at t+k in the agent frame ``dx, dy`` | ±5 |
-    | 1 + 8k + (2, 3) | ``cos, sin(theta - alpha)``: the first axis, relative | ±1 |
-    | 1 + 8k + (4, 5) | semi-axes ``a, b`` | [0, 2] |
-    | 1 + 8k + (6, 7) | ``cos, sin(alpha_c - alpha)``: the structure's heading, relative | ±1 |
-    | o + 5j + (0, 1) | j-th nearest other UAV: position ``dx, dy`` | ±5 |
-    | o + 5j + (2, 3) | its velocity minus own velocity ``dvx, dvy`` | ±2 |
-    | o + 5j + 4 | slot filled (1) or empty (0) | [0, 1] |
-    | w + 3m + (0, 1) | closest point of the m-th nearest obstacle ``dx, dy`` | ±5 |
-    | w + 3m + 2 | slot filled (1) or empty (0) | [0, 1] |
-
-    with ``o = 1 + 8K``, ``w = o + 5J``.  Structure blocks ``k = 0..HP_uav``:
+    Structure blocks ``k = 0..HP_uav``:
     k = 0 is the current state, k >= 1 the structure's prediction made at t.
     Neighbours and obstacles come nearest first (ties: lower index first);
     empty slots (``N - 1 < J`` or fewer than ``S`` obstacles) are all 0.

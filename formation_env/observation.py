@@ -6,7 +6,7 @@ the agent's heading alpha.  Lengths are divided by ``L = cfg.a0`` and speeds by
 in order: the own block once, ``K = HP_uav + 1`` structure blocks, ``J = cfg.neighbours``
 neighbour slots and ``S = cfg.obstacle_slots`` obstacle slots, D entries whatever the
 number of UAVs.  The table below, the offsets, the bounds, the labels and
-the decoder are generated from :data:`OBSERVATION_BLOCKS` (docs/model.md §Observations)::
+the decoder are generated from :data:`OBSERVATION_BLOCKS` (docs/model.md §Observation)::
 
 {table}
 
@@ -86,7 +86,7 @@ def _xy(what: str, lim: float = POSITION_LIMIT, unit: str = "L", names: tuple[st
     return tuple(Field(n, -lim, lim, unit, f"{what}, {c} in the agent frame") for n, c in zip(names, "xy", strict=True))
 
 
-#: The observation layout, declared once (docs/model.md §Observations).
+#: The observation layout, declared once (docs/model.md §Observation).
 OBSERVATION_BLOCKS: tuple[Block, ...] = (
     Block("own", lambda cfg: 1, (Field("v", 0.0, 1.0, "v_max", "own speed"),)),
     Block("s", lambda cfg: cfg.HP_uav + 1, (
@@ -182,7 +182,7 @@ def decode_fields(obs: NDArray, cfg: FormationConfig) -> dict[str, FloatArray]:
 
 
 def observation_table(indent: str = "    ") -> str:
-    """The layout as a reST table (the module docstring's and docs/model.md §Observations')."""
+    """The layout as a reST table (the module docstring's, which docs/model.md §Observation describes)."""
     rows, starts = [], []
     for blk in OBSERVATION_BLOCKS:
         start = "0" if not starts else f"o_{blk.name}"

@@ -46,12 +46,11 @@ def wrap_angle(x: float) -> float:
 @_inline
 def blend(x: float, start: float, width: float) -> float:
     """The weighting function f of Fig. 2 (:func:`formation_env.geometry.f_blend`): 1 for
-    ``x <= start``, 0 for ``x >= start + width``, a cosine in between.  The 1 and 0 outside
-    the blend are exact and cost no cosine."""
-    s = (x - start) / width
-    if s >= 1.0:
-        return 0.0
-    if s <= 0.0:
+    ``x <= start``, 0 for ``x >= start + width``, a cosine in between.  The 1 and 0 outside the
+    blend are exact (cos 0 = 1 and cos(pi) = -1 in floating point); the one branch skips the
+    cosine below ``start``, the common case of J_n2's f(d_M, l3, l4) (docs/model.md §Compiled primitives)."""
+    s = clip((x - start) / width, 0.0, 1.0)
+    if s == 0.0:
         return 1.0
     return 0.5 * (1.0 + math.cos(math.pi * s))
 

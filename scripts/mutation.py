@@ -56,10 +56,13 @@ MPC = ("tests/test_uav_mpc.py", "tests/test_seams.py", "-k",
 
 MUTANTS: tuple[Mutant, ...] = (
     # --- the three planted bugs
+    # (the plan ends at the step it reaches the target, so the step limit is then that step too:
+    # letting the truncation test win reports the reach as a truncation)
     Mutant("vector: reaching the target reported as truncation", "formation_env/vector.py",
-           "        terminated = stepped & (t >= self._reach)\n",
-           "        terminated = stepped & (t >= self._reach) & (t >= self._limit)\n"
-           "        self._limit = np.minimum(self._limit, self._reach)\n", VEC),
+           "        terminated = stepped & (t >= self._reach)\n"
+           "        truncated = stepped & ~terminated & (t >= self._limit)\n",
+           "        truncated = stepped & (t >= self._limit)\n"
+           "        terminated = stepped & ~truncated & (t >= self._reach)\n", VEC),
     Mutant("guidance: path cache key loses l1", "formation_env/guidance.py",
            "key = (scenario.structure_key()[:3], cfg.l1, cfg.a0)", "key = (scenario.structure_key()[:3], cfg.a0)",
            GUIDE),

@@ -171,9 +171,9 @@ def decode_fields(obs: NDArray, cfg: FormationConfig) -> dict[str, FloatArray]:
     """Every field of observations ``(..., D)`` in SI units (times its unit) by ``block.field``:
     ``(...)`` for a block that occurs once, ``(..., count)`` otherwise."""
     obs = np.asarray(obs, float)
-    out = {}
+    out, offsets = {}, observation_offsets(cfg)
     for blk in OBSERVATION_BLOCKS:
-        start, n, size = observation_offsets(cfg)[blk.name]
+        start, n, size = offsets[blk.name]
         part = obs[..., start:start + n * size].reshape(obs.shape[:-1] + (n, size))
         for i, f in enumerate(blk.fields):
             col = part[..., i] * UNITS[f.unit](cfg)

@@ -81,3 +81,9 @@ def test_kernel_parameter_vectors_and_columns_by_name() -> None:
     prm = uav_mpc._pair_params(cfg, st)
     assert prm[uav_mpc._R["d_safe"]] == 9.5 and prm[uav_mpc._R_WHARD] == st.w_hard
     assert len(uav_mpc.DMPC_TERMS) == len(uav_mpc._T)
+
+
+def test_slot_blocks_end_with_their_presence_flag() -> None:
+    """baselines/encoders.py pools the slots with the flag as their last entry: a new slot field goes before it."""
+    for name in "ow":
+        assert obs_mod.BLOCKS[name].fields[-1].name == "present"

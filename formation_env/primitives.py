@@ -116,12 +116,12 @@ def edge_cross(vx: float, vy: float, wx: float, wy: float, px: float, py: float)
 
 
 @_inline
-def in_convex_polygon(px: float, py: float, verts, nv: int) -> bool:
-    """Whether ``(px, py)`` lies in (or on) the convex CCW polygon ``verts[:nv]`` ``(V, 2)``
-    (:func:`formation_env.observation.points_in_convex_polygons`): left of or on every edge."""
-    vx, vy = verts[nv - 1, 0], verts[nv - 1, 1]
+def in_convex_polygon(px: float, py: float, polys, j: int, nv: int) -> bool:
+    """Whether ``(px, py)`` lies in (or on) the convex CCW polygon ``polys[j, :nv]`` of packed polygons
+    ``(P, V, 2)`` (:func:`formation_env.observation.points_in_convex_polygons`): left of or on every edge."""
+    vx, vy = polys[j, nv - 1, 0], polys[j, nv - 1, 1]
     for k in range(nv):
-        wx, wy = verts[k, 0], verts[k, 1]
+        wx, wy = polys[j, k, 0], polys[j, k, 1]
         if edge_cross(vx, vy, wx, wy, px, py) < 0.0:
             return False
         vx, vy = wx, wy
@@ -140,16 +140,17 @@ def segment_closest(px: float, py: float, vx: float, vy: float, ex: float, ey: f
 
 
 @_inline
-def closest_point_convex(px: float, py: float, verts, nv: int):
-    """The point of the convex CCW polygon ``verts[:nv]`` closest to ``(px, py)``:
+def closest_point_convex(px: float, py: float, polys, j: int, nv: int):
+    """The point of the convex CCW polygon ``polys[j, :nv]`` (packed polygons ``(P, V, 2)``, indexed
+    rather than sliced: no array view per call) closest to ``(px, py)``:
     ``(inside, squared distance, qx, qy)`` (inside or on it: the point itself, distance 0), as
     :func:`formation_env.observation.closest_points_on_polygons` (the first of equally close edges wins)."""
     inside, best = True, math.inf
     bx, by = px, py
-    vx, vy = verts[0, 0], verts[0, 1]
+    vx, vy = polys[j, 0, 0], polys[j, 0, 1]
     for k in range(nv):
         kn = k + 1 if k + 1 < nv else 0
-        wx, wy = verts[kn, 0], verts[kn, 1]
+        wx, wy = polys[j, kn, 0], polys[j, kn, 1]
         cross = edge_cross(vx, vy, wx, wy, px, py)
         # Outside a convex polygon the closest point lies on an edge the point is outside of
         # (or on the line of): the edges it is strictly inside of are skipped.

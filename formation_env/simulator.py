@@ -196,7 +196,7 @@ def _closest_points(px, py, verts, nverts, first, count, dist, qx, qy):
     the point in ``qx, qy``; inside: the point itself); returns whether it is inside any."""
     inside_any = False
     for m in range(count):
-        inside, dist[m], qx[m], qy[m] = closest_point_convex(px, py, verts[first + m], nverts[first + m])
+        inside, dist[m], qx[m], qy[m] = closest_point_convex(px, py, verts, first + m, nverts[first + m])
         inside_any = inside_any or inside
     return inside_any
 
@@ -403,13 +403,14 @@ class PlanTable:
 
 
 @functools.lru_cache(maxsize=8)
-def _info_row(keys: tuple[str, ...]) -> Callable[[list, list], dict[str, Any]]:
-    """``(out_row, flag_row) -> {key: value}`` for ``keys`` of :data:`OUT_COLUMNS` and :data:`FLAG_COLUMNS`:
-    a dict display generated from the column names (a step builds one per agent; a display is
-    3x faster than ``dict(zip(...))``)."""
+def _info_rows(keys: tuple[str, ...]) -> Callable[[Sequence[str], list, list], dict[str, dict[str, Any]]]:
+    """``(agents, out_rows, flag_rows) -> {agent: {key: value}}`` for ``keys`` of :data:`OUT_COLUMNS` and
+    :data:`FLAG_COLUMNS`: a comprehension generated from the column names (a step builds one dict per
+    agent, and a display is about 3x faster than ``dict(zip(...))``)."""
     def item(k: str) -> str:
-        return f"{k!r}: out[{OUT_COLUMNS.index(k)}]" if k in OUT_COLUMNS else f"{k!r}: flag[{FLAG_COLUMNS.index(k)}]"
-    return eval(f"lambda out, flag: {{{', '.join(map(item, keys))}}}")  # the names come from the tables above
+        return f"{k!r}: r[{OUT_COLUMNS.index(k)}]" if k in OUT_COLUMNS else f"{k!r}: f[{FLAG_COLUMNS.index(k)}]"
+    body = ", ".join(map(item, keys))
+    return eval(f"lambda agents, out, flag: {{a: {{{body}}} for a, r, f in zip(agents, out, flag, strict=True)}}")
 
 
 def _pad(polys: FloatArray, vmax: int) -> FloatArray:
@@ -512,9 +513,7 @@ class Simulator:
     def agent_infos(self, b: int, agents: Sequence[str], keys: Sequence[str]) -> dict[str, dict[str, Any]]:
         """Env ``b``'s per-agent infos: for each agent, the columns ``keys`` of :data:`OUT_COLUMNS`
         and :data:`FLAG_COLUMNS` by name, as Python floats and bools."""
-        row = _info_row(tuple(keys))
-        rows = zip(self.out[:, b].T.tolist(), self.flags[:, b].T.tolist(), strict=True)
-        return {a: row(r, f) for a, (r, f) in zip(agents, rows, strict=True)}
+        return _info_rows(tuple(keys))(agents, self.out[:, b].T.tolist(), self.flags[:, b].T.tolist())
 
     def run(self, actions: FloatArray | None = None, fresh: bool = False) -> None:
         """Advance the rows of the stepping envs (mode 1) and run the kernel on ``actions`` (B, N, 2).

@@ -75,9 +75,9 @@ def test_polygons() -> None:
         inside_ref = points_in_convex_polygons(pts, poly[None])[:, 0]
         q_ref, d_ref = closest_points_on_polygons(pts, poly[None])
         for i, (px, py) in enumerate(pts):
-            assert prim.in_convex_polygon(px, py, poly, nv) == inside_ref[i]
-            assert prim.in_convex_polygon(px, py, padded, nv) == inside_ref[i]
-            inside, d2, qx, qy = prim.closest_point_convex(px, py, poly, nv)
+            assert prim.in_convex_polygon(px, py, poly[None], 0, nv) == inside_ref[i]
+            assert prim.in_convex_polygon(px, py, padded[None], 0, nv) == inside_ref[i]
+            inside, d2, qx, qy = prim.closest_point_convex(px, py, poly[None], 0, nv)
             assert inside == inside_ref[i]
             assert np.sqrt(d2) == pytest.approx(d_ref[i, 0], abs=1e-12)
             np.testing.assert_allclose([qx, qy], q_ref[i, 0], atol=1e-12)

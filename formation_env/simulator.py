@@ -26,7 +26,17 @@ from numpy.typing import NDArray
 from .config import FormationConfig
 from .costs import UAV_TERMS, uav_cost_terms, uav_geometry
 from .dynamics import ALPHA_C, SA, SB, THETA, XC, YC
-from .observation import AXIS_LIMIT, POSITION_LIMIT, VELOCITY_LIMIT, layout_array, observation_size, others_index
+from .observation import (
+    AXIS_LIMIT,
+    NEIGHBOUR_BLOCK,
+    OBSTACLE_BLOCK,
+    POSITION_LIMIT,
+    STRUCTURE_BLOCK,
+    VELOCITY_LIMIT,
+    layout_array,
+    observation_size,
+    others_index,
+)
 from .observation import points_in_convex_polygons as _in_each_polygon
 from .primitives import blend, clip, closest_point_convex, g, j_n1_step, j_n2_step, j_u_step, mahalanobis, uav_step
 from .structure_mpc import StructurePlan
@@ -123,6 +133,11 @@ _O_JT, _O_JCOL, _O_JN1, _O_JN2, _O_JU = _O["J_t"], _O["J_col"], _O["J_n1"], _O["
 _O_COST, _O_DM, _O_NEAR, _O_REWARD = _O["cost"], _O["d_M"], _O["nearest_distance"], _O["reward"]
 _F_INSIDE, _F_IN_OBSTACLE = FLAG_COLUMNS.index("inside"), FLAG_COLUMNS.index("in_obstacle")
 
+#: The block sizes, compile-time constants of the step (its inner loops unroll: 9 % of the step at B = 1024,
+#: measured against run-time sizes); the step checks them against its run-time layout, since numba caches it
+#: by this file alone and would keep old sizes after a change to the table in observation.py.
+_Z_S, _Z_O, _Z_W = STRUCTURE_BLOCK, NEIGHBOUR_BLOCK, OBSTACLE_BLOCK
+
 #: The float parameters of :func:`step_kernel` by name, each with its value for a config [SI units];
 #: the kernel reads them at the offsets ``_P_*`` generated below.
 KERNEL_PARAMS: dict[str, Callable[[FormationConfig], float]] = {
@@ -209,10 +224,11 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
     :func:`formation_env.observation.layout_array` (start, count, size of each observation block)."""
     n_env, N = states.shape[0], states.shape[1]
     K = feats.shape[1]
-    o_own = layout[0]
-    o_s, z_s = layout[3], layout[5]
-    o_nb, n_nb, z_nb = layout[6], layout[7], layout[8]
-    o_ob, n_ob, z_ob = layout[9], layout[10], layout[11]
+    if layout[5] != _Z_S or layout[8] != _Z_O or layout[11] != _Z_W:
+        raise ValueError("the observation blocks' sizes differ from the ones this step was compiled with "
+                         "(a stale numba cache after a change to observation.py: touch formation_env/simulator.py)")
+    o_own, o_s, o_nb, n_nb, o_ob, n_ob = layout[0], layout[3], layout[6], layout[7], layout[9], layout[10]
+    z_s, z_nb, z_ob = _Z_S, _Z_O, _Z_W
     ua = np.zeros((N, 2))
     cs = np.empty((N, 2))
     vel = np.empty((N, 2))

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from formation_env.comm import extrapolated_others, inbox_reader
 from formation_env.config import FormationConfig
 from formation_env.dynamics import SA, SB, THETA
 from formation_env.geometry import f_blend, mahalanobis
@@ -72,7 +73,7 @@ def make_policy(spec: str, env: Any) -> Policy:
     if spec in ("mpc", "mpc_eq19"):
         from .uav_mpc import MPCPolicy
 
-        return MPCPolicy(env.cfg, env.num_uavs, mode="dmpc" if spec == "mpc" else "eq19")
+        return MPCPolicy(env.cfg, env.num_uavs, mode="dmpc" if spec == "mpc" else "eq19", inbox=inbox_reader(env))
     if spec == "random":
         return RandomPolicy(env.cfg)
     if spec == "pursuit":
@@ -171,7 +172,7 @@ class PursuitPolicy:
         v_struct = (c_ahead - c_now) / (k * self.cfg.dt)
         d_M = mahalanobis(np.zeros(2), c_now, S[..., 0, SA], S[..., 0, SB], S[..., 0, THETA])
         pull = self.pull * np.maximum(d_M - self.inner, 0.0)[..., None] * _unit(c_ahead)
-        p = dec["others"]
+        p = extrapolated_others(dec, self.cfg)  # with communication: the last messages flown on for their age
         if "others_mask" in dec:  # padded neighbour slots (decoded far away) push nothing
             p = np.where(dec["others_mask"][..., None], p, np.inf)
         near = f_blend(np.hypot(p[..., 0], p[..., 1]), self.cfg.d1, self.cfg.d2)

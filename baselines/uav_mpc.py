@@ -53,6 +53,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from formation_env.comm import PlanMessages, comm_enabled, extrapolated_others
 from formation_env.config import FormationConfig
 from formation_env.costs import (
     J_col,
@@ -120,11 +121,14 @@ class UAVMPCSettings:
     consistency: float = 2.5  #: [m] hard constraint: own positions within this of the own last plan (dmpc)
     consistency_steps: int = 2  #: ... over the first this many predicted steps
     w_hard: float = 1e4  #: penalty per violating predicted step of a hard constraint (x 0.01 at the last step)
+    #: [m per step] extra separation against a plan per step of its message's age (with communication
+    #: limits, docs/model.md §Communication): the sender may have replanned since.
+    age_margin: float = 2.5
 
     def __post_init__(self) -> None:
         bad = [k for k in ("neighbour_margin", "separation_margin", "obstacle_margin", "consistency",
                            "consistency_steps", "w_hard", "blocked_distance", "refine_col",
-                           "refine_again_col")
+                           "refine_again_col", "age_margin")
                if not getattr(self, k) >= 0]
         if self.max_neighbours < 1:
             bad.append("max_neighbours")
@@ -162,13 +166,14 @@ class UAVProblem:
     obstacle_points: FloatArray | None = None
     own_plan: FloatArray | None = None  #: (B, HP, 2) own last plan at t+1..t+HP, or None
     blocked: NDArray | None = None  #: (B,) bool: outside the ellipse next to an obstacle, or None
+    others_margin: FloatArray | None = None  #: (B, M) [m] extra separation per other (message age), or None
 
     def take(self, idx: NDArray) -> UAVProblem:
         """The sub-batch of problems ``idx``."""
         def sub(a: FloatArray | None) -> FloatArray | None:
             return None if a is None else a[idx]
         return UAVProblem(self.x0[idx], self.structure[idx], self.others[idx], self.predicted,
-                          sub(self.obstacle_points), sub(self.own_plan), sub(self.blocked))
+                          sub(self.obstacle_points), sub(self.own_plan), sub(self.blocked), sub(self.others_margin))
 
 
 #: The kernels' parameter vectors, declared by name with their values (for a config, the settings and a
@@ -215,12 +220,12 @@ def _params(table: dict[str, Callable[..., float]], cfg: FormationConfig, st: UA
 
 
 @numba.njit(cache=True)
-def _pair_obstacle_kernel(px: FloatArray, py: FloatArray, ox: FloatArray, oy: FloatArray, nx: FloatArray,
-                          ny: FloatArray, r: FloatArray, tw: FloatArray, prm: FloatArray,
+def _pair_obstacle_kernel(px: FloatArray, py: FloatArray, ox: FloatArray, oy: FloatArray, om: FloatArray,
+                          nx: FloatArray, ny: FloatArray, r: FloatArray, tw: FloatArray, prm: FloatArray,
                           out: FloatArray) -> None:  # pragma: no cover
     """J_col, J_sep, J_obs ``out`` (3, B, S) for predicted positions ``px, py`` (B, S, H),
-    the others' (B, H, M) and the obstacle half-planes ``nx, ny, r`` (B, L) (normal,
-    distance of the closest point), the constraints' time weights ``tw`` (H,);
+    the others' (B, H, M) with their extra separation margins ``om`` (B, M), the obstacle
+    half-planes ``nx, ny, r`` (B, L) (normal, distance of the closest point), the constraints' time weights ``tw`` (H,);
     ``prm``: :data:`PAIR_PARAMS`.
     Equal to the numpy terms of :mod:`formation_env.costs` (only pairs within range are visited)."""
     for b in range(px.shape[0]):
@@ -229,8 +234,8 @@ def _pair_obstacle_kernel(px: FloatArray, py: FloatArray, ox: FloatArray, oy: Fl
             sep = 0.0
             obs = 0.0
             for k in range(px.shape[2]):
-                c1, c2, c3 = _pair_obstacle_step(px[b, s, k], py[b, s, k], ox[b, k], oy[b, k], nx[b], ny[b], r[b],
-                                                 tw[k], prm)
+                c1, c2, c3 = _pair_obstacle_step(px[b, s, k], py[b, s, k], ox[b, k], oy[b, k], om[b], nx[b], ny[b],
+                                                 r[b], tw[k], prm)
                 col += c1
                 sep += c2
                 obs += c3
@@ -240,10 +245,12 @@ def _pair_obstacle_kernel(px: FloatArray, py: FloatArray, ox: FloatArray, oy: Fl
 
 
 @numba.njit(cache=True, inline="always")
-def _pair_obstacle_step(x: float, y: float, ox: FloatArray, oy: FloatArray, nx: FloatArray, ny: FloatArray,
-                        r: FloatArray, tw: float, prm: FloatArray) -> tuple[float, float, float]:  # pragma: no cover
+def _pair_obstacle_step(x: float, y: float, ox: FloatArray, oy: FloatArray, om: FloatArray, nx: FloatArray,
+                        ny: FloatArray, r: FloatArray, tw: float,
+                        prm: FloatArray) -> tuple[float, float, float]:  # pragma: no cover
     """Unweighted sum f(d_ij), separation and half-plane penalties of one predicted position
-    against the others' positions ``ox, oy`` (M,) and the half-planes ``nx, ny, r`` (L,)."""
+    against the others' positions ``ox, oy`` (M,) (separation ``d - om >= d_safe``: ``om`` grows
+    with a message's age, docs/model.md §Communication) and the half-planes ``nx, ny, r`` (L,)."""
     d1, d2, d_safe, margin = prm[_R_D1], prm[_R_D2], prm[_R_DSAFE], prm[_R_MARGIN]
     R = max(d1 + d2, d_safe)
     col = 0.0
@@ -252,18 +259,19 @@ def _pair_obstacle_step(x: float, y: float, ox: FloatArray, oy: FloatArray, nx: 
     for m in range(ox.shape[0]):
         dx, dy = x - ox[m], y - oy[m]
         dd = dx * dx + dy * dy
-        if dd < R * R:
+        Rm = max(R, d_safe + om[m])
+        if dd < Rm * Rm:
             d = math.sqrt(dd)
-            col += blend(d, d1, d2)
-            sep += constraint_penalty(d, d_safe, tw)
+            col += blend(d, d1, d2)  # 0 beyond d1 + d2
+            sep += constraint_penalty(d - om[m], d_safe, tw)
     for m in range(nx.shape[0]):
         obs += constraint_penalty(x * nx[m] + y * ny[m] + r[m], margin, tw)
     return col, sep, obs
 
 
 @numba.njit(cache=True)
-def _dmpc_kernel(x0: FloatArray, U: FloatArray, st: FloatArray, ox: FloatArray, oy: FloatArray, nx: FloatArray,
-                 ny: FloatArray, r: FloatArray, plan: FloatArray, blocked: NDArray, vref: FloatArray,
+def _dmpc_kernel(x0: FloatArray, U: FloatArray, st: FloatArray, ox: FloatArray, oy: FloatArray, om: FloatArray,
+                 nx: FloatArray, ny: FloatArray, r: FloatArray, plan: FloatArray, blocked: NDArray, vref: FloatArray,
                  tw_t: FloatArray, tw_c: FloatArray, prm: FloatArray, q: FloatArray,
                  out: FloatArray) -> None:  # pragma: no cover
     """Every dmpc term ``out`` (8, B, S) = J_t, J_col, J_n1, J_n2, J_u, J_sep, J_obs, J_cons of
@@ -297,7 +305,7 @@ def _dmpc_kernel(x0: FloatArray, U: FloatArray, st: FloatArray, ox: FloatArray, 
                 jn1 += j_n1_step(v, vref[b, k])
                 if not (blocked[b] and dm > 1.0):
                     jn2 += j_n2_step(dm, a - st[b, k, ALPHA_C], l3, l4)
-                c1, c2, c3 = _pair_obstacle_step(x, y, ox[b, k], oy[b, k], nx[b], ny[b], r[b], tw_c[k], prm)
+                c1, c2, c3 = _pair_obstacle_step(x, y, ox[b, k], oy[b, k], om[b], nx[b], ny[b], r[b], tw_c[k], prm)
                 col += c1
                 sep += c2
                 obs += c3
@@ -350,12 +358,15 @@ def constraint_weights(H: int) -> FloatArray:
 
 
 def pair_obstacle_terms(traj: FloatArray, others: FloatArray, points: FloatArray | None, cfg: FormationConfig,
-                        settings: UAVMPCSettings, use_kernel: bool = True) -> dict[str, FloatArray]:
+                        settings: UAVMPCSettings, use_kernel: bool = True,
+                        margins: FloatArray | None = None) -> dict[str, FloatArray]:
     """The dmpc's J_col (predicted pairs), J_sep and J_obs ``(B, S)`` for predicted
     states ``traj`` (B, S, H, 4), the others' predicted positions (B, H, M, 2) and
     the obstacles' closest points (B, L, 2) or None.  ``use_kernel=False``: the
-    numpy reference, the :mod:`formation_env.costs` functions themselves."""
+    numpy reference, the :mod:`formation_env.costs` functions themselves.  ``margins`` (B, M): extra
+    separation per other (:attr:`UAVProblem.others_margin`)."""
     st = settings
+    om = np.zeros((len(traj), others.shape[-2])) if margins is None else np.asarray(margins, float)
     d_safe = cfg.d1 + st.separation_margin
     if points is None:
         points = np.full((len(traj), 0, 2), np.inf)
@@ -364,11 +375,11 @@ def pair_obstacle_terms(traj: FloatArray, others: FloatArray, points: FloatArray
         d_ij = predicted_pair_distances(traj, others[:, None])
         clear = halfplane_clearance(traj, points[:, None])
         return {"J_col": J_col(d_ij, cfg.uav_weights.w_col, cfg.d1, cfg.d2),
-                "J_sep": J_constraint(d_ij, d_safe, st.w_hard, tw),
+                "J_sep": J_constraint(d_ij - om[:, None, None, :], d_safe, st.w_hard, tw),
                 "J_obs": J_constraint(clear, st.obstacle_margin, st.w_hard, tw)}
     out = np.empty((3,) + traj.shape[:2])
     _pair_obstacle_kernel(np.ascontiguousarray(traj[..., 0]), np.ascontiguousarray(traj[..., 1]),
-                          np.ascontiguousarray(others[..., 0]), np.ascontiguousarray(others[..., 1]),
+                          np.ascontiguousarray(others[..., 0]), np.ascontiguousarray(others[..., 1]), om,
                           *_halfplanes(points), tw, _pair_params(cfg, st), out)
     return {"J_col": out[0], "J_sep": out[1], "J_obs": out[2]}
 
@@ -395,8 +406,9 @@ def dmpc_kernel_args(p: UAVProblem, cfg: FormationConfig, settings: UAVMPCSettin
     blocked = np.zeros(B, bool) if p.blocked is None else np.asarray(p.blocked, bool)
     st = settings
     q = _params(DMPC_PARAMS, cfg, st, p)
+    om = np.zeros((B, p.others.shape[-2])) if p.others_margin is None else np.asarray(p.others_margin, float)
     return (np.ascontiguousarray(p.x0, dtype=float), np.ascontiguousarray(p.structure, dtype=float),
-            np.ascontiguousarray(p.others[..., 0]), np.ascontiguousarray(p.others[..., 1]), *_halfplanes(points),
+            np.ascontiguousarray(p.others[..., 0]), np.ascontiguousarray(p.others[..., 1]), om, *_halfplanes(points),
             plan, blocked, np.ascontiguousarray(speed_reference(p.structure, cfg, st)), horizon_weights(H),
             constraint_weights(H), _pair_params(cfg, st), q)
 
@@ -467,7 +479,8 @@ class UAVMPC:
             d_n2 = np.where(p.blocked[:, None, None] & (d_M > 1.0), np.inf, d_M)
             terms["J_n2"] = J_n2(d_n2, traj[..., ALPHA] - structure[..., ALPHA_C], cfg.uav_weights.w_n2,
                                  cfg.HP_uav, cfg.l3, cfg.l4)
-        terms.update(pair_obstacle_terms(traj, p.others, p.obstacle_points, cfg, st, use_kernel=False))
+        terms.update(pair_obstacle_terms(traj, p.others, p.obstacle_points, cfg, st, use_kernel=False,
+                                         margins=p.others_margin))
         if p.own_plan is not None:
             terms["J_cons"] = consistency_term(traj, p.own_plan, st)
         return terms
@@ -610,13 +623,18 @@ class MPCPolicy:
     """
 
     def __init__(self, cfg: FormationConfig, num_uavs: int, settings: UAVMPCSettings | None = None,
-                 mode: str = "dmpc") -> None:
+                 mode: str = "dmpc", inbox: Callable[[], NDArray] | None = None) -> None:
         if mode not in MODES:
             raise ValueError(f"unknown MPC mode {mode!r}; choose one of {MODES}")
         self.cfg, self.num_uavs, self.mode = cfg, num_uavs, mode
         self.mpc = UAVMPC(cfg, settings or (EQ19_SETTINGS if mode == "eq19" else UAVMPCSettings()))
         self.channel = PlanChannel()
         self._keys: list[str] = []
+        # With communication limits the plans travel in the env's messages: ``inbox`` gives the ages of
+        # the messages each UAV holds (formation_env.comm.inbox_reader); without it, the slots only.
+        self.inbox, self.messages = inbox, None
+        if comm_enabled(cfg) and mode == "dmpc" and inbox is not None:
+            self.messages = PlanMessages(cfg, num_uavs)
 
     @property
     def settings(self) -> UAVMPCSettings:
@@ -626,6 +644,8 @@ class MPCPolicy:
         self.mpc.reset(seed)
         self.channel.reset()
         self._keys = []
+        if self.messages is not None:
+            self.messages.reset()
 
     def act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         keys = list(observations)
@@ -643,27 +663,37 @@ class MPCPolicy:
         if self.mode == "dmpc":
             traj = uav_rollout_blocked(dec["own"], U, self.cfg.HP_uav + 1, self.cfg)
             self.channel.publish(traj[..., :2], dec["structure"][:, 1])
+            if self.messages is not None:
+                self.messages.publish(dec, traj[..., :2])
         return U[:, 0].astype(np.float32)
 
     def problem(self, dec: dict[str, FloatArray]) -> UAVProblem:
         """This step's problems from decoded observations (and, in dmpc, the last messages)."""
         cfg, st = self.cfg, self.settings
-        others = dec["others"]
+        others = extrapolated_others(dec, cfg)  # the last messages flown on for their age (comm only)
         if "others_mask" in dec:
             others = np.where(dec["others_mask"][..., None], others, np.inf)
         structure = dec["structure"][:, 1:]
         if self.mode == "eq19":
             return UAVProblem(dec["own"], structure, others)
-        plans = self.channel.receive(dec["structure"][:, 0], cfg.d1 + cfg.d2 + st.neighbour_margin,
-                                     st.max_neighbours)
+        margin = None
+        own_plan = self.channel.own_plans(dec["structure"][:, 0])
+        if self.messages is not None:  # plans as received, aged and extrapolated (docs/model.md §Communication)
+            plans, margin = self.messages.receive(dec, self.inbox(), own_plan, cfg.d1 + cfg.d2 + st.neighbour_margin,
+                                                  st.max_neighbours, st.age_margin)
+        elif comm_enabled(cfg):  # no inbox: the heard states flown straight on, margins by age
+            plans = constant_velocity_plans(others, dec["others_vel"], dec["v"], cfg.HP_uav, cfg.dt)
+            margin = st.age_margin * dec["others_age"]
+        else:
+            plans = self.channel.receive(dec["structure"][:, 0], cfg.d1 + cfg.d2 + st.neighbour_margin,
+                                         st.max_neighbours)
         if plans is None:
             plans = constant_velocity_plans(others, dec["others_vel"], dec["v"], cfg.HP_uav, cfg.dt)
         points = None
         if "obstacle_points" in dec:
             points = np.where(dec["obstacle_mask"][..., None], dec["obstacle_points"], np.inf)
-        own_plan = self.channel.own_plans(dec["structure"][:, 0])
         return UAVProblem(dec["own"], structure, plans, predicted=True, obstacle_points=points, own_plan=own_plan,
-                          blocked=self.blocked(dec["own"], dec["structure"][:, 0], points))
+                          blocked=self.blocked(dec["own"], dec["structure"][:, 0], points), others_margin=margin)
 
     def blocked(self, own: FloatArray, block0: FloatArray, points: FloatArray | None) -> NDArray | None:
         """Agents outside the ellipse now with an observed obstacle within ``blocked_distance`` ``(B,)``."""

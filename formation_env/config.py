@@ -45,6 +45,8 @@ WEIGHT_LIMIT = 1e9
 HORIZON_LIMIT = 200
 #: Largest observation slot count (neighbours, obstacle_slots).
 SLOT_LIMIT = 1024
+#: Largest communication delay [steps] (the message buffers hold comm_delay + 1 steps).
+COMM_DELAY_LIMIT = 1000
 
 
 def _is_real(value: Any) -> bool:
@@ -180,6 +182,10 @@ class FormationConfig:
     neighbours: int = _f(7, "count", "nearest other UAVs in each observation (padded with a mask)")
     obstacle_slots: int = _f(4, "count", "nearest obstacles in each observation (closest points, padded with a mask)")
     reward_scale: float = _f(1.0, "1", "reward = -reward_scale * J_d per step (infos keep the unscaled terms)")
+    # --- communication between UAVs (docs/model.md §Communication; the defaults: none of it) ---
+    comm_range: float = _f(math.inf, "m", "broadcast range: a message reaches the UAVs this close at send time")
+    comm_delay: int = _f(0, "steps", "a message arrives this many steps after it was sent")
+    comm_loss: float = _f(0.0, "1", "probability that a message to one receiver is lost (independent draws)")
     # --- weights -------------------------------------------------------------
     structure_weights: StructureWeights = field(
         default_factory=lambda: WEIGHT_PRESETS["default"][0], metadata={"unit": "-", "doc": "J_z weights"}
@@ -295,6 +301,9 @@ FIELD_RULES: dict[str, tuple] = {
     "neighbours": ("int", 0, SLOT_LIMIT),
     "obstacle_slots": ("int", 0, SLOT_LIMIT),
     "reward_scale": ("real", 0.0, WEIGHT_LIMIT, True),
+    "comm_range": ("real_or_inf", 0.0, True),
+    "comm_delay": ("int", 0, COMM_DELAY_LIMIT),
+    "comm_loss": ("real_open", 0.0, 1.0),
 }
 
 
@@ -317,6 +326,11 @@ def _check_field(f: dataclasses.Field, value: Any) -> Any:
         return check_int(f.name, value, rule[1], rule[2], unit=unit)
     if rule[0] == "choice":
         return check_choice(f.name, value, rule[1])
+    if rule[0] == "real_or_inf":  # a length that may be unlimited (math.inf)
+        inf = _is_real(value) and float(value) == math.inf
+        return math.inf if inf else check_real(f.name, value, rule[1], math.inf, lo_open=rule[2], unit=unit)
+    if rule[0] == "real_open":  # [lo, hi)
+        return check_real(f.name, value, rule[1], rule[2], hi_open=True, unit=unit)
     if rule[0] == "choice_bool" and not isinstance(value, bool):
         raise TypeError(f"{f.name} must be True or False, got {value!r}")
     return value

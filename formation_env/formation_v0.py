@@ -276,7 +276,7 @@ class FormationEnv(ParallelEnv, EzPickle):
         self._t = 0
         self._structure = self.plan.states[0]
         sim = self._sim
-        sim.load(0, self.plan, self.layout.obstacles, x0)
+        sim.load(0, self.plan, self.layout.obstacles, x0, rng=self._rng)
         sim.run()
         sim.mode[0] = 1  # from now on every run() is a step
         self._started = True

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .comm import AGE_HORIZON, comm_enabled
 from .config import FormationConfig
 from .dynamics import ALPHA, ALPHA_C, SA, SB, THETA, VC, XC, YC, V, X, Y
 
@@ -47,6 +48,7 @@ UNITS: dict[str, Callable[[FormationConfig], float]] = {
     "1": lambda cfg: 1.0,
     "L": lambda cfg: cfg.a0,  # [m]
     "v_max": lambda cfg: cfg.v_max,  # [m/s]
+    "H_age": lambda cfg: AGE_HORIZON,  # [steps] a message's age horizon (docs/model.md §Communication)
 }
 
 
@@ -107,6 +109,10 @@ OBSERVATION_BLOCKS: tuple[Block, ...] = (
         *_xy("closest point of the m-th nearest obstacle"),
         Field("present", 0.0, 1.0, "1", "slot filled (1) or empty (0)"),
     ), "S", "m"),
+    # Only with communication (A = J, else 0): appended, so the blocks above keep their offsets.
+    Block("a", lambda cfg: cfg.neighbours if comm_enabled(cfg) else 0, (
+        Field("age", 0.0, 1.0, "H_age", "age of neighbour slot j's message [steps]"),
+    ), "A", "j"),
 )
 BLOCKS = {blk.name: blk for blk in OBSERVATION_BLOCKS}
 #: Numbers per structure block, neighbour slot and obstacle slot.
@@ -345,6 +351,8 @@ def decode_observation(obs: NDArray, cfg: FormationConfig, num_uavs: int | None 
       charges them nothing).  ``others_mask`` ``(..., J)`` bool: slot filled.
     - ``others_vel`` ``(..., J, 2)``: their velocities minus own velocity [m/s]
       (0 in empty slots); add ``(v, 0)`` for their velocities in the agent frame.
+    - ``others_age`` ``(..., J)``: each slot's message age [steps] (0 without communication
+      and in empty slots; docs/model.md §Communication).
     - ``obstacle_points`` ``(..., S, 2)``: each nearest obstacle's closest point [m]
       (``inf`` in empty slots); ``obstacle_mask`` ``(..., S)`` bool.  For a
       convex obstacle the half-plane through the point with its normal towards
@@ -374,6 +382,7 @@ def decode_observation(obs: NDArray, cfg: FormationConfig, num_uavs: int | None 
     others = np.stack([f["o.dx"], f["o.dy"]], -1)
     others_vel = np.stack([f["o.dvx"], f["o.dvy"]], -1)
     points = np.stack([f["w.dx"], f["w.dy"]], -1)
+    ages = f["a.age"] if comm_enabled(cfg) else np.zeros_like(f["o.present"])
     own = np.zeros(lead + (4,))
     own[..., V] = v
     return {
@@ -383,6 +392,7 @@ def decode_observation(obs: NDArray, cfg: FormationConfig, num_uavs: int | None 
         "others": np.where(others_mask[..., None], others, np.inf),
         "others_vel": np.where(others_mask[..., None], others_vel, 0.0),
         "others_mask": others_mask,
+        "others_age": np.where(others_mask, ages, 0.0),
         "obstacle_points": np.where(obstacle_mask[..., None], points, np.inf),
         "obstacle_mask": obstacle_mask,
     }

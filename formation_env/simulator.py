@@ -23,6 +23,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
+from .comm import comm_enabled
 from .config import FormationConfig
 from .costs import UAV_TERMS, uav_cost_terms, uav_geometry
 from .dynamics import ALPHA_C, SA, SB, THETA, XC, YC
@@ -456,15 +457,23 @@ class Simulator:
         self._keys: list[tuple | None] = [None] * B
         self._no_actions = np.zeros((B, N, 2), dtype)
         self._pool: dict[tuple, list[NDArray]] = {}
+        self.comm = None  #: the message buffers (formation_env.comm.CommState) when communication is limited
+        if comm_enabled(cfg):
+            from .comm import CommState
+            self.comm = CommState(cfg, N, B)
 
     @property
     def t(self) -> NDArray[np.int64]:
         """Each env's step in its plan (B,)."""
         return self.rows - self.first
 
-    def load(self, b: int, plan: StructurePlan, obstacles: Sequence[FloatArray], uav_states: FloatArray) -> None:
+    def load(self, b: int, plan: StructurePlan, obstacles: Sequence[FloatArray], uav_states: FloatArray,
+             rng: np.random.Generator | None = None) -> None:
         """Start an episode in env ``b``: its plan, its obstacles (convex CCW vertex arrays), its
-        UAV states (N, 4).  The next :meth:`run` observes it (mode 2)."""
+        UAV states (N, 4).  The next :meth:`run` observes it (mode 2).  ``rng``: the episode's
+        generator (communication draws its key from a child stream; unused without it)."""
+        if self.comm is not None:
+            self.comm.load(b, rng)
         key = PlanTable.key(plan, obstacles)
         self._keys[b] = None  # env b no longer holds its old layout
         if key not in self.table._entries and len(self.table) >= TABLE_ENTRIES:
@@ -529,3 +538,5 @@ class Simulator:
         step_kernel(self.states, self._no_actions if actions is None else actions, self.mode, self.rows,
                     tab.struct, tab.feats, tab.verts, tab.nverts, self.poly_idx, self.params, self.layout,
                     self.obs, self.out, self.flags)
+        if self.comm is not None:  # the neighbour slots from the messages heard (docs/model.md §Communication)
+            self.comm.run(self.states, self.mode, self.t, self.obs)

@@ -144,7 +144,7 @@ class FormationVectorEnv(VectorEnv):
         """Start a new episode in sub-env b (observed by the next kernel run)."""
         layout, plan, x0 = self._env._new_episode(self._rngs[b])
         self._layouts[b], self._plans[b] = layout, plan
-        self._sim.load(b, plan, layout.obstacles, x0)
+        self._sim.load(b, plan, layout.obstacles, x0, rng=self._rngs[b])
         self._reach[b] = _NEVER if plan.reached_step is None else plan.reached_step
         self._limit[b] = min(int(self._env.max_cycles), plan.T)
 

@@ -1,0 +1,449 @@
+"""Communication between UAVs: range, delay and loss (docs/model.md §Communication).
+
+Each step ``t`` every UAV broadcasts a message: its state ``(x, y, v, alpha)`` after the step
+(and, for the distributed MPC, its plan).  The message from ``j`` reaches ``i`` at step
+``t + comm_delay`` if ``|p_i(t) - p_j(t)| <= comm_range`` at send time and it is not lost
+(probability ``comm_loss``, independent per sender, receiver and step).  Each UAV keeps the last
+message received from each other UAV (its *inbox*: the state and the send step); the age of a
+message is ``now - send step``.  A neighbour slot of the observation shows the last message
+(position and velocity relative to the receiver's true state now) and its age (the ``a`` block,
+present only with communication); messages older than :data:`AGE_HORIZON` steps and UAVs never
+heard from are empty slots; slots are filled nearest first by the last known position.
+
+Nothing here runs with the defaults (``comm_range = inf``, ``comm_delay = 0``,
+``comm_loss = 0``): :func:`comm_enabled` is False, the simulator holds no :class:`CommState`, the
+observation keeps its size and every number stays bit-identical.
+
+Randomness: each episode draws a 63-bit key from a child stream of the env's generator
+(``rng.spawn(1)``, which does not advance the generator itself); a message's loss draw is a
+counter-based hash of (key, send step, sender, receiver) (:func:`loss_uniform`), so the vector
+env's sub-env k equals the ParallelEnv seeded alike, and a step draws nothing from a generator.
+
+:func:`comm_kernel` is the compiled step (B envs x N senders x N receivers);
+:func:`comm_reference` is its numpy reference (tests/test_comm.py).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numba as nb
+import numpy as np
+from numpy.typing import NDArray
+
+from .config import FormationConfig
+from .primitives import clip
+
+FloatArray = NDArray[np.float64]
+
+#: [steps] A message older than this is forgotten (its slot is empty); also the age's unit in the observation.
+AGE_HORIZON = 10
+#: Named settings (README §Communication): each at the edge of the range the distributed MPC is
+#: meant to stay safe in (comm_delay <= 2, comm_loss <= 0.2, comm_range >= 150 m).
+COMM_PRESETS: dict[str, dict[str, Any]] = {
+    "short_range": {"comm_range": 150.0},
+    "delayed": {"comm_delay": 2},
+    "lossy": {"comm_loss": 0.2},
+}
+_NEVER = -1  # inbox send step of a UAV never heard from
+
+
+def comm_enabled(cfg: FormationConfig) -> bool:
+    """Whether any of the three communication limits is active."""
+    return cfg.comm_range < math.inf or cfg.comm_delay > 0 or cfg.comm_loss > 0.0
+
+
+def comm_preset(name: str) -> dict[str, Any]:
+    """The config keywords of a named setting of :data:`COMM_PRESETS` (a copy)."""
+    if name not in COMM_PRESETS:
+        raise ValueError(f"unknown communication preset {name!r}; choose one of {sorted(COMM_PRESETS)}")
+    return dict(COMM_PRESETS[name])
+
+
+def preset_parallel_env(preset: str, **kwargs: Any) -> Any:
+    """The ParallelEnv with a named communication setting (explicit keywords win)."""
+    from .formation_v0 import parallel_env
+
+    return parallel_env(**{**comm_preset(preset), **kwargs})
+
+
+def short_range_env(**kwargs: Any) -> Any:
+    """Entry point of ``formation_env/FormationShortRange-v0`` (comm_range = 150 m)."""
+    return preset_parallel_env("short_range", **kwargs)
+
+
+def delayed_env(**kwargs: Any) -> Any:
+    """Entry point of ``formation_env/FormationDelayed-v0`` (comm_delay = 2 steps)."""
+    return preset_parallel_env("delayed", **kwargs)
+
+
+def lossy_env(**kwargs: Any) -> Any:
+    """Entry point of ``formation_env/FormationLossy-v0`` (comm_loss = 0.2)."""
+    return preset_parallel_env("lossy", **kwargs)
+
+
+# --------------------------------------------------------------------------
+# Loss draws: a counter-based hash (splitmix64's finalizer)
+# --------------------------------------------------------------------------
+
+_C_T, _C_S, _C_R = np.uint64(0x9E3779B97F4A7C15), np.uint64(0xD1B54A32D192ED03), np.uint64(0x8CB92BA72F3D8DD7)
+_M1, _M2 = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
+_S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
+_TO_UNIT = 2.0 ** -53
+
+
+@nb.njit(cache=True, inline="always")
+def _mix(z):
+    z = (z ^ (z >> _S30)) * _M1
+    z = (z ^ (z >> _S27)) * _M2
+    return z ^ (z >> _S31)
+
+
+@nb.njit(cache=True, inline="always")
+def loss_uniform(key, t, sender, receiver):
+    """A uniform in [0, 1) for the message ``sender -> receiver`` sent at step ``t`` of the episode ``key``."""
+    c = np.uint64(t) * _C_T + np.uint64(sender) * _C_S + np.uint64(receiver) * _C_R
+    return float(_mix(key ^ _mix(c)) >> _S11) * _TO_UNIT
+
+
+def loss_uniform_reference(key: np.uint64, t: int, sender: NDArray, receiver: NDArray) -> FloatArray:
+    """:func:`loss_uniform` in numpy (uint64 arithmetic wraps in arrays)."""
+    def mix(z: NDArray) -> NDArray:
+        z = (z ^ (z >> _S30)) * _M1
+        z = (z ^ (z >> _S27)) * _M2
+        return z ^ (z >> _S31)
+    s, r = np.asarray(sender, np.uint64), np.asarray(receiver, np.uint64)
+    c = np.full(np.broadcast(s, r).shape, t, np.uint64) * _C_T + s * _C_S + r * _C_R
+    return (mix(np.uint64(key) ^ mix(c)) >> _S11).astype(float) * _TO_UNIT
+
+
+# --------------------------------------------------------------------------
+# The compiled step: buffers, deliveries, the neighbour slots and their ages
+# --------------------------------------------------------------------------
+#
+# ``sent`` (R, B, N, 4) and ``ok`` (R, B, N, N) are rings of R = comm_delay + 1 steps: the states
+# sent at step s and whether the message j -> i (``ok[., b, i, j]``) will arrive.  ``heard``
+# (B, N, N, 4) and ``heard_t`` (B, N, N) are the inboxes: the last state received by i from j and
+# its send step (-1: never).  ``p``: :data:`COMM_PARAMS`; ``lay``: (start, count, size) of the
+# neighbour block then of the age block of the observation layout.
+
+#: The float parameters of :func:`comm_kernel` by name, each with its value for a config.
+COMM_PARAMS: dict[str, Callable[[FormationConfig], float]] = {
+    "range": lambda c: c.comm_range,  # [m]
+    "loss": lambda c: c.comm_loss,
+    "delay": lambda c: c.comm_delay,  # [steps]
+    "horizon": lambda c: AGE_HORIZON,  # [steps]
+    "L": lambda c: c.a0,  # [m] the observation's length unit
+    "v_max": lambda c: c.v_max,  # [m/s]
+}
+_P = {k: i for i, k in enumerate(COMM_PARAMS)}
+_P_RANGE, _P_LOSS, _P_DELAY, _P_H, _P_L, _P_V = (_P[k] for k in COMM_PARAMS)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def comm_kernel(states, mode, t, key, sent, ok, heard, heard_t, p, lay, lim, obs):
+    """One communication step of the envs whose mode is not 0 (2: a new episode, inboxes emptied):
+    send at step ``t[b]``, deliver what was sent ``comm_delay`` steps ago, and rewrite the neighbour
+    slots and the age block of ``obs`` (B, N, D) from the inboxes.  ``lim``: the position and the
+    velocity bounds of the observation."""
+    R, N = sent.shape[0], states.shape[1]
+    rng2 = p[_P_RANGE] * p[_P_RANGE]
+    loss, delay, H = p[_P_LOSS], int(p[_P_DELAY]), int(p[_P_H])
+    inv_L, inv_v, plim, vlim = 1.0 / p[_P_L], 1.0 / p[_P_V], lim[0], lim[1]
+    o_nb, n_nb, z_nb, o_a, n_a = lay[0], lay[1], lay[2], lay[3], lay[4]
+    cand = np.empty(max(N, 1), np.int64)
+    dist = np.empty(max(N, 1))
+    order = np.empty(max(n_nb, 1), np.int64)
+    for b in range(states.shape[0]):
+        if mode[b] == 0:
+            continue
+        tb = t[b]
+        x = states[b]
+        if mode[b] == 2:
+            heard_t[b, :, :] = -1
+        w = tb % R
+        for j in range(N):
+            for z in range(4):
+                sent[w, b, j, z] = x[j, z]
+        for i in range(N):
+            for j in range(N):
+                arrive = i != j
+                if arrive and rng2 < np.inf:
+                    arrive = (x[j, 0] - x[i, 0]) ** 2 + (x[j, 1] - x[i, 1]) ** 2 <= rng2
+                if arrive and loss > 0.0:
+                    arrive = loss_uniform(key[b], tb, j, i) >= loss
+                ok[w, b, i, j] = arrive
+        s = tb - delay
+        if s >= 0:
+            r = s % R
+            for i in range(N):
+                for j in range(N):
+                    if ok[r, b, i, j]:
+                        for z in range(4):
+                            heard[b, i, j, z] = sent[r, b, j, z]
+                        heard_t[b, i, j] = s
+        for i in range(N):
+            px, py = x[i, 0], x[i, 1]
+            c, sn = np.cos(x[i, 3]), np.sin(x[i, 3])
+            vx, vy = x[i, 2] * c, x[i, 2] * sn
+            m = 0
+            for j in range(N):
+                hs = heard_t[b, i, j]
+                if hs >= 0 and tb - hs <= H:
+                    cand[m] = j
+                    dist[m] = (heard[b, i, j, 0] - px) ** 2 + (heard[b, i, j, 1] - py) ** 2
+                    m += 1
+            kept = _nearest_first(dist, m, n_nb, order)
+            ob = obs[b, i]
+            for k in range(n_nb):
+                q = o_nb + z_nb * k
+                if k < kept:
+                    j = cand[order[k]]
+                    h = heard[b, i, j]
+                    ddx, ddy = h[0] - px, h[1] - py
+                    dvx, dvy = h[2] * np.cos(h[3]) - vx, h[2] * np.sin(h[3]) - vy
+                    ob[q] = clip((c * ddx + sn * ddy) * inv_L, -plim, plim)
+                    ob[q + 1] = clip((c * ddy - sn * ddx) * inv_L, -plim, plim)
+                    ob[q + 2] = clip((c * dvx + sn * dvy) * inv_v, -vlim, vlim)
+                    ob[q + 3] = clip((c * dvy - sn * dvx) * inv_v, -vlim, vlim)
+                    ob[q + 4] = 1.0
+                    if k < n_a:
+                        ob[o_a + k] = (tb - heard_t[b, i, j]) / H
+                else:
+                    for z in range(z_nb):
+                        ob[q + z] = 0.0
+                    if k < n_a:
+                        ob[o_a + k] = 0.0
+
+
+@nb.njit(cache=True, inline="always")
+def _nearest_first(dist, n, k, order):
+    """Indices of the ``min(k, n)`` smallest of ``dist[:n]`` into ``order``, ascending, ties by index
+    (what a stable argsort keeps); returns their count."""
+    kept = 0
+    for j in range(n):
+        d = dist[j]
+        if kept == k and (k == 0 or not d < dist[order[k - 1]]):
+            continue
+        pos = kept if kept < k else k - 1
+        while pos > 0 and d < dist[order[pos - 1]]:
+            order[pos] = order[pos - 1]
+            pos -= 1
+        order[pos] = j
+        if kept < k:
+            kept += 1
+    return kept
+
+
+def layout_indices(cfg: FormationConfig) -> NDArray[np.int64]:
+    """``(start, count, size)`` of the neighbour block, then ``(start, count)`` of the age block."""
+    from .observation import observation_offsets
+
+    off = observation_offsets(cfg)
+    return np.array([*off["o"], *off["a"][:2]], np.int64)
+
+
+class CommState:
+    """The message buffers and inboxes of ``num_envs`` envs of ``num_uavs`` UAVs (see the module doc)."""
+
+    def __init__(self, cfg: FormationConfig, num_uavs: int, num_envs: int) -> None:
+        from .observation import POSITION_LIMIT, VELOCITY_LIMIT
+
+        B, N, R = num_envs, num_uavs, cfg.comm_delay + 1
+        self.cfg = cfg
+        self.key = np.zeros(B, np.uint64)
+        self.sent = np.zeros((R, B, N, 4))
+        self.ok = np.zeros((R, B, N, N), bool)
+        self.heard = np.zeros((B, N, N, 4))
+        self.heard_t = np.full((B, N, N), _NEVER, np.int64)  #: inbox send steps (receiver, sender); -1 never
+        self.params = np.array([f(cfg) for f in COMM_PARAMS.values()], np.float64)
+        self.layout = layout_indices(cfg)
+        self.limits = np.array([POSITION_LIMIT, VELOCITY_LIMIT])
+
+    def load(self, b: int, rng: np.random.Generator | None) -> None:
+        """A new episode in env ``b``: its loss key from a child stream of ``rng`` (0 without one)."""
+        self.key[b] = 0 if rng is None else rng.spawn(1)[0].integers(2**63, dtype=np.uint64)
+
+    def run(self, states: NDArray, mode: NDArray, t: NDArray, obs: NDArray) -> None:
+        """:func:`comm_kernel` on the simulator's arrays (after its step)."""
+        comm_kernel(states, mode, t, self.key, self.sent, self.ok, self.heard, self.heard_t, self.params,
+                    self.layout, self.limits, obs)
+
+    def ages(self, b: int, t: int) -> NDArray[np.int64]:
+        """Env ``b``'s inbox ages ``(N, N)`` [steps] at step ``t`` (-1: never heard or forgotten)."""
+        age = t - self.heard_t[b]
+        return np.where((self.heard_t[b] >= 0) & (age <= AGE_HORIZON), age, _NEVER)
+
+
+def comm_reference(states: FloatArray, t: int, key: int, cfg: FormationConfig,
+                   history: list[FloatArray]) -> tuple[NDArray[np.int64], FloatArray]:
+    """The inbox of one env at step ``t`` from scratch (the oracle of :func:`comm_kernel`):
+    ``history[s]`` (N, 4) the states at steps 0..t.  Returns the send steps ``(N, N)`` (-1 never)
+    and the last states heard ``(N, N, 4)``."""
+    N = states.shape[0]
+    heard_t = np.full((N, N), _NEVER, np.int64)
+    heard = np.zeros((N, N, 4))
+    recv, send = np.meshgrid(np.arange(N), np.arange(N), indexing="ij")
+    for s in range(0, t - cfg.comm_delay + 1):
+        x = history[s]
+        d = np.hypot(x[None, :, 0] - x[:, None, 0], x[None, :, 1] - x[:, None, 1])
+        arrive = (recv != send) & (d <= cfg.comm_range)
+        if cfg.comm_loss > 0:
+            arrive &= loss_uniform_reference(np.uint64(key), s, send, recv) >= cfg.comm_loss
+        heard_t = np.where(arrive, s, heard_t)
+        heard = np.where(arrive[..., None], x[None, :, :], heard)
+    return heard_t, heard
+
+
+def inbox_reader(env: Any) -> Callable[[], NDArray[np.int64]] | None:
+    """For a :class:`~formation_env.formation_v0.FormationEnv` with communication: a callable giving
+    its inbox ages ``(N, N)`` now (receiver, sender; -1 none), the radio's record of which message
+    each UAV last received; None otherwise (the distributed MPC reads its plans by it)."""
+    sim = getattr(env, "_sim", None)
+    if getattr(sim, "comm", None) is None or sim.num_envs != 1:
+        return None
+    return lambda: sim.comm.ages(0, int(sim.t[0]))
+
+
+# --------------------------------------------------------------------------
+# What a policy makes of the messages: extrapolated positions, the plans of the distributed MPC
+# --------------------------------------------------------------------------
+
+def extrapolated_others(dec: dict[str, FloatArray], cfg: FormationConfig) -> FloatArray:
+    """The neighbours' positions now ``(..., J, 2)`` [m, agent frame] from a decoded observation
+    (:func:`formation_env.observation.decode_observation`): each last message flown on at its
+    velocity for its age; without communication, the decoded positions themselves."""
+    if not comm_enabled(cfg):
+        return dec["others"]
+    vel = dec["others_vel"] + np.stack([dec["v"], np.zeros_like(dec["v"])], -1)[..., None, :]
+    return dec["others"] + (cfg.dt * dec["others_age"])[..., None] * vel
+
+
+def own_features(obs: NDArray, cfg: FormationConfig) -> NDArray:
+    """The observation without the communication age block (what a policy trained without
+    communication reads; the neighbour slots still hold the messages heard)."""
+    from .observation import observation_offsets
+
+    start = observation_offsets(cfg)["a"][0]
+    return obs[..., :start]
+
+
+def _compose(pose: FloatArray, rel: FloatArray) -> FloatArray:
+    """Poses ``(x, y, phi)``: ``rel`` given in the frame of ``pose``, returned in pose's parent frame."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return np.array([pose[0] + c * rel[0] - s * rel[1], pose[1] + s * rel[0] + c * rel[1], pose[2] + rel[2]])
+
+
+def _to_parent(pose: FloatArray, q: FloatArray) -> FloatArray:
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return np.stack([pose[0] + c * q[..., 0] - s * q[..., 1], pose[1] + s * q[..., 0] + c * q[..., 1]], -1)
+
+
+def _from_parent(pose: FloatArray, q: FloatArray) -> FloatArray:
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    dx, dy = q[..., 0] - pose[0], q[..., 1] - pose[1]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy], -1)
+
+
+def _structure_pose(block: FloatArray) -> FloatArray:
+    """Pose ``(N, 3)`` of the structure frame (origin at the centre, x along the first axis) in each
+    agent's own frame, from observed structure states ``(N, 7)`` (x_c, y_c at 0, 1; theta at 4)."""
+    return np.stack([block[:, 0], block[:, 1], block[:, 4]], -1)
+
+
+class PlanMessages:
+    """The team's messages as the distributed MPC reads them through the env's inboxes.
+
+    A message sent at step s carries the sender's state at s and the plan it made at s - 1 (its
+    positions at s..s+HP).  Both are kept, for the steps a message can still be read at, in an
+    *anchor frame* (the structure frame at the episode's first step), chained from one structure
+    frame to the next: every agent sees the structure now and its prediction for the next step,
+    which the structure realizes (it replays its plan).  :meth:`receive` returns, for each
+    receiver, the selected senders' positions at t+1..t+HP from the message its inbox holds: the
+    plan shifted by the message's age and, past its end, extrapolated at its last velocity (a
+    message sent at step 0 carries no plan: its state is flown straight on).
+    """
+
+    def __init__(self, cfg: FormationConfig, num_uavs: int) -> None:
+        self.cfg, self.N = cfg, num_uavs
+        self.R = AGE_HORIZON + cfg.comm_delay + 2
+        self.reset()
+
+    def reset(self) -> None:
+        HP, N, R = self.cfg.HP_uav, self.N, self.R
+        self.t = 0
+        self.pose = np.zeros(3)  #: the structure frame now, in the anchor frame
+        self.states = np.zeros((R, N, 4))  #: (x, y, vx, vy) in the anchor frame, by send step mod R
+        self.state_t = np.full(R, -1, np.int64)
+        self.plans = np.zeros((R, N, HP + 1, 2))  #: positions in the anchor frame, by send step mod R
+        self.plan_t = np.full(R, -1, np.int64)
+
+    def publish(self, dec: dict[str, FloatArray], traj_xy: FloatArray) -> None:
+        """After the solve at step t: the agents' states now and their plans ``traj_xy``
+        ``(N, HP + 1, 2)`` (own frame, t+1..t+HP+1; sent with the state at t + 1)."""
+        t, R = self.t, self.R
+        S = _structure_pose(dec["structure"][:, 0])  # (N, 3) structure frame in own frames
+        own_s = np.stack([_from_parent(S[i], np.zeros(2)) for i in range(self.N)])  # own position, S frame
+        head = -S[:, 2]  # own heading in the S frame
+        pos = _to_parent(self.pose, own_s)
+        phi = head + self.pose[2]
+        v = dec["v"]
+        self.states[t % R] = np.stack([pos[:, 0], pos[:, 1], v * np.cos(phi), v * np.sin(phi)], -1)
+        self.state_t[t % R] = t
+        plan_s = np.stack([_from_parent(S[i], traj_xy[i]) for i in range(self.N)])
+        self.plans[(t + 1) % R] = _to_parent(self.pose, plan_s)
+        self.plan_t[(t + 1) % R] = t + 1
+        # The next structure frame, seen from this one (agent 0's view of blocks 0 and 1).
+        nxt = _structure_pose(dec["structure"][:1, 1])[0]
+        rel = np.array([*_from_parent(S[0], nxt[:2]), nxt[2] - S[0, 2]])
+        self.pose = _compose(self.pose, rel)
+        self.t = t + 1
+
+    def predictions(self, ages: NDArray[np.int64]) -> tuple[FloatArray, NDArray[np.int64]]:
+        """Every sender's positions ``(N_recv, N_send, HP, 2)`` at t+1..t+HP in the structure frame
+        now, from the message each receiver holds (``ages`` (N, N), -1: none, then NaN), and the ages."""
+        t, R, HP, dt = self.t, self.R, self.cfg.HP_uav, self.cfg.dt
+        N = self.N
+        out = np.full((N, N, HP, 2), np.nan)
+        k = np.arange(1, HP + 1)
+        for i in range(N):
+            for j in range(N):
+                a = int(ages[i, j])
+                if a < 0 or i == j:
+                    continue
+                s = t - a
+                if s >= 1 and self.plan_t[s % R] == s:
+                    P = self.plans[s % R, j]  # positions at s..s+HP
+                    idx = a + k
+                    last, step = P[HP], P[HP] - P[HP - 1]
+                    out[i, j] = np.where((idx <= HP)[:, None], P[np.minimum(idx, HP)],
+                                         last + (idx - HP)[:, None] * step)
+                elif self.state_t[s % R] == s:
+                    x = self.states[s % R, j]
+                    out[i, j] = x[:2] + ((a + k) * dt)[:, None] * x[2:]
+        return _from_parent(self.pose, out), ages
+
+    def receive(self, dec: dict[str, FloatArray], ages: NDArray[np.int64], own_plan: FloatArray | None,
+                radius: float, cap: int, age_margin: float) -> tuple[FloatArray, FloatArray]:
+        """Each receiver's selected senders' positions ``(N, HP, M, 2)`` at t+1..t+HP in its own frame
+        (``inf``: none) and their extra separation margins ``(N, M)`` [m] (``age_margin`` per step of
+        age): the (at most ``cap``) senders whose predicted track comes nearest to the receiver's own
+        (its last plan, else its position now), within ``radius`` plus the margin."""
+        S = _structure_pose(dec["structure"][:, 0])
+        pred, ages = self.predictions(ages)  # structure frame now
+        N, HP = self.N, self.cfg.HP_uav
+        own = np.zeros((N, HP, 2)) if own_plan is None else own_plan
+        own_s = np.stack([_from_parent(S[i], own[i]) for i in range(N)])  # (N, HP, 2)
+        d = np.hypot(pred[..., 0] - own_s[:, None, :, 0], pred[..., 1] - own_s[:, None, :, 1]).min(-1)
+        d = np.where(np.isnan(d), np.inf, d)
+        margin = age_margin * np.maximum(ages, 0)
+        near = d < radius + margin
+        m = int(min(max(near.sum(1).max(initial=0), 1), cap, max(N - 1, 1)))
+        idx = np.argsort(np.where(near, d, np.inf), axis=1, kind="stable")[:, :m]
+        keep = np.take_along_axis(near, idx, 1)
+        sel = np.take_along_axis(pred, idx[:, :, None, None], 1)  # (N, M, HP, 2), S frame
+        sel = np.stack([_to_parent(S[i], sel[i]) for i in range(N)])
+        others = np.where(keep[:, :, None, None], sel, np.inf).transpose(0, 2, 1, 3)
+        return others, np.where(keep, np.take_along_axis(margin, idx, 1), 0.0).astype(float)

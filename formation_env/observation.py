@@ -382,7 +382,7 @@ def decode_observation(obs: NDArray, cfg: FormationConfig, num_uavs: int | None 
     others = np.stack([f["o.dx"], f["o.dy"]], -1)
     others_vel = np.stack([f["o.dvx"], f["o.dvy"]], -1)
     points = np.stack([f["w.dx"], f["w.dy"]], -1)
-    ages = f["a.age"] if comm_enabled(cfg) else np.zeros_like(f["o.present"])
+    ages = np.rint(f["a.age"]) if comm_enabled(cfg) else np.zeros_like(f["o.present"])  # whole steps
     own = np.zeros(lead + (4,))
     own[..., V] = v
     return {

@@ -36,6 +36,9 @@ GYM_ENTRY_POINTS: dict[str, str] = {
 #: Native vector envs (``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``).
 GYM_VECTOR_ENTRY_POINTS: dict[str, str] = {"formation_env/FormationJoint-v0": "formation_env.vector:FormationVectorEnv"}
 PARALLEL_ENTRY_POINTS: dict[str, str] = {"formation_env/Formation-v0": "formation_env.formation_v0:parallel_env"}
+# Named communication settings (formation_env.comm.COMM_PRESETS; README §Communication).
+PARALLEL_ENTRY_POINTS.update({f"formation_env/Formation{name}-v0": f"formation_env.comm:{fn}" for name, fn in (
+    ("ShortRange", "short_range_env"), ("Delayed", "delayed_env"), ("Lossy", "lossy_env"))})
 AEC_ENTRY_POINTS: dict[str, str] = {"formation_env/Formation-v0": "formation_env.formation_v0:env"}
 #: The id of the ParallelEnv.
 PARALLEL_ID = "formation_env/Formation-v0"

@@ -7,8 +7,9 @@ Each step ``t`` every UAV broadcasts a message: its state ``(x, y, v, alpha)`` a
 message received from each other UAV (its *inbox*: the state and the send step); the age of a
 message is ``now - send step``.  A neighbour slot of the observation shows the last message
 (position and velocity relative to the receiver's true state now) and its age (the ``a`` block,
-present only with communication); messages older than :data:`AGE_HORIZON` steps and UAVs never
-heard from are empty slots; slots are filled nearest first by the last known position.
+present only with communication, in units of :func:`max_age`); messages older than
+:func:`max_age` steps (:data:`AGE_HORIZON` steps after they arrived) and UAVs never heard from
+are empty slots; slots are filled nearest first by the last known position.
 
 Nothing here runs with the defaults (``comm_range = inf``, ``comm_delay = 0``,
 ``comm_loss = 0``): :func:`comm_enabled` is False, the simulator holds no :class:`CommState`, the
@@ -123,18 +124,31 @@ def loss_uniform_reference(key: np.uint64, t: int, sender: NDArray, receiver: ND
 # The compiled step: buffers, deliveries, the neighbour slots and their ages
 # --------------------------------------------------------------------------
 #
-# ``sent`` (R, B, N, 4) and ``ok`` (R, B, N, N) are rings of R = comm_delay + 1 steps: the states
-# sent at step s and whether the message j -> i (``ok[., b, i, j]``) will arrive.  ``heard``
-# (B, N, N, 4) and ``heard_t`` (B, N, N) are the inboxes: the last state received by i from j and
-# its send step (-1: never).  ``p``: :data:`COMM_PARAMS`; ``lay``: (start, count, size) of the
-# neighbour block then of the age block of the observation layout.
+# ``sent`` (R, B, N, 4) is a ring of the messages ``(x, y, v cos alpha, v sin alpha)`` sent at the
+# last R >= max_age + 1 steps (R a power of 2: a slot is ``step & (R - 1)``,
+# no division; the velocity vector, so that no receiver slot needs a trig call);
+# ``ok`` (comm_delay + 1, B, N, N) a ring of whether the message j -> i (``ok[., b, i, j]``) sent
+# at that step will arrive.  ``heard_t`` (B, N, N) is the inbox: the send step of the last message
+# i received from j (-1: never); the message itself is read from the ring.  ``p``:
+# :data:`COMM_PARAMS`; ``lay``: (start, count, size) of the neighbour block, then (start, count)
+# of the age block of the observation layout.
+
+def _ring_length(n: int) -> int:
+    """The smallest power of 2 >= n."""
+    return 1 << max(n - 1, 0).bit_length()
+
+
+def max_age(cfg: FormationConfig) -> int:
+    """[steps] The oldest message a UAV still uses: :data:`AGE_HORIZON` steps after it arrived."""
+    return AGE_HORIZON + cfg.comm_delay
+
 
 #: The float parameters of :func:`comm_kernel` by name, each with its value for a config.
 COMM_PARAMS: dict[str, Callable[[FormationConfig], float]] = {
     "range": lambda c: c.comm_range,  # [m]
     "loss": lambda c: c.comm_loss,
     "delay": lambda c: c.comm_delay,  # [steps]
-    "horizon": lambda c: AGE_HORIZON,  # [steps]
+    "max_age": lambda c: max_age(c),  # [steps]
     "L": lambda c: c.a0,  # [m] the observation's length unit
     "v_max": lambda c: c.v_max,  # [m/s]
 }
@@ -143,15 +157,15 @@ _P_RANGE, _P_LOSS, _P_DELAY, _P_H, _P_L, _P_V = (_P[k] for k in COMM_PARAMS)
 
 
 @nb.njit(cache=True, error_model="numpy")
-def comm_kernel(states, mode, t, key, sent, ok, heard, heard_t, p, lay, lim, obs):
+def comm_kernel(states, mode, t, key, sent, ok, heard_t, p, lay, lim, obs):
     """One communication step of the envs whose mode is not 0 (2: a new episode, inboxes emptied):
     send at step ``t[b]``, deliver what was sent ``comm_delay`` steps ago, and rewrite the neighbour
     slots and the age block of ``obs`` (B, N, D) from the inboxes.  ``lim``: the position and the
     velocity bounds of the observation."""
-    R, N = sent.shape[0], states.shape[1]
+    R1, Ro, N = sent.shape[0] - 1, ok.shape[0], states.shape[1]  # the ring length is a power of 2
     rng2 = p[_P_RANGE] * p[_P_RANGE]
     loss, delay, H = p[_P_LOSS], int(p[_P_DELAY]), int(p[_P_H])
-    inv_L, inv_v, plim, vlim = 1.0 / p[_P_L], 1.0 / p[_P_V], lim[0], lim[1]
+    inv_L, inv_v, inv_H, plim, vlim = 1.0 / p[_P_L], 1.0 / p[_P_V], 1.0 / H, lim[0], lim[1]
     o_nb, n_nb, z_nb, o_a, n_a = lay[0], lay[1], lay[2], lay[3], lay[4]
     cand = np.empty(max(N, 1), np.int64)
     dist = np.empty(max(N, 1))
@@ -163,26 +177,26 @@ def comm_kernel(states, mode, t, key, sent, ok, heard, heard_t, p, lay, lim, obs
         x = states[b]
         if mode[b] == 2:
             heard_t[b, :, :] = -1
-        w = tb % R
+        w = tb & R1
         for j in range(N):
-            for z in range(4):
-                sent[w, b, j, z] = x[j, z]
+            sent[w, b, j, 0], sent[w, b, j, 1] = x[j, 0], x[j, 1]
+            sent[w, b, j, 2], sent[w, b, j, 3] = x[j, 2] * np.cos(x[j, 3]), x[j, 2] * np.sin(x[j, 3])
+        wo = tb % Ro
         for i in range(N):
-            for j in range(N):
-                arrive = i != j
-                if arrive and rng2 < np.inf:
-                    arrive = (x[j, 0] - x[i, 0]) ** 2 + (x[j, 1] - x[i, 1]) ** 2 <= rng2
-                if arrive and loss > 0.0:
-                    arrive = loss_uniform(key[b], tb, j, i) >= loss
-                ok[w, b, i, j] = arrive
+            ok[wo, b, i, i] = False
+            for j in range(i + 1, N):  # each pair's range once (the squared distance is symmetric)
+                near = rng2 == np.inf or (x[j, 0] - x[i, 0]) ** 2 + (x[j, 1] - x[i, 1]) ** 2 <= rng2
+                a_ij = a_ji = near
+                if near and loss > 0.0:
+                    a_ij = loss_uniform(key[b], tb, j, i) >= loss
+                    a_ji = loss_uniform(key[b], tb, i, j) >= loss
+                ok[wo, b, i, j], ok[wo, b, j, i] = a_ij, a_ji
         s = tb - delay
         if s >= 0:
-            r = s % R
+            r = s % Ro
             for i in range(N):
                 for j in range(N):
                     if ok[r, b, i, j]:
-                        for z in range(4):
-                            heard[b, i, j, z] = sent[r, b, j, z]
                         heard_t[b, i, j] = s
         for i in range(N):
             px, py = x[i, 0], x[i, 1]
@@ -193,7 +207,8 @@ def comm_kernel(states, mode, t, key, sent, ok, heard, heard_t, p, lay, lim, obs
                 hs = heard_t[b, i, j]
                 if hs >= 0 and tb - hs <= H:
                     cand[m] = j
-                    dist[m] = (heard[b, i, j, 0] - px) ** 2 + (heard[b, i, j, 1] - py) ** 2
+                    q = hs & R1
+                    dist[m] = (sent[q, b, j, 0] - px) ** 2 + (sent[q, b, j, 1] - py) ** 2
                     m += 1
             kept = _nearest_first(dist, m, n_nb, order)
             ob = obs[b, i]
@@ -201,16 +216,17 @@ def comm_kernel(states, mode, t, key, sent, ok, heard, heard_t, p, lay, lim, obs
                 q = o_nb + z_nb * k
                 if k < kept:
                     j = cand[order[k]]
-                    h = heard[b, i, j]
-                    ddx, ddy = h[0] - px, h[1] - py
-                    dvx, dvy = h[2] * np.cos(h[3]) - vx, h[2] * np.sin(h[3]) - vy
+                    hs = heard_t[b, i, j]
+                    h = hs & R1
+                    ddx, ddy = sent[h, b, j, 0] - px, sent[h, b, j, 1] - py
+                    dvx, dvy = sent[h, b, j, 2] - vx, sent[h, b, j, 3] - vy
                     ob[q] = clip((c * ddx + sn * ddy) * inv_L, -plim, plim)
                     ob[q + 1] = clip((c * ddy - sn * ddx) * inv_L, -plim, plim)
                     ob[q + 2] = clip((c * dvx + sn * dvy) * inv_v, -vlim, vlim)
                     ob[q + 3] = clip((c * dvy - sn * dvx) * inv_v, -vlim, vlim)
                     ob[q + 4] = 1.0
                     if k < n_a:
-                        ob[o_a + k] = (tb - heard_t[b, i, j]) / H
+                        ob[o_a + k] = (tb - hs) * inv_H
                 else:
                     for z in range(z_nb):
                         ob[q + z] = 0.0
@@ -251,12 +267,11 @@ class CommState:
     def __init__(self, cfg: FormationConfig, num_uavs: int, num_envs: int) -> None:
         from .observation import POSITION_LIMIT, VELOCITY_LIMIT
 
-        B, N, R = num_envs, num_uavs, cfg.comm_delay + 1
+        B, N = num_envs, num_uavs
         self.cfg = cfg
         self.key = np.zeros(B, np.uint64)
-        self.sent = np.zeros((R, B, N, 4))
-        self.ok = np.zeros((R, B, N, N), bool)
-        self.heard = np.zeros((B, N, N, 4))
+        self.sent = np.zeros((_ring_length(max_age(cfg) + 1), B, N, 4))
+        self.ok = np.zeros((cfg.comm_delay + 1, B, N, N), bool)
         self.heard_t = np.full((B, N, N), _NEVER, np.int64)  #: inbox send steps (receiver, sender); -1 never
         self.params = np.array([f(cfg) for f in COMM_PARAMS.values()], np.float64)
         self.layout = layout_indices(cfg)
@@ -268,26 +283,43 @@ class CommState:
 
     def run(self, states: NDArray, mode: NDArray, t: NDArray, obs: NDArray) -> None:
         """:func:`comm_kernel` on the simulator's arrays (after its step)."""
-        comm_kernel(states, mode, t, self.key, self.sent, self.ok, self.heard, self.heard_t, self.params,
-                    self.layout, self.limits, obs)
+        comm_kernel(states, mode, t, self.key, self.sent, self.ok, self.heard_t, self.params, self.layout,
+                    self.limits, obs)
+
+    def step_layout(self, layout: NDArray[np.int64]) -> NDArray[np.int64]:
+        """The simulator kernel's layout with no neighbour slots: :func:`comm_kernel` writes them."""
+        from .observation import OBSERVATION_BLOCKS
+
+        out = layout.copy()
+        out[3 * [blk.name for blk in OBSERVATION_BLOCKS].index("o") + 1] = 0
+        return out
+
+    def heard(self, b: int, t: int) -> FloatArray:
+        """Env ``b``'s last messages heard ``(N, N, 4)`` (x, y, vx, vy) at step ``t`` (NaN: none in use)."""
+        ht = self.heard_t[b]
+        use = (ht >= 0) & (t - ht <= max_age(self.cfg))
+        N = ht.shape[0]
+        msg = self.sent[ht & (len(self.sent) - 1), b, np.arange(N)[None, :]]
+        return np.where(use[..., None], msg, np.nan)
 
     def ages(self, b: int, t: int) -> NDArray[np.int64]:
         """Env ``b``'s inbox ages ``(N, N)`` [steps] at step ``t`` (-1: never heard or forgotten)."""
         age = t - self.heard_t[b]
-        return np.where((self.heard_t[b] >= 0) & (age <= AGE_HORIZON), age, _NEVER)
+        return np.where((self.heard_t[b] >= 0) & (age <= max_age(self.cfg)), age, _NEVER)
 
 
 def comm_reference(states: FloatArray, t: int, key: int, cfg: FormationConfig,
                    history: list[FloatArray]) -> tuple[NDArray[np.int64], FloatArray]:
     """The inbox of one env at step ``t`` from scratch (the oracle of :func:`comm_kernel`):
     ``history[s]`` (N, 4) the states at steps 0..t.  Returns the send steps ``(N, N)`` (-1 never)
-    and the last states heard ``(N, N, 4)``."""
+    and the last messages heard ``(N, N, 4)`` (x, y, vx, vy)."""
     N = states.shape[0]
     heard_t = np.full((N, N), _NEVER, np.int64)
     heard = np.zeros((N, N, 4))
     recv, send = np.meshgrid(np.arange(N), np.arange(N), indexing="ij")
     for s in range(0, t - cfg.comm_delay + 1):
-        x = history[s]
+        x = np.asarray(history[s], float)
+        x = np.stack([x[:, 0], x[:, 1], x[:, 2] * np.cos(x[:, 3]), x[:, 2] * np.sin(x[:, 3])], -1)
         d = np.hypot(x[None, :, 0] - x[:, None, 0], x[None, :, 1] - x[:, None, 1])
         arrive = (recv != send) & (d <= cfg.comm_range)
         if cfg.comm_loss > 0:
@@ -368,7 +400,7 @@ class PlanMessages:
 
     def __init__(self, cfg: FormationConfig, num_uavs: int) -> None:
         self.cfg, self.N = cfg, num_uavs
-        self.R = AGE_HORIZON + cfg.comm_delay + 2
+        self.R = max_age(cfg) + 2
         self.reset()
 
     def reset(self) -> None:

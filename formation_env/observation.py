@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .comm import AGE_HORIZON, comm_enabled
+from .comm import comm_enabled, max_age
 from .config import FormationConfig
 from .dynamics import ALPHA, ALPHA_C, SA, SB, THETA, VC, XC, YC, V, X, Y
 
@@ -48,7 +48,7 @@ UNITS: dict[str, Callable[[FormationConfig], float]] = {
     "1": lambda cfg: 1.0,
     "L": lambda cfg: cfg.a0,  # [m]
     "v_max": lambda cfg: cfg.v_max,  # [m/s]
-    "H_age": lambda cfg: AGE_HORIZON,  # [steps] a message's age horizon (docs/model.md §Communication)
+    "max_age": max_age,  # [steps] the oldest message kept (docs/model.md §Communication)
 }
 
 
@@ -111,7 +111,7 @@ OBSERVATION_BLOCKS: tuple[Block, ...] = (
     ), "S", "m"),
     # Only with communication (A = J, else 0): appended, so the blocks above keep their offsets.
     Block("a", lambda cfg: cfg.neighbours if comm_enabled(cfg) else 0, (
-        Field("age", 0.0, 1.0, "H_age", "age of neighbour slot j's message [steps]"),
+        Field("age", 0.0, 1.0, "max_age", "age of neighbour slot j's message [steps]"),
     ), "A", "j"),
 )
 BLOCKS = {blk.name: blk for blk in OBSERVATION_BLOCKS}

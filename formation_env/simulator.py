@@ -461,6 +461,7 @@ class Simulator:
         if comm_enabled(cfg):
             from .comm import CommState
             self.comm = CommState(cfg, N, B)
+            self.layout = self.comm.step_layout(self.layout)  # the neighbour slots come from the messages
 
     @property
     def t(self) -> NDArray[np.int64]:

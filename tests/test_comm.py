@@ -12,7 +12,7 @@ import pytest
 import formation_env
 from baselines.uav_mpc import UAVMPC, MPCPolicy, UAVMPCSettings, UAVProblem, dmpc_terms
 from formation_env import comm
-from formation_env.comm import AGE_HORIZON, CommState, comm_enabled, comm_reference, loss_uniform
+from formation_env.comm import AGE_HORIZON, CommState, comm_enabled, comm_reference, loss_uniform, max_age
 from formation_env.config import FormationConfig
 from formation_env.formation_v0 import INFO_KEYS
 from formation_env.observation import decode_observation, observation_offsets, observation_size
@@ -75,7 +75,7 @@ def _run(cfg: FormationConfig, traj: np.ndarray, keys: list[int]) -> tuple[list,
     for t in range(T):
         mode = np.full(B, 2 if t == 0 else 1, np.int8)
         st.run(traj[t], mode, np.full(B, t, np.int64), obs)
-        inboxes.append((st.heard_t.copy(), st.heard.copy()))
+        inboxes.append((st.heard_t.copy(), np.stack([st.heard(b, t) for b in range(B)])))
         observations.append(obs.copy())
     return inboxes, observations
 
@@ -84,18 +84,18 @@ def _expected_slots(x: np.ndarray, heard_t: np.ndarray, heard: np.ndarray, t: in
                     ) -> np.ndarray:
     """Neighbour slots and ages (J, 6) of one receiver state ``x`` (4,) from its inbox, in numpy."""
     J = cfg.neighbours
-    ok = (heard_t >= 0) & (t - heard_t <= AGE_HORIZON)
+    H = max_age(cfg)
+    ok = (heard_t >= 0) & (t - heard_t <= H)
     idx = np.flatnonzero(ok)
     d = np.hypot(heard[idx, 0] - x[0], heard[idx, 1] - x[1])
     out = np.zeros((J, 6))
     c, s = math.cos(x[3]), math.sin(x[3])
     for k, j in enumerate(idx[np.argsort(d, kind="stable")][:J]):
         dx, dy = heard[j, 0] - x[0], heard[j, 1] - x[1]
-        dvx = heard[j, 2] * math.cos(heard[j, 3]) - x[2] * c
-        dvy = heard[j, 2] * math.sin(heard[j, 3]) - x[2] * s
+        dvx, dvy = heard[j, 2] - x[2] * c, heard[j, 3] - x[2] * s
         out[k] = [np.clip((c * dx + s * dy) / cfg.a0, -5, 5), np.clip((c * dy - s * dx) / cfg.a0, -5, 5),
                   np.clip((c * dvx + s * dvy) / cfg.v_max, -2, 2), np.clip((c * dvy - s * dvx) / cfg.v_max, -2, 2),
-                  1.0, (t - heard_t[j]) / AGE_HORIZON]
+                  1.0, (t - heard_t[j]) / H]
     return out
 
 
@@ -117,7 +117,9 @@ def test_kernel_equals_the_numpy_reference(kw: dict) -> None:
             heard_t, heard = comm_reference(traj[t, b], t, keys[b], cfg, [traj[s, b] for s in range(t + 1)])
             got_t = inboxes[t][0][b]
             assert np.array_equal(got_t, heard_t), (t, b)
-            assert np.array_equal(inboxes[t][1][b][got_t >= 0], heard[heard_t >= 0]), (t, b)
+            use = (got_t >= 0) & (t - got_t <= max_age(cfg))  # older messages are forgotten (NaN)
+            assert np.array_equal(inboxes[t][1][b][use], heard[use]), (t, b)
+            assert np.all(np.isnan(inboxes[t][1][b][~use])), (t, b)
             for i in range(N):
                 want = _expected_slots(traj[t, b, i], heard_t[i], heard[i], t, cfg)
                 ob = observations[t][b, i]
@@ -147,7 +149,7 @@ def test_delay_a_message_arrives_delay_steps_later_with_its_age() -> None:
             assert heard_t[0, 1] == -1 and np.all(ob[o_nb:o_nb + 5] == 0)  # not heard yet: empty slot
         else:
             assert heard_t[0, 1] == t - 2 and heard[0, 1, 1] == 10.0 * (t - 2)
-            assert ob[o_nb + 4] == 1.0 and ob[o_a] == np.float32(2 / AGE_HORIZON)
+            assert ob[o_nb + 4] == 1.0 and ob[o_a] == np.float32(2 / max_age(cfg))
             np.testing.assert_allclose(ob[o_nb + 1], 10.0 * (t - 2) / cfg.a0, rtol=1e-6)
 
 
@@ -315,3 +317,21 @@ def test_dmpc_reads_the_same_plans_through_the_inbox_when_messages_are_fresh() -
         for j in range(5):
             if i != j:
                 np.testing.assert_allclose(pred[i, j], want[j], atol=1e-3)
+
+
+def test_perfect_links_reproduce_the_true_neighbour_slots_bit_for_bit() -> None:
+    """Communication on but never limiting (a range no pair reaches, no delay, no loss): the slots the
+    comm kernel rewrites from the inboxes equal the simulator's true ones, and rewards and infos are equal."""
+    base = formation_env.parallel_env(num_uavs=6, max_cycles=15)
+    on = formation_env.parallel_env(num_uavs=6, max_cycles=15, comm_range=1e12)
+    D = observation_size(base.cfg)
+    o0, _ = base.reset(seed=5)
+    o1, _ = on.reset(seed=5)
+    rng = np.random.default_rng(0)
+    while base.agents:
+        for a in base.possible_agents:
+            assert np.array_equal(o0[a], o1[a][:D]) and np.all(o1[a][D:] == 0)
+        act = {a: rng.uniform(-1, 1, 2).astype(np.float32) for a in base.agents}
+        o0, r0, *_, i0 = base.step(act)
+        o1, r1, *_, i1 = on.step(act)
+        assert r0 == r1 and i0 == i1

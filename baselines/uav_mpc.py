@@ -122,8 +122,9 @@ class UAVMPCSettings:
     consistency_steps: int = 2  #: ... over the first this many predicted steps
     w_hard: float = 1e4  #: penalty per violating predicted step of a hard constraint (x 0.01 at the last step)
     #: [m per step] extra separation against a plan per step of its message's age (with communication
-    #: limits, docs/model.md §Communication): the sender may have replanned since.
-    age_margin: float = 2.5
+    #: limits, docs/model.md §Communication): the sender has replanned age + 1 times since it made the
+    #: plan, each time within ``consistency`` of the last (2.5 m gave violations at N = 16 with delay 1).
+    age_margin: float = 5.0
 
     def __post_init__(self) -> None:
         bad = [k for k in ("neighbour_margin", "separation_margin", "obstacle_margin", "consistency",

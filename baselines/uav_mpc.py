@@ -664,7 +664,7 @@ class MPCPolicy:
         if self.mode == "dmpc":
             traj = uav_rollout_blocked(dec["own"], U, self.cfg.HP_uav + 1, self.cfg)
             self.channel.publish(traj[..., :2], dec["structure"][:, 1])
-            if self.messages is not None:
+            if self._reads_messages(len(obs)):
                 self.messages.publish(dec, traj[..., :2])
         return U[:, 0].astype(np.float32)
 
@@ -679,7 +679,7 @@ class MPCPolicy:
             return UAVProblem(dec["own"], structure, others)
         margin = None
         own_plan = self.channel.own_plans(dec["structure"][:, 0])
-        if self.messages is not None:  # plans as received, aged and extrapolated (docs/model.md §Communication)
+        if self._reads_messages(len(dec["v"])):  # plans as received, aged, extrapolated (docs/model.md §Communication)
             plans, margin = self.messages.receive(dec, self.inbox(), own_plan, cfg.d1 + cfg.d2 + st.neighbour_margin,
                                                   st.max_neighbours, st.age_margin)
         elif comm_enabled(cfg):  # no inbox: the heard states flown straight on, margins by age
@@ -695,6 +695,11 @@ class MPCPolicy:
             points = np.where(dec["obstacle_mask"][..., None], dec["obstacle_points"], np.inf)
         return UAVProblem(dec["own"], structure, plans, predicted=True, obstacle_points=points, own_plan=own_plan,
                           blocked=self.blocked(dec["own"], dec["structure"][:, 0], points), others_margin=margin)
+
+    def _reads_messages(self, n: int) -> bool:
+        """Whether the plans come from the env's messages: communication limited, an inbox, and the whole
+        team acting in agent order (the inbox's rows; a subset, as in the one-learner view, uses the slots)."""
+        return self.messages is not None and n == self.num_uavs
 
     def blocked(self, own: FloatArray, block0: FloatArray, points: FloatArray | None) -> NDArray | None:
         """Agents outside the ellipse now with an observed obstacle within ``blocked_distance`` ``(B,)``."""

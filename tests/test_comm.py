@@ -335,3 +335,16 @@ def test_perfect_links_reproduce_the_true_neighbour_slots_bit_for_bit() -> None:
         o0, r0, *_, i0 = base.step(act)
         o1, r1, *_, i1 = on.step(act)
         assert r0 == r1 and i0 == i1
+
+
+def test_the_one_learner_view_flies_the_others_on_the_slots() -> None:
+    """A subset of the team (the one-learner view) cannot be matched to the inbox's rows: the MPC
+    flies it on the messages in its slots, and steps without error."""
+    from baselines.policies import policy_factory
+
+    env = formation_env.OneLearnerEnv(others_policy=policy_factory("mpc"), num_uavs=4, comm_delay=1, max_cycles=5)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (136 + 7,)
+    for _ in range(5):
+        obs, *_ = env.step(np.zeros(2, np.float32))
+    assert env.others_policy.messages is not None and not env.others_policy._reads_messages(3)

@@ -19,7 +19,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from formation_env import structure_mpc
 from formation_env.comm import COMM_PRESETS
 from formation_env.vector import FormationVectorEnv
 
@@ -54,8 +53,6 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--seconds", type=float, default=1.5)
     a = p.parse_args()
-    # The structure plan does not depend on communication: one plan for every setting.
-    structure_mpc.UAV_ONLY_FIELDS = structure_mpc.UAV_ONLY_FIELDS | {"comm_range", "comm_delay", "comm_loss"}
     runs = {name: stepper(a.B, a.uavs, kw) for name, kw in SETTINGS.items()}
     for r in runs.values():
         r()  # compile and warm

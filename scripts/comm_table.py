@@ -55,11 +55,9 @@ class _OwnFeatures:
 def episode(task: tuple[str, str, str, int, int]) -> dict[str, Any]:
     setting, policy, layout, n, seed = task
     from baselines.policies import make_policy
-    from formation_env import parallel_env, structure_mpc
+    from formation_env import parallel_env
     from formation_env.evaluation import run_episode
 
-    # The structure plan does not depend on communication: share the plan cache across settings.
-    structure_mpc.UAV_ONLY_FIELDS = structure_mpc.UAV_ONLY_FIELDS | {"comm_range", "comm_delay", "comm_loss"}
     env = parallel_env(LAYOUTS[layout], num_uavs=n, **SETTINGS[setting])
     pol = make_policy(policy, env)
     if policy.startswith("sb3:"):

@@ -47,6 +47,8 @@ HORIZON_LIMIT = 200
 SLOT_LIMIT = 1024
 #: Largest communication delay [steps] (the message buffers hold comm_delay + 1 steps).
 COMM_DELAY_LIMIT = 1000
+#: Shortest communication range [m] (below it no two UAVs flying apart could hear each other).
+COMM_RANGE_MIN = 10.0
 
 
 def _is_real(value: Any) -> bool:
@@ -183,9 +185,11 @@ class FormationConfig:
     obstacle_slots: int = _f(4, "count", "nearest obstacles in each observation (closest points, padded with a mask)")
     reward_scale: float = _f(1.0, "1", "reward = -reward_scale * J_d per step (infos keep the unscaled terms)")
     # --- communication between UAVs (docs/model.md §Communication; the defaults: none of it) ---
-    comm_range: float = _f(math.inf, "m", "broadcast range: a message reaches the UAVs this close at send time")
+    comm_range: float = _f(math.inf, "m", "broadcast range: a message reaches the UAVs this close at send time "
+                           "(>= 10 m; inf: unlimited)")
     comm_delay: int = _f(0, "steps", "a message arrives this many steps after it was sent")
-    comm_loss: float = _f(0.0, "1", "probability that a message to one receiver is lost (independent draws)")
+    comm_loss: float = _f(0.0, "1", "probability that a message to one receiver is lost (independent draws; 1: none "
+                          "arrives)")
     # --- weights -------------------------------------------------------------
     structure_weights: StructureWeights = field(
         default_factory=lambda: WEIGHT_PRESETS["default"][0], metadata={"unit": "-", "doc": "J_z weights"}
@@ -301,9 +305,10 @@ FIELD_RULES: dict[str, tuple] = {
     "neighbours": ("int", 0, SLOT_LIMIT),
     "obstacle_slots": ("int", 0, SLOT_LIMIT),
     "reward_scale": ("real", 0.0, WEIGHT_LIMIT, True),
-    "comm_range": ("real_or_inf", 0.0, True),
+    # (kind, sample valid values, lower bound): a length in [COMM_RANGE_MIN, inf], inf for unlimited.
+    "comm_range": ("real_or_inf", (math.inf, 1e4, 150.0, COMM_RANGE_MIN), COMM_RANGE_MIN),
     "comm_delay": ("int", 0, COMM_DELAY_LIMIT),
-    "comm_loss": ("real_open", 0.0, 1.0),
+    "comm_loss": ("real", 0.0, 1.0, False),
 }
 
 
@@ -328,9 +333,7 @@ def _check_field(f: dataclasses.Field, value: Any) -> Any:
         return check_choice(f.name, value, rule[1])
     if rule[0] == "real_or_inf":  # a length that may be unlimited (math.inf)
         inf = _is_real(value) and float(value) == math.inf
-        return math.inf if inf else check_real(f.name, value, rule[1], math.inf, lo_open=rule[2], unit=unit)
-    if rule[0] == "real_open":  # [lo, hi)
-        return check_real(f.name, value, rule[1], rule[2], hi_open=True, unit=unit)
+        return math.inf if inf else check_real(f.name, value, rule[2], math.inf, unit=unit)
     if rule[0] == "choice_bool" and not isinstance(value, bool):
         raise TypeError(f"{f.name} must be True or False, got {value!r}")
     return value

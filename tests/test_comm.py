@@ -27,10 +27,11 @@ def test_defaults_disable_communication_and_bad_values_name_the_key() -> None:
     assert (cfg.comm_range, cfg.comm_delay, cfg.comm_loss) == (math.inf, 0, 0.0) and not comm_enabled(cfg)
     assert FormationConfig(comm_range=float("inf")).comm_range == math.inf
     assert comm_enabled(FormationConfig(comm_range=150)) and FormationConfig(comm_range=150).comm_range == 150.0
-    for key, bad, err in (("comm_range", 0.0, ValueError), ("comm_range", -5.0, ValueError),
+    assert FormationConfig(comm_loss=1.0).comm_loss == 1.0  # nothing arrives
+    for key, bad, err in (("comm_range", 0.0, ValueError), ("comm_range", 5.0, ValueError),
                           ("comm_range", float("nan"), ValueError), ("comm_range", "far", TypeError),
                           ("comm_delay", -1, ValueError), ("comm_delay", 1.0, TypeError),
-                          ("comm_delay", True, TypeError), ("comm_loss", 1.0, ValueError),
+                          ("comm_delay", True, TypeError), ("comm_loss", 1.01, ValueError),
                           ("comm_loss", -0.1, ValueError), ("comm_loss", math.inf, ValueError)):
         with pytest.raises(err, match=key):
             FormationConfig(**{key: bad})

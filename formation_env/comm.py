@@ -34,7 +34,6 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
-from . import structure_mpc as _structure_mpc
 from .config import FormationConfig
 from .primitives import clip
 
@@ -52,9 +51,6 @@ COMM_PRESETS: dict[str, dict[str, Any]] = {
 _NEVER = -1  # inbox send step of a UAV never heard from
 #: The config keys of this module.
 COMM_KEYS = frozenset({"comm_range", "comm_delay", "comm_loss"})
-# The structure layer never reads them: keep them out of the structure plan's cache key, so a setting
-# does not replan the structure (a stand-in until structure_mpc.UAV_ONLY_FIELDS lists them itself).
-_structure_mpc.UAV_ONLY_FIELDS = _structure_mpc.UAV_ONLY_FIELDS | COMM_KEYS
 
 
 def comm_enabled(cfg: FormationConfig) -> bool:

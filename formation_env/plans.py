@@ -95,7 +95,8 @@ CODE_VERSION = _code_version()
 #: Config fields the structure layer never reads (UAV layer, observation, reward).  Every
 #: other field, including any added later, is part of the plan cache key.
 UAV_ONLY_FIELDS = frozenset({"HP_uav", "HC_uav", "v0", "v_min", "v_max", "dalpha_max", "u1_max", "d1", "d2",
-                             "l3", "l4", "neighbours", "obstacle_slots", "reward_scale", "uav_weights"})
+                             "l3", "l4", "neighbours", "obstacle_slots", "reward_scale", "uav_weights",
+                             "comm_range", "comm_delay", "comm_loss"})
 
 
 def _structure_cfg_key(cfg: FormationConfig) -> tuple:

@@ -39,6 +39,8 @@ def test_everything_follows_the_table() -> None:
         assert low.shape == high.shape == (D,) and np.all(low < high)
         for blk in OBSERVATION_BLOCKS:
             s, n, z = off[blk.name]
+            if n == 0:  # a block absent from this config (the message ages without communication)
+                continue
             for i, f in enumerate(blk.fields):
                 j = s + (n - 1) * z + i  # the last repeat of the field
                 assert labels[j].endswith(f.name) and (low[j], high[j]) == (np.float32(f.low), np.float32(f.high))

@@ -97,6 +97,8 @@ def _candidates(value: Any) -> list[Any]:
         return [not value]
     if isinstance(value, int):
         return [value + 1, value - 1]
+    if value == float("inf"):  # an unlimited default (comm_range): a finite limit
+        return [150.0]
     if isinstance(value, float):
         return [value * 1.1 + 0.01, value * 0.9 - 0.01, value + 1.0]
     if isinstance(value, str):

@@ -366,6 +366,8 @@ def _bad_values(key):
         return [NAN, INF, -INF, "1", None, True, [1.0], lo - 1.0, hi * 2.0 + 1.0]
     if rule[0] == "int":
         return [2.5, float(rule[1] + 1), True, "3", None, rule[1] - 1, rule[2] + 1]
+    if rule[0] == "real_or_inf":  # inf or at least the lower bound
+        return [NAN, -INF, rule[2] / 2, "1", None, True]
     return ["bogus", 3, None]
 
 

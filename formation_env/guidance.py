@@ -108,43 +108,136 @@ class ReferencePath:
 # --------------------------------------------------------------------------
 
 def reference_path(scenario: Scenario, cfg: FormationConfig) -> FloatArray:
-    """The reference path ``(P, 2)`` [m] from the start to the target.
+    """The reference path ``(P, 2)`` [m] from the start to the target; the env's passability check.
 
-    Raises ValueError naming the blocking obstacles when no gap is at least
-    ``2 * cfg.l1`` wide.  Deterministic; cached per scenario and config.
+    Raises ValueError when the structure cannot fly the scenario (docs/model.md §Guidance, "The
+    structure's contract"): no gap at least :func:`pass_width` wide (naming the narrowest
+    opening of the widest route, its width and the width needed), or a route that takes more
+    steps than ``scenario.max_cycles`` even at the speed ceiling (naming both numbers).
+    Deterministic; cached per scenario and config, refusals included.
     """
-    key = (scenario.structure_key()[:3], cfg.l1, cfg.a0)
+    key = (scenario.structure_key(), cfg.l1, cfg.a0, cfg.b0, cfg.dt, cfg.v_c_min, cfg.v_c_max, cfg.u_v_max,
+           cfg.u_alpha_max)
     if key not in _PATHS:
-        _PATHS[key] = _plan(scenario, cfg)
+        try:
+            _PATHS[key] = _plan(scenario, cfg)
+            _check_duration(scenario, cfg, _PATHS[key])
+        except ValueError as e:
+            _PATHS[key] = e
         if len(_PATHS) > 256:
             _PATHS.popitem(last=False)
-    return _PATHS[key].copy()
+    out = _PATHS[key]
+    if isinstance(out, ValueError):
+        raise ValueError(str(out))
+    return out.copy()
 
 
-_PATHS: OrderedDict[tuple, FloatArray] = OrderedDict()
+def check_passable(scenario: Scenario, cfg: FormationConfig) -> None:
+    """Raise ValueError when the structure cannot fly ``scenario`` (see :func:`reference_path`)."""
+    reference_path(scenario, cfg)
+
+
+_PATHS: OrderedDict[tuple, FloatArray | ValueError] = OrderedDict()
+
+PASS_MARGIN = 25.0  #: the narrowest gap flown is 2 * (l1 + PASS_MARGIN) [m] (measured: 176 to 240 m pass)
+
+
+def pass_width(cfg: FormationConfig) -> float:
+    """Width [m] of the narrowest gap the structure is planned through, ``2 (l1 + PASS_MARGIN)``:
+    190 m by default.  Between ``2 l1`` and about 175 m the MPC failed erratically (it arrives
+    with ``a`` near 117 m, then shrinks ``b`` to ``axis_min`` in front of the wall)."""
+    return 2.0 * (cfg.l1 + PASS_MARGIN)
+
+
+def flight_steps(scenario: Scenario, cfg: FormationConfig, path: FloatArray) -> int:
+    """A lower bound on the steps the structure needs to fly ``path`` to within the goal radius:
+    at its speed ceiling (:func:`speed_ceiling`, never exceeded), accelerating from ``v_c0`` at
+    most at ``u_v_max``."""
+    ref = ReferencePath(path)
+    s = _samples(ref)
+    v = speed_ceiling(ref, scenario.obstacles, cfg, heading=scenario.alpha_c0)
+    v0 = min(max(scenario.v_c0, cfg.v_c_min), cfg.v_c_max)
+    v = np.clip(np.minimum(v, np.sqrt(v0 * v0 + 2.0 * cfg.u_v_max * s)), cfg.v_c_min, cfg.v_c_max)
+    n = int(np.searchsorted(s, max(ref.length - scenario.goal_radius, 0.0)))
+    return int(math.ceil(float(np.sum(SPEED_STEP / v[:n])) / cfg.dt))
+
+
+def _check_duration(scenario: Scenario, cfg: FormationConfig, path: FloatArray) -> None:
+    need = flight_steps(scenario, cfg, path)
+    if need > scenario.max_cycles:
+        length = ReferencePath(path).length
+        raise ValueError(
+            f"scenario {scenario.name!r}: the route is {length:.0f} m long and takes at least {need} steps at the "
+            f"structure's speed ceiling (v_c_max = {cfg.v_c_max:g} m/s, slower at gaps and turns), more than "
+            f"max_cycles = {scenario.max_cycles}; raise max_cycles to at least {need} (about {int(1.3 * need)} "
+            "leaves room for the MPC's lag) or move the obstacles")
 
 
 def _plan(scenario: Scenario, cfg: FormationConfig) -> FloatArray:
     start, target = np.asarray(scenario.start), np.asarray(scenario.target)
     if not scenario.obstacles:
-        return np.stack([start, target])
-    r_min = cfg.l1
+        return _turn_in(np.stack([start, target]), scenario, cfg)
+    r_min = pass_width(cfg) / 2
     grid = _Grid(scenario, margin=2 * cfg.a0 + r_min)
     clear, owner = grid.clearance(scenario.obstacles)
     near_ends = (grid.dist_to(start) <= r_min) | (grid.dist_to(target) <= r_min)
-    free = (clear >= r_min) | (near_ends & (clear > 0))
+    free = (clear >= r_min - grid.h / 2) | (near_ends & (clear > 0))
     weight = 1.0 + CLEARANCE_WEIGHT * np.maximum(0.0, 1.0 - clear / cfg.a0) ** 2
     i0, i1 = grid.index(start), grid.index(target)
     free.flat[[i0, i1]] = True
     dist, parent = _dijkstra(free.ravel(), weight.ravel(), grid.nx, grid.ny, i0, i1)
     if not np.isfinite(dist[i1]):
-        raise ValueError(_blocked_message(scenario, grid, free, np.isfinite(dist), owner, r_min, i0, i1))
+        raise ValueError(_blocked_message(scenario, grid, free, np.isfinite(dist), owner, clear, near_ends,
+                                          r_min, i0, i1))
     cells = [i1]
     while cells[-1] != i0:
         cells.append(int(parent[cells[-1]]))
     pts = grid.centre(np.array(cells[::-1]))
     pts[0], pts[-1] = start, target
-    return _with_lead_ins(pts, scenario.obstacles, cfg, grid.h)
+    try:
+        out = _with_lead_ins(pts, scenario.obstacles, cfg, grid.h)
+    except (ValueError, IndexError):  # never a numpy error from planning: the plain string-pulled path
+        out = _pull_string(pts, _clearance_at(pts, scenario.obstacles), scenario.obstacles, cfg.a0, grid.h)
+    return _turn_in(out, scenario, cfg, r_min)
+
+
+TURN_IN_MIN = math.radians(20.0)  #: initial heading this far off the path's first leg: a turn-in arc [rad]
+TURN_IN_RADIUS = 1.5  #: radius of the turn-in arc, in units of the slowest turn radius v_c_min / u_alpha_max
+
+
+def _turn_in(pts: FloatArray, scenario: Scenario, cfg: FormationConfig, r_min: float | None = None) -> FloatArray:
+    """The path with its start replaced by an arc tangent to the initial heading, of radius
+    ``TURN_IN_RADIUS * v_c_min / u_alpha_max``, then the tangent to the first vertex at least two
+    radii away: the structure cannot turn on the spot (a close target off the heading was orbited).
+    The arc turns towards that vertex, or away from it when the vertex lies inside that circle;
+    unchanged when the heading is within ``TURN_IN_MIN`` of the first leg, or when no arc keeps
+    ``r_min`` clearance."""
+    R = TURN_IN_RADIUS * cfg.v_c_min / cfg.u_alpha_max
+    p0, h = pts[0], scenario.alpha_c0
+    far = np.flatnonzero(np.hypot(*(pts - p0).T) >= 2 * R)
+    k = int(far[0]) if len(far) else len(pts) - 1
+    q = pts[k]
+    off = math.remainder(math.atan2(q[1] - p0[1], q[0] - p0[0]) - h, 2 * math.pi)
+    if abs(off) < TURN_IN_MIN or np.hypot(*(q - p0)) < 1e-6:
+        return pts
+    normal = np.array([-math.sin(h), math.cos(h)])
+    for side in (math.copysign(1.0, off), -math.copysign(1.0, off)):
+        c = p0 + side * R * normal
+        d = float(np.hypot(*(q - c)))
+        if d <= R * 1.001:
+            continue
+        beta = math.atan2(q[1] - c[1], q[0] - c[0])
+        phi = beta - side * math.acos(R / d)
+        phi0 = math.atan2(p0[1] - c[1], p0[0] - c[0])
+        sweep = ((phi - phi0) * side) % (2 * math.pi)
+        n = max(2, int(math.ceil(R * sweep / GRID_STEP)))
+        ang = phi0 + side * sweep * np.arange(n + 1) / n
+        arc = c + R * np.column_stack([np.cos(ang), np.sin(ang)])
+        out = np.concatenate([arc, pts[k:]])
+        if r_min is None or all(_segment_ok(a, b, r_min - GRID_STEP, scenario.obstacles, GRID_STEP)
+                                for a, b in zip(out[: n + 1], out[1 : n + 2], strict=True)):
+            return out
+    return pts
 
 
 SPEED_STEP = 5.0  #: spacing of the speed ceiling's samples along the path [m]
@@ -153,7 +246,8 @@ SHAPE_MARGIN = 20.0  #: reference first semi-axis: the path's clearance less thi
 SHAPE_AHEAD, SHAPE_BEHIND = 250.0, 150.0  #: window of the reference shape around the centre [m]
 
 
-def speed_ceiling(path: ReferencePath, obstacles: tuple[FloatArray, ...], cfg: FormationConfig) -> FloatArray:
+def speed_ceiling(path: ReferencePath, obstacles: tuple[FloatArray, ...], cfg: FormationConfig,
+                  heading: float | None = None) -> FloatArray:
     """Speed ceiling ``(n,)`` [m/s] at arc lengths ``0, SPEED_STEP, ...`` (docs/model.md §Guidance).
 
     - gaps: where the path's clearance ``c`` is below ``a0`` the ceiling falls linearly from
@@ -162,6 +256,9 @@ def speed_ceiling(path: ReferencePath, obstacles: tuple[FloatArray, ...], cfg: F
     - turns: turning the path's total heading change over any ``TURN_WINDOW`` m at
       ``u_alpha_max`` takes no longer than flying that window;
     - it falls no faster ahead than ``u_v_max`` can slow the structure.
+
+    ``heading`` [rad], the structure's initial heading: its difference to the path's first
+    segment counts as a turn at arc length 0.
     """
     s = _samples(path)
     v_lo, v_hi = cfg.v_c_min, cfg.v_c_max
@@ -170,10 +267,12 @@ def speed_ceiling(path: ReferencePath, obstacles: tuple[FloatArray, ...], cfg: F
         c = _clearance_at(path.points_at(s), obstacles)
         gap = v_lo + (v_hi - v_lo) * np.clip((c - cfg.l1) / max(cfg.a0 - cfg.l1, 1e-9), 0.0, 1.0)
         v = np.minimum(v, _window_min(gap, 0, int(NECK_AHEAD / SPEED_STEP)))  # the slowest gap ahead
-    if len(path.points) > 2:
-        heading = np.arctan2(*np.diff(path.points, axis=0)[:, ::-1].T)
-        csum = np.concatenate([[0.0], np.cumsum(np.abs(np.angle(np.exp(1j * np.diff(heading)))))])
+    if len(path.points) > 2 or heading is not None:
+        seg = np.arctan2(*np.diff(path.points, axis=0)[:, ::-1].T)
         at = path.cum[1:-1]  # the inner vertices, where the heading changes
+        if heading is not None:
+            seg, at = np.concatenate([[heading], seg]), np.concatenate([[0.0], at])
+        csum = np.concatenate([[0.0], np.cumsum(np.abs(np.angle(np.exp(1j * np.diff(seg)))))])
         half = TURN_WINDOW / 2
         turn = csum[np.searchsorted(at, s + half, side="right")] - csum[np.searchsorted(at, s - half)]
         v = np.minimum(v, cfg.u_alpha_max * TURN_WINDOW / (TURN_SAFETY * np.maximum(turn, 1e-12)))
@@ -219,7 +318,10 @@ def _bottlenecks(clear: FloatArray, a0: float, window: int) -> list[tuple[int, i
             lo -= 1
         while hi < n - 1 and clear[hi + 1] <= c + 2.0:
             hi += 1
-        out.append((lo, hi))
+        if out and lo <= out[-1][1]:  # lo ran back into the previous run (a constant-width stretch): merge
+            out[-1] = (out[-1][0], max(hi, out[-1][1]))
+        else:
+            out.append((lo, hi))
     return out
 
 
@@ -236,9 +338,14 @@ def _with_lead_ins(pts: FloatArray, obstacles: tuple[FloatArray, ...], cfg: Form
         d_in = _lead(pts[e], -d, room[k], obstacles, cfg.l1)
         d_out = _lead(pts[x], d, room[k + 1], obstacles, cfg.l1)
         lead_in, lead_out = pts[e] - d_in * d, pts[x] + d_out * d
+        prev_i = min(prev_i, e)  # the previous lead-out may project past this neck's entry
         j = prev_i + int(np.argmin(np.hypot(*(pts[prev_i : e + 1] - lead_in).T)))
         out += _piece(prev_pt, pts[prev_i + 1 : j], lead_in, clear[prev_i + 1 : j], obstacles, cfg.a0, h)[:-1]
-        out += [lead_in, pts[e]] + ([pts[x]] if x > e else [])
+        out += [lead_in, pts[e]]
+        if x > e:  # a long neck (a bent corridor) keeps its bends: string-pulled unless straight is clear
+            straight = _segment_ok(pts[e], pts[x], min(clear[e : x + 1].min() - 1.0, cfg.a0), obstacles, h)
+            out += [pts[x]] if straight else _piece(pts[e], pts[e + 1 : x], pts[x], clear[e + 1 : x], obstacles,
+                                                     cfg.a0, h)[1:]
         prev_pt = lead_out
         prev_i = x + int(np.argmin(np.hypot(*(pts[x:] - lead_out).T)))
     out += _piece(prev_pt, pts[prev_i + 1 : -1], pts[-1], clear[prev_i + 1 : -1], obstacles, cfg.a0, h)
@@ -434,15 +541,80 @@ def _segment_ok(p: FloatArray, q: FloatArray, need: float, obstacles: tuple[Floa
 
 
 def _blocked_message(scenario: Scenario, grid: _Grid, free: NDArray[np.bool_], from_start: NDArray[np.bool_],
-                     owner: NDArray[np.intp], r_min: float, i0: int, i1: int) -> str:
-    """Name the obstacles whose surroundings (closer than ``r_min``) border both the region
-    reachable from the start and the region reachable from the target."""
+                     owner: NDArray[np.intp], clear: FloatArray, near_ends: NDArray[np.bool_], r_min: float,
+                     i0: int, i1: int) -> str:
+    """Name the narrowest opening of the widest route (the pair of obstacles whose gap decides
+    it, their distance against the width needed), then every obstacle whose surroundings
+    border both the region reachable from the start and the one reachable from the target."""
     from_target = np.isfinite(_dijkstra(free.ravel(), np.ones(free.size), grid.nx, grid.ny, i1, i0)[0])
     near_s, near_t = (_dilate(r.reshape(free.shape)) & ~free for r in (from_start, from_target))
     blocking = sorted(set(np.unique(owner[near_s]).tolist()) & set(np.unique(owner[near_t]).tolist()))
     names = ", ".join(f"obstacle {i}" for i in blocking) or "the obstacles"
-    return (f"scenario {scenario.name!r}: no passage from the start to the target at least {2 * r_min:g} m wide "
-            f"(2 * l1, the structure's smallest half-width doubled); blocked by {names}")
+    head = (f"scenario {scenario.name!r}: no passage from the start to the target at least {2 * r_min:g} m wide "
+            f"(the narrowest gap the structure flies: 2 * (l1 + {PASS_MARGIN:g} m))")
+    pair = _narrowest_pair(scenario, grid, clear, near_ends, i0, i1)
+    if pair is not None:
+        i, j, width = pair
+        head += (f"; the widest route is blocked between obstacle {i} and obstacle {j}: {width:.0f} m available, "
+                 f"{2 * r_min:g} m needed")
+    return f"{head}; the start's and the target's regions are blocked by {names}"
+
+
+def _narrowest_pair(scenario: Scenario, grid: _Grid, clear: FloatArray, near_ends: NDArray[np.bool_],
+                    i0: int, i1: int) -> tuple[int, int, float] | None:
+    """The two obstacles closest to the narrowest cell of the widest (max-min clearance) grid route,
+    and their exact distance [m]; None when only one obstacle is near there."""
+    import shapely
+
+    value = np.where(near_ends & (clear > 0), np.inf, clear).ravel()
+    value[[i0, i1]] = np.inf
+    best, parent = _widest_kernel(value, grid.nx, grid.ny, np.int64(i0), np.int64(i1), _MOVES)
+    if not np.isfinite(best[i1]) and best[i1] <= 0:
+        return None
+    cells, u = [], i1
+    while u != i0 and u >= 0 and len(cells) <= value.size:
+        cells.append(u)
+        u = int(parent[u])
+    if not cells:
+        return None
+    c = cells[int(np.argmin(value[cells]))]
+    p = grid.centre(np.array([c]))[0]
+    d = np.array([_polygon_distance(p[:1], p[1:], o)[0] for o in scenario.obstacles])
+    if len(d) < 2:
+        return None
+    i, j = (int(k) for k in np.argsort(d)[:2])
+    if d[j] > d[i] + 2 * grid.h + 0.5 * (d[i] + d[j]) * 0.5:
+        return None
+    width = float(shapely.Polygon(scenario.obstacles[i]).distance(shapely.Polygon(scenario.obstacles[j])))
+    return min(i, j), max(i, j), width
+
+
+@numba.njit(cache=True)
+def _widest_kernel(value, nx, ny, src, dst, moves):  # pragma: no cover - compiled
+    """Max-min route (the widest): ``best[v]`` is the largest smallest ``value`` over routes to ``v``."""
+    n = nx * ny
+    best = np.full(n, -np.inf)
+    parent = np.full(n, -1, np.int64)
+    best[src] = value[src]
+    heap = [(-value[src], src)]
+    while heap:
+        nb, u = heapq.heappop(heap)
+        if -nb < best[u]:
+            continue
+        if u == dst:
+            break
+        ui, uj = u // ny, u % ny
+        for m in range(moves.shape[0]):
+            vi, vj = ui + moves[m, 0], uj + moves[m, 1]
+            if vi < 0 or vj < 0 or vi >= nx or vj >= ny:
+                continue
+            v = vi * ny + vj
+            w = min(-nb, value[v], value[(ui + moves[m, 0] // 2) * ny + uj + moves[m, 1] // 2])
+            if w > best[v]:
+                best[v] = w
+                parent[v] = u
+                heapq.heappush(heap, (-w, v))
+    return best, parent
 
 
 def _dilate(r: NDArray[np.bool_], k: int = 1) -> NDArray[np.bool_]:
@@ -454,3 +626,4 @@ def _dilate(r: NDArray[np.bool_], k: int = 1) -> NDArray[np.bool_]:
         d[:, :-1] |= r[:, 1:]
         r = d
     return r
+

@@ -269,8 +269,8 @@ def _closed_loop(scenario: Scenario, cfg: FormationConfig, settings: SamplingSet
     speed = shape = None
     if path is not None:
         ref = ReferencePath(path)
-        speed = speed_ceiling(ref, scenario.obstacles, cfg)
         s0 = scenario.structure_state0(cfg)
+        speed = speed_ceiling(ref, scenario.obstacles, cfg, heading=float(s0[ALPHA_C]))
         if abs(math.sin(s0[THETA] - s0[ALPHA_C])) > 0.7:  # the first axis is across the route
             shape = shape_reference(ref, scenario.obstacles, cfg)
     mpc = StructureMPC(cfg, scenario.packed_obstacles, scenario.target, settings, path, backend, speed, shape)

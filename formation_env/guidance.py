@@ -282,6 +282,39 @@ def speed_ceiling(path: ReferencePath, obstacles: tuple[FloatArray, ...], cfg: F
     return np.sqrt(np.maximum(np.minimum.accumulate(v2[::-1])[::-1] - ramp, 0.0))
 
 
+END_WINDOW = 300.0  #: the end shape applies over the path's last this many metres [m]
+END_MARGIN = 15.0  #: the end shape fits at the target with its semi-axes this much longer [m]
+
+
+def end_shape(scenario: Scenario, cfg: FormationConfig) -> tuple[float, float] | None:
+    """Reference semi-axes ``(a, b)`` [m] for the approach to a target near obstacles, or None when
+    the nominal ellipse fits there (docs/model.md §Guidance): of a grid of shapes at the target
+    (orientation ``theta0``) whose semi-axes ``END_MARGIN`` m longer overlap no obstacle, the one
+    closest to the nominal area, then to ``(a0, b0)``.  Without it the reference shape of the
+    detour stretched ``b`` to about 230 m, which cannot reach a target 100 m past a block."""
+    from .costs import structure_obstacle_areas
+
+    if not scenario.obstacles:
+        return None
+    s0 = scenario.structure_state0(cfg)
+    a = np.linspace(cfg.axis_min + 10.0, 1.5 * cfg.a0, 24)
+    b = np.linspace(cfg.axis_min + 10.0, 2.5 * cfg.b0, 24)
+    A, B = (x.ravel() for x in np.meshgrid(a, b, indexing="ij"))
+    states = np.tile(s0, (len(A) + 1, 1))
+    states[:, 0:2] = scenario.target
+    states[:, 5], states[:, 6] = np.append(A, cfg.a0) + END_MARGIN, np.append(B, cfg.b0) + END_MARGIN
+    over = structure_obstacle_areas(states[:, None, :], scenario.packed_obstacles)[:, 0].sum(-1)
+    if over[-1] <= 0.0:
+        return None
+    ok = over[:-1] <= 0.0
+    if not ok.any():
+        return None
+    area = np.minimum(A * B / (cfg.a0 * cfg.b0), 1.0)
+    score = np.where(ok, area - 1e-3 * (np.abs(A - cfg.a0) / cfg.a0 + np.abs(B - cfg.b0) / cfg.b0), -np.inf)
+    k = int(np.argmax(score))
+    return float(A[k]), float(B[k])
+
+
 def _samples(path: ReferencePath) -> FloatArray:
     return np.arange(0.0, path.length + SPEED_STEP, SPEED_STEP)
 

@@ -41,7 +41,15 @@ from numpy.typing import ArrayLike, NDArray
 from .config import FormationConfig
 from .costs import STRUCTURE_TERMS, structure_cost_terms, total
 from .dynamics import ALPHA_C, THETA, VC, XC, YC, structure_rollout_blocked, structure_step
-from .guidance import SPEED_STEP, ReferencePath, reference_path, shape_reference, speed_ceiling
+from .guidance import (
+    END_WINDOW,
+    SPEED_STEP,
+    ReferencePath,
+    end_shape,
+    reference_path,
+    shape_reference,
+    speed_ceiling,
+)
 from .optim import SamplingOptimizer, SamplingSettings, constant_primitives, shift_warm_start
 from .scenarios import Scenario
 from .structure_kernel import evaluate_candidates, kernel_available, kernel_params, solve_structure
@@ -88,6 +96,7 @@ class StructureMPC:
         backend: str = "auto",
         speed: FloatArray | None = None,
         shape: FloatArray | None = None,
+        end: tuple[float, float, float] | None = None,
     ) -> None:
         self.cfg, self.obstacles, self.settings = cfg, np.asarray(obstacles, float), settings
         self.target = np.asarray(target, float)
@@ -97,6 +106,8 @@ class StructureMPC:
         self.speed = None if speed is None else np.asarray(speed, float)
         #: Reference first semi-axis along the path (guidance.shape_reference); None: a0.
         self.shape = None if shape is None else np.asarray(shape, float)
+        #: (arc length from which, a, b): the reference shape near a target close to obstacles (guidance.end_shape).
+        self.end = end
         self.backend = _backend(backend)
         self._params = kernel_params(cfg)
         self.u_max = np.asarray(cfg.structure_u_max, float)
@@ -172,6 +183,8 @@ class StructureMPC:
         self.aim(s0)
         v_cap, a_ref = self.ceiling(s0), self.reference_a()
         b_ref = self.cfg.b0 if a_ref == self.cfg.a0 else self.cfg.a0 * self.cfg.b0 / a_ref  # same area
+        if self.end is not None and self.progress >= self.end[0]:
+            a_ref, b_ref = self.end[1], self.end[2]
         if (v_cap, a_ref, b_ref) != (self.step_cfg.v_c_max, self.step_cfg.a0, self.step_cfg.b0):
             self.step_cfg = _step_view(self.cfg, v_c_max=v_cap, a0=a_ref, b0=b_ref)
             self._params[2], self._params[5], self._params[6] = v_cap, a_ref, b_ref
@@ -266,14 +279,17 @@ def plan_structure(
 
 def _closed_loop(scenario: Scenario, cfg: FormationConfig, settings: SamplingSettings, backend: str) -> StructurePlan:
     path = reference_path(scenario, cfg) if cfg.guidance == "path" else None
-    speed = shape = None
+    speed = shape = end = None
     if path is not None:
         ref = ReferencePath(path)
+        fit = end_shape(scenario, cfg)
+        if fit is not None:
+            end = (max(ref.length - END_WINDOW, 0.0), *fit)
         s0 = scenario.structure_state0(cfg)
         speed = speed_ceiling(ref, scenario.obstacles, cfg, heading=float(s0[ALPHA_C]))
         if abs(math.sin(s0[THETA] - s0[ALPHA_C])) > 0.7:  # the first axis is across the route
             shape = shape_reference(ref, scenario.obstacles, cfg)
-    mpc = StructureMPC(cfg, scenario.packed_obstacles, scenario.target, settings, path, backend, speed, shape)
+    mpc = StructureMPC(cfg, scenario.packed_obstacles, scenario.target, settings, path, backend, speed, shape, end)
     s = scenario.structure_state0(cfg)
     states, inputs, preds, costs, ms = [s], [], [], [], []
     reached = None  # checked after each step: a start inside goal_radius still flies one step

@@ -105,13 +105,17 @@ def test_blocked_layout_is_rejected_naming_the_blocking_obstacles() -> None:
             [[1750, -400], [2300, -400], [2300, -250], [1750, -250]],
             [[1550, -200], [1700, -200], [1700, 300], [1550, 300]]]
     scen = Scenario(obstacles=ring + [[[600, -900], [700, -900], [700, -800], [600, -800]]])
-    with pytest.raises(ValueError, match=r"140 m wide.*blocked by obstacle 0, obstacle 1, obstacle 2, obstacle 3$"):
+    with pytest.raises(ValueError, match=r"190 m wide.*between obstacle 2 and obstacle 3: 71 m available, 190 m "
+                                         r"needed.*blocked by obstacle 0, obstacle 1, obstacle 2, obstacle 3$"):
         reference_path(scen, CFG)
     with pytest.raises(ValueError, match="obstacle 3"):
         plan_structure(scen, CFG)
     plan_structure(scen.with_(max_cycles=3), FormationConfig(guidance="literal"))  # eq. 7 plans without a path
-    open_ring = Scenario(obstacles=ring[:3] + [[[1550, -200], [1700, -200], [1700, 100], [1550, 100]]])
-    assert reference_path(open_ring, CFG)[-1].tolist() == [2000.0, 0.0]  # a 150 m gap is enough
+    narrow = Scenario(obstacles=ring[:3] + [[[1550, -200], [1700, -200], [1700, 100], [1550, 100]]])
+    with pytest.raises(ValueError, match="between obstacle 0 and obstacle 3: 150 m available, 190 m needed"):
+        reference_path(narrow, CFG)  # 150 m: wider than 2 * l1, narrower than the structure flies
+    open_ring = Scenario(obstacles=ring[:3] + [[[1550, -200], [1700, -200], [1700, 50], [1550, 50]]])
+    assert reference_path(open_ring, CFG)[-1].tolist() == [2000.0, 0.0]  # a 200 m gap is enough
 
 
 def test_lookahead_moves_monotonically_and_ends_at_the_target() -> None:

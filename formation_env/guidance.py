@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import heapq
 import math
+import warnings
 from collections import OrderedDict
 
 import numba
@@ -108,36 +109,51 @@ class ReferencePath:
 # --------------------------------------------------------------------------
 
 def reference_path(scenario: Scenario, cfg: FormationConfig) -> FloatArray:
-    """The reference path ``(P, 2)`` [m] from the start to the target; the env's passability check.
+    """The reference path ``(P, 2)`` [m] from the start to the target (the env's passability check).
 
-    Raises ValueError when the structure cannot fly the scenario (docs/model.md §Guidance, "The
-    structure's contract"): no gap at least :func:`pass_width` wide (naming the narrowest
-    opening of the widest route, its width and the width needed), or a route that takes more
-    steps than ``scenario.max_cycles`` even at the speed ceiling (naming both numbers).
+    Raises ValueError when no gap is at least :func:`pass_width` wide, naming the narrowest opening
+    of the widest route, its width and the width needed (docs/model.md §Guidance, "The structure's
+    contract").  Warns (``UserWarning``, once per scenario and config) when the route takes more
+    steps than ``scenario.max_cycles`` even at the speed ceiling: the episode will be truncated
+    before the target (short episodes are a legitimate choice; :func:`check_passable` refuses them).
     Deterministic; cached per scenario and config, refusals included.
     """
+    path, _ = _checked(scenario, cfg)
+    return path.copy()
+
+
+def check_passable(scenario: Scenario, cfg: FormationConfig) -> None:
+    """Raise ValueError when the structure cannot fly ``scenario`` to its target: no passage wide
+    enough (as :func:`reference_path`), or a route longer than ``max_cycles`` allows, naming both
+    numbers.  ``guidance="literal"`` (eq. 7) has no path and is not checked."""
+    if cfg.guidance != "path":
+        return
+    _, too_long = _checked(scenario, cfg)
+    if too_long:
+        raise ValueError(too_long)
+
+
+def _checked(scenario: Scenario, cfg: FormationConfig) -> tuple[FloatArray, str]:
     key = (scenario.structure_key(), cfg.l1, cfg.a0, cfg.b0, cfg.dt, cfg.v_c_min, cfg.v_c_max, cfg.u_v_max,
            cfg.u_alpha_max)
     if key not in _PATHS:
         try:
-            _PATHS[key] = _plan(scenario, cfg)
-            _check_duration(scenario, cfg, _PATHS[key])
+            path = _plan(scenario, cfg)
+            out: tuple[FloatArray, str] | ValueError = (path, _duration_message(scenario, cfg, path))
+            if out[1]:
+                warnings.warn(out[1], UserWarning, stacklevel=4)
         except ValueError as e:
-            _PATHS[key] = e
+            out = e
+        _PATHS[key] = out
         if len(_PATHS) > 256:
             _PATHS.popitem(last=False)
-    out = _PATHS[key]
-    if isinstance(out, ValueError):
-        raise ValueError(str(out))
-    return out.copy()
+    found = _PATHS[key]
+    if isinstance(found, ValueError):
+        raise ValueError(str(found))
+    return found
 
 
-def check_passable(scenario: Scenario, cfg: FormationConfig) -> None:
-    """Raise ValueError when the structure cannot fly ``scenario`` (see :func:`reference_path`)."""
-    reference_path(scenario, cfg)
-
-
-_PATHS: OrderedDict[tuple, FloatArray | ValueError] = OrderedDict()
+_PATHS: OrderedDict[tuple, tuple[FloatArray, str] | ValueError] = OrderedDict()
 
 PASS_MARGIN = 25.0  #: the narrowest gap flown is 2 * (l1 + PASS_MARGIN) [m] (measured: 176 to 240 m pass)
 
@@ -162,15 +178,15 @@ def flight_steps(scenario: Scenario, cfg: FormationConfig, path: FloatArray) -> 
     return int(math.ceil(float(np.sum(SPEED_STEP / v[:n])) / cfg.dt))
 
 
-def _check_duration(scenario: Scenario, cfg: FormationConfig, path: FloatArray) -> None:
+def _duration_message(scenario: Scenario, cfg: FormationConfig, path: FloatArray) -> str:
+    """Empty when ``max_cycles`` covers :func:`flight_steps`, else what is wrong with both numbers."""
     need = flight_steps(scenario, cfg, path)
-    if need > scenario.max_cycles:
-        length = ReferencePath(path).length
-        raise ValueError(
-            f"scenario {scenario.name!r}: the route is {length:.0f} m long and takes at least {need} steps at the "
-            f"structure's speed ceiling (v_c_max = {cfg.v_c_max:g} m/s, slower at gaps and turns), more than "
-            f"max_cycles = {scenario.max_cycles}; raise max_cycles to at least {need} (about {int(1.3 * need)} "
-            "leaves room for the MPC's lag) or move the obstacles")
+    if need <= scenario.max_cycles:
+        return ""
+    return (f"scenario {scenario.name!r}: the route is {ReferencePath(path).length:.0f} m long and takes at least "
+            f"{need} steps at the structure's speed ceiling (v_c_max = {cfg.v_c_max:g} m/s, slower at gaps and "
+            f"turns), more than max_cycles = {scenario.max_cycles}: episodes end before the target; raise "
+            f"max_cycles to at least {need} (about {int(1.3 * need)} leaves room for the MPC's lag)")
 
 
 def _plan(scenario: Scenario, cfg: FormationConfig) -> FloatArray:
@@ -610,14 +626,17 @@ def _narrowest_pair(scenario: Scenario, grid: _Grid, clear: FloatArray, near_end
         u = int(parent[u])
     if not cells:
         return None
-    c = cells[int(np.argmin(value[cells]))]
-    p = grid.centre(np.array([c]))[0]
-    d = np.array([_polygon_distance(p[:1], p[1:], o)[0] for o in scenario.obstacles])
-    if len(d) < 2:
+    cells = np.array(cells)
+    low = cells[value[cells] <= value[cells].min() + grid.h]  # the route's narrowest cells
+    if len(scenario.obstacles) < 2:
         return None
-    i, j = (int(k) for k in np.argsort(d)[:2])
-    if d[j] > d[i] + 2 * grid.h + 0.5 * (d[i] + d[j]) * 0.5:
+    p = grid.centre(low)
+    d = np.stack([_polygon_distance(p[:, 0], p[:, 1], o) for o in scenario.obstacles], 1)  # (cells, L)
+    two = np.sort(d, 1)[:, :2]
+    k = int(np.argmin(two[:, 1] - two[:, 0]))  # the cell most nearly between two obstacles
+    if two[k, 1] > two[k, 0] + 2 * grid.h:
         return None
+    i, j = (int(m) for m in np.argsort(d[k])[:2])
     width = float(shapely.Polygon(scenario.obstacles[i]).distance(shapely.Polygon(scenario.obstacles[j])))
     return min(i, j), max(i, j), width
 

@@ -31,6 +31,7 @@ gap and between close gates) give the MPC what its 30-step horizon cannot see.
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 import warnings
 from collections import OrderedDict
@@ -138,7 +139,9 @@ def _checked(scenario: Scenario, cfg: FormationConfig) -> tuple[FloatArray, str]
            cfg.u_alpha_max)
     if key not in _PATHS:
         try:
+            _check_ends(scenario, cfg)
             path = _plan(scenario, cfg)
+            _check_corridors(scenario, cfg, path)
             out: tuple[FloatArray, str] | ValueError = (path, _duration_message(scenario, cfg, path))
             if out[1]:
                 warnings.warn(out[1], UserWarning, stacklevel=4)
@@ -175,7 +178,97 @@ def flight_steps(scenario: Scenario, cfg: FormationConfig, path: FloatArray) -> 
     v0 = min(max(scenario.v_c0, cfg.v_c_min), cfg.v_c_max)
     v = np.clip(np.minimum(v, np.sqrt(v0 * v0 + 2.0 * cfg.u_v_max * s)), cfg.v_c_min, cfg.v_c_max)
     n = int(np.searchsorted(s, max(ref.length - scenario.goal_radius, 0.0)))
-    return int(math.ceil(float(np.sum(SPEED_STEP / v[:n])) / cfg.dt))
+    return math.ceil(float(np.sum(SPEED_STEP / v[:n])) / cfg.dt)
+
+
+OVERLAP_EPS = 1.0  #: overlap areas below this are rounding [m^2]
+AREA_KEPT = 0.75  #: the contract's area: the structure flies with at least this share of pi a0 b0
+
+
+def _check_ends(scenario: Scenario, cfg: FormationConfig) -> None:
+    """Refuse an obstacle the structure cannot avoid after the start, and a target too close to
+    obstacles for the structure to fit there (docs/model.md §Guidance, "The structure's contract")."""
+    from .costs import structure_obstacle_areas
+
+    if not scenario.obstacles:
+        return
+    # The nominal ellipse flown straight on from the start: it must not meet an obstacle within
+    # the turn radius at its initial speed (v_c0 / u_alpha_max): it can neither turn away nor
+    # deform (u_a_max, u_b_max) in less (measured: blocks 20 to 50 m ahead of its nose failed).
+    s0 = scenario.structure_state0(cfg)
+    sweep = max(scenario.v_c0, cfg.v_c_min) / max(cfg.u_alpha_max, 1e-9)
+    t = np.arange(0.0, sweep + GRID_STEP, GRID_STEP)
+    states = np.tile(s0, (len(t), 1))
+    states[:, 0] += t * math.cos(s0[3])
+    states[:, 1] += t * math.sin(s0[3])
+    over = structure_obstacle_areas(states[:, None, :], scenario.packed_obstacles)[:, 0]  # (T, L)
+    hit = np.flatnonzero(over.sum(-1) > OVERLAP_EPS)
+    if len(hit):
+        k, i = int(hit[0]), int(np.argmax(over[hit[0]]))
+        raise ValueError(
+            f"scenario {scenario.name!r}: obstacle {i} lies {t[k]:.0f} m ahead of the start on the initial heading: "
+            f"the structure (semi-axes {cfg.a0:g} x {cfg.b0:g} m) meets it before it can turn away or deform "
+            f"(turn radius v_c0 / u_alpha_max = {sweep:.0f} m); move it, the start or the heading")
+    # At the target: semi-axes of at least l1 (J_abmin's floor) and at least AREA_KEPT of the area.
+    d = np.array([_polygon_distance(np.array(scenario.target[:1]), np.array(scenario.target[1:]), o)[0]
+                  for o in scenario.obstacles])
+    i = int(np.argmin(d))
+    if d[i] < cfg.l1:
+        raise ValueError(
+            f"scenario {scenario.name!r}: the target is {d[i]:.0f} m from obstacle {i}: the structure needs "
+            f"l1 = {cfg.l1:g} m of clearance there (its smallest half-width); move the target or the obstacle")
+    fit = end_shape(scenario, cfg)
+    if fit is not None and fit[0] * fit[1] < AREA_KEPT * cfg.a0 * cfg.b0:
+        raise ValueError(
+            f"scenario {scenario.name!r}: the target is {d[i]:.0f} m from obstacle {i}: the largest ellipse that fits "
+            f"there (a = {fit[0]:.0f} m, b = {fit[1]:.0f} m) keeps less than {100 * AREA_KEPT:.0f} % of the nominal "
+            "area; move the target or the obstacle")
+
+
+CORRIDOR_LEN = 350.0  #: a narrow stretch this long must hold the ellipse across it [m] (a tilted gate: 250 m)
+CORRIDOR_MARGIN = 10.0  #: clearance kept there beyond the ellipse's half-width [m]
+
+
+def _across_half_width(cfg: FormationConfig, delta: FloatArray) -> FloatArray:
+    """The smallest half-width [m] across a route at ``delta`` [rad] to the ellipse's second axis
+    of an ellipse with ``a, b >= l1`` and at least ``AREA_KEPT`` of the nominal area."""
+    K = AREA_KEPT * cfg.a0 * cfg.b0
+    a = np.linspace(cfg.l1, K / cfg.l1, 200)
+    b = K / a
+    c, s = np.cos(delta)[:, None], np.sin(delta)[:, None]
+    return np.sqrt(a * a * c * c + b * b * s * s).min(1)
+
+
+def _check_corridors(scenario: Scenario, cfg: FormationConfig, path: FloatArray) -> None:
+    """Refuse a long narrow stretch (a corridor leg) too narrow for the non-rotating ellipse at the
+    route's direction there: its half-width across the route mixes ``a`` and ``b`` once the route
+    has turned (docs/model.md §Guidance).  Only with ``u_theta_max = 0`` and obstacles."""
+    if not scenario.obstacles or cfg.u_theta_max > 0:
+        return
+    ref = ReferencePath(path)
+    s = _samples(ref)
+    p = ref.points_at(s)
+    c = _clearance_at(p, scenario.obstacles)
+    heading = np.arctan2(*np.diff(ref.points_at(np.append(s, s[-1] + SPEED_STEP)), axis=0)[:, ::-1].T)
+    theta = scenario.structure_state0(cfg)[4]
+    delta = heading + math.pi / 2 - theta  # across the route, from the first axis
+    need = _across_half_width(cfg, delta)
+    bad = (c < need + CORRIDOR_MARGIN) & (s < ref.length - scenario.goal_radius)
+    run = int(CORRIDOR_LEN / SPEED_STEP)
+    # too narrow over CORRIDOR_LEN on end: a corridor leg (a gate's slot is shorter, and the
+    # ellipse may bulge out beyond its ends)
+    long_bad = np.convolve(bad.astype(float), np.ones(run), "same") >= run - 0.5
+    hit = np.flatnonzero(long_bad)
+    if not len(hit):
+        return
+    k = int(hit[np.argmax(need[hit] - c[hit])])
+    d = np.array([_polygon_distance(p[k : k + 1, 0], p[k : k + 1, 1], o)[0] for o in scenario.obstacles])
+    i, j = sorted(int(m) for m in np.argsort(d)[:2]) if len(d) > 1 else (0, 0)
+    raise ValueError(
+        f"scenario {scenario.name!r}: the passage between obstacle {i} and obstacle {j} is about {2 * c[k]:.0f} m wide "
+        f"over more than {CORRIDOR_LEN:g} m, at {math.degrees(abs(math.remainder(delta[k], math.pi))):.0f} deg to "
+        f"the structure's initial course: a non-rotating ellipse keeping {100 * AREA_KEPT:.0f} % of its area needs "
+        f"{2 * (need[k] + CORRIDOR_MARGIN):.0f} m there (u_theta_max = 0)")
 
 
 def _duration_message(scenario: Scenario, cfg: FormationConfig, path: FloatArray) -> str:
@@ -246,12 +339,12 @@ def _turn_in(pts: FloatArray, scenario: Scenario, cfg: FormationConfig, r_min: f
         phi = beta - side * math.acos(R / d)
         phi0 = math.atan2(p0[1] - c[1], p0[0] - c[0])
         sweep = ((phi - phi0) * side) % (2 * math.pi)
-        n = max(2, int(math.ceil(R * sweep / GRID_STEP)))
+        n = max(2, math.ceil(R * sweep / GRID_STEP))
         ang = phi0 + side * sweep * np.arange(n + 1) / n
         arc = c + R * np.column_stack([np.cos(ang), np.sin(ang)])
         out = np.concatenate([arc, pts[k:]])
         if r_min is None or all(_segment_ok(a, b, r_min - GRID_STEP, scenario.obstacles, GRID_STEP)
-                                for a, b in zip(out[: n + 1], out[1 : n + 2], strict=True)):
+                                for a, b in itertools.pairwise(out)):
             return out
     return pts
 
@@ -313,16 +406,16 @@ def end_shape(scenario: Scenario, cfg: FormationConfig) -> tuple[float, float] |
     if not scenario.obstacles:
         return None
     s0 = scenario.structure_state0(cfg)
-    a = np.linspace(cfg.axis_min + 10.0, 1.5 * cfg.a0, 24)
-    b = np.linspace(cfg.axis_min + 10.0, 2.5 * cfg.b0, 24)
+    a = np.linspace(cfg.axis_min + 10.0, 1.25 * cfg.a0, 24)
+    b = np.linspace(cfg.axis_min + 10.0, 2.0 * cfg.b0, 24)
     A, B = (x.ravel() for x in np.meshgrid(a, b, indexing="ij"))
     states = np.tile(s0, (len(A) + 1, 1))
     states[:, 0:2] = scenario.target
     states[:, 5], states[:, 6] = np.append(A, cfg.a0) + END_MARGIN, np.append(B, cfg.b0) + END_MARGIN
     over = structure_obstacle_areas(states[:, None, :], scenario.packed_obstacles)[:, 0].sum(-1)
-    if over[-1] <= 0.0:
+    if over[-1] <= OVERLAP_EPS:
         return None
-    ok = over[:-1] <= 0.0
+    ok = over[:-1] <= OVERLAP_EPS
     if not ok.any():
         return None
     area = np.minimum(A * B / (cfg.a0 * cfg.b0), 1.0)

@@ -9,6 +9,7 @@
    compiled kernel (:func:`planning_speed`, also for ``scripts/benchmark.py``).
 
     python scripts/calibrate_structure.py [--layouts 100] [--seed0 1000] [--json out.json]
+                                          [--guidance path,literal] [--no-speed]
 """
 
 from __future__ import annotations
@@ -116,18 +117,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--layouts", type=int, default=100, help="fresh random layouts (0: skip)")
     p.add_argument("--seed0", type=int, default=1000, help="first layout seed (the family was built on others)")
     p.add_argument("--json", default=None, help="also write the reports as JSON")
+    p.add_argument("--guidance", default="path,literal", help="guidance modes of the layout table")
+    p.add_argument("--no-speed", action="store_true", help="skip the numpy-against-compiled timing")
     args = p.parse_args(argv)
     out: dict[str, Any] = {}
     print(paper_table(args.scenario), flush=True)
-    speed = out["speed"] = planning_speed(args.scenario)
-    print(f"\nplanning {speed['scenario']} ({speed['steps']} steps), CPU s, best of 3, one run: numpy reference "
-          f"{speed['numpy_s']:.2f} s, compiled {speed['numba_s']:.2f} s, speedup {speed['speedup']:.1f}x", flush=True)
+    if not args.no_speed:
+        speed = out["speed"] = planning_speed(args.scenario)
+        print(f"\nplanning {speed['scenario']} ({speed['steps']} steps), CPU s, best of 3, one run: numpy reference "
+              f"{speed['numpy_s']:.2f} s, compiled {speed['numba_s']:.2f} s, speedup {speed['speedup']:.1f}x",
+              flush=True)
     if args.layouts:
         seeds = list(range(args.seed0, args.seed0 + args.layouts))
         print(f"\n{args.layouts} fresh random layouts (seeds {seeds[0]}..{seeds[-1]}):")
         print("| guidance | reached | largest overlap | largest area deviation | plan CPU s (median, total) "
               "| not reached (seeds) |\n|---|---|---|---|---|---|")
-        for guidance in ("path", "literal"):
+        for guidance in args.guidance.split(","):
             r = out[guidance] = family_report(seeds, guidance)
             print(f"| {guidance} | {100 * r['reached_share']:.0f} % | {100 * r['overlap_max']:.2f} % "
                   f"| {100 * r['area_deviation_max']:.1f} % | {r['plan_cpu_s_median']:.2f}, "

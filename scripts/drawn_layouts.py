@@ -24,7 +24,16 @@ import numpy as np
 
 from formation_env.config import FormationConfig
 from formation_env.costs import structure_obstacle_areas
-from formation_env.drawn import DRAWN_FAMILIES, bent_corridor, close_target, draw_layout, gate, long_wall, near_block, s_bend
+from formation_env.drawn import (
+    DRAWN_FAMILIES,
+    bent_corridor,
+    close_target,
+    draw_layout,
+    gate,
+    long_wall,
+    near_block,
+    s_bend,
+)
 from formation_env.dynamics import SA, SB
 from formation_env.guidance import check_passable
 from formation_env.scenarios import Scenario
@@ -41,12 +50,12 @@ def fly(scenario: Scenario, cfg: FormationConfig | None = None) -> dict[str, Any
         check_passable(scenario, cfg)
     except ValueError as e:
         return {**out, "accepted": False, "message": str(e)}
-    except Exception as e:  # noqa: BLE001 - a crash is what this script reports
+    except Exception as e:
         return {**out, "accepted": None, "message": f"{type(e).__name__}: {e}"}
     t0 = time.process_time()
     try:
         plan = plan_structure(scenario, cfg, use_cache=False)
-    except Exception as e:  # noqa: BLE001
+    except Exception as e:
         return {**out, "accepted": None, "message": f"{type(e).__name__}: {e}"}
     S = plan.states
     area = np.pi * S[:, SA] * S[:, SB]

@@ -24,7 +24,9 @@ CFG = FormationConfig()
 #: A refusal names the blocking pair with the widths, or the route's steps against max_cycles.
 REFUSAL = re.compile(r"between obstacle \d+ and obstacle \d+: \d+ m available, \d+ m needed"
                      r"|takes at least \d+ steps .* more than max_cycles = \d+"
-                     r"|no passage from the start to the target at least \d+ m wide")
+                     r"|no passage from the start to the target at least \d+ m wide"
+                     r"|obstacle \d+ lies \d+ m ahead of the start"
+                     r"|the target is \d+ m from obstacle \d+")
 #: Families whose accepted layouts the structure flies in the property test; see README
 #: "Structure layer alone" for the measured share of the others (s_bend, bent_corridor).
 FLOWN_FAMILIES = ("close_target", "narrow_gap", "near_block", "tilted_gate", "forest", "long_wall")
@@ -67,8 +69,8 @@ def test_too_long_route_is_refused_naming_max_cycles_and_warned_by_the_env_check
         check_passable(wall, CFG)
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        reference_path(wall.with_(name="wall-warned"), CFG)
-    assert any("max_cycles = 600" in str(x.message) for x in w)
+        reference_path(wall.with_(max_cycles=599), CFG)  # the env's check: a warning, once per scenario
+    assert any("max_cycles = 599" in str(x.message) for x in w)
     check_passable(wall.with_(max_cycles=1500), CFG)  # enough steps: accepted (flown around the wall)
 
 

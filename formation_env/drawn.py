@@ -15,8 +15,8 @@ Families (:data:`DRAWN_FAMILIES`):
 - ``narrow_gap``: one wall with a gap 130 to 240 m wide, offset up to 200 m;
 - ``close_target``: no obstacles, the target 200 to 500 m away at any bearing from the heading;
 - ``s_bend``: two gates 250 to 400 m apart, each gap offset up to 150 m (any pair);
-- ``near_block``: a block ending 0 to 150 m before the target, or starting 120 to 150 m after
-  the start, offset sideways up to 150 m;
+- ``near_block``: a block at any bearing, its nearest point 0 to 150 m from the target or 0 to
+  150 m outside the initial ellipse;
 - ``tilted_gate``: one gate tilted up to 0.6 rad;
 - ``forest``: 10 to 25 convex polygons between the start and the target;
 - ``long_wall``: a 3 km wall across the route whose gaps (100 to 220 m) may all be too narrow.
@@ -199,11 +199,7 @@ def draw_layout(family: str, rng: np.random.Generator, num_uavs: int = 8) -> Sce
         return s_bend(float(u(250.0, 400.0)), (float(u(-150.0, 150.0)), float(u(-150.0, 150.0))),
                       width=float(u(240.0, 300.0)), angle=angle, num_uavs=num_uavs)
     if family == "near_block":
-        where = "start" if rng.uniform() < 0.5 else "target"
-        lo = 120.0 if where == "start" else 0.0
-        return near_block(where, float(u(lo, 150.0)), float(u(-150.0, 150.0)),
-                          (float(u(80.0, 250.0)), float(u(80.0, 300.0))), route=float(u(1000.0, 2000.0)),
-                          angle=angle, num_uavs=num_uavs)
+        return _draw_near_block(rng, angle, num_uavs)
     if family == "tilted_gate":
         return gate(float(u(240.0, 360.0)), float(u(-150.0, 150.0)), tilt=float(u(-0.6, 0.6)), angle=angle,
                     num_uavs=num_uavs, family="tilted_gate")
@@ -212,6 +208,30 @@ def draw_layout(family: str, rng: np.random.Generator, num_uavs: int = 8) -> Sce
     n = int(rng.integers(1, 4))
     gaps = [(float(u(-1200.0, 1200.0)), float(u(100.0, 220.0))) for _ in range(n)]
     return long_wall(gaps, angle=angle, num_uavs=num_uavs)
+
+
+def _draw_near_block(rng: np.random.Generator, angle: float, num_uavs: int) -> Scenario:
+    """A block (80 to 250 m by 80 to 300 m) at any bearing from the start or the target whose
+    nearest point is 0 to 150 m from the target, or 0 to 150 m outside the initial ellipse
+    (semi-axes 200 m across, 100 m along the heading; the block must not overlap it)."""
+    route = float(rng.uniform(1000.0, 2000.0))
+    size = np.array([rng.uniform(80.0, 250.0), rng.uniform(80.0, 300.0)])
+    where = "start" if rng.uniform() < 0.5 else "target"
+    phi = float(rng.uniform(-math.pi, math.pi))
+    gap = clear = float(rng.uniform(0.0, 150.0))
+    box = _box(-size[0] / 2, size[0] / 2, -size[1] / 2, size[1] / 2)
+    direction = np.array([math.cos(phi), math.sin(phi)])
+    # the box's extent towards the point (its support in -direction), so its near side is at `gap`
+    reach = float(np.max(box @ -direction))
+    if where == "start":
+        c, s_ = math.cos(phi), math.sin(phi)
+        gap += 1.0 / math.sqrt((c / 100.0) ** 2 + (s_ / 200.0) ** 2)  # outside the initial ellipse
+        centre = (gap + reach) * direction
+    else:
+        centre = np.array([route, 0.0]) + (gap + reach) * direction
+    name = (f"drawn:near_block[{where},d={clear:.0f},bearing={math.degrees(phi):+.0f}deg,"
+            f"size={size[0]:.0f}x{size[1]:.0f}]")
+    return _scenario(name, (route, 0.0), [box + centre], angle, num_uavs, route + 300.0)
 
 
 def _draw_forest(rng: np.random.Generator, angle: float, num_uavs: int) -> Scenario:

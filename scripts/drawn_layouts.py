@@ -17,6 +17,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from multiprocessing import Pool
 from typing import Any
 
@@ -71,13 +72,15 @@ def fly(scenario: Scenario, cfg: FormationConfig | None = None) -> dict[str, Any
 
 
 def _one(job: tuple[str, int]) -> dict[str, Any]:
+    warnings.simplefilter("ignore", UserWarning)  # the max_cycles warning: check_passable refuses those
     family, seed = job
     scen = draw_layout(family, np.random.default_rng([seed, DRAWN_FAMILIES.index(family)]))
     return {"family": family, "seed": seed, **fly(scen)}
 
 
 def acceptance_layouts() -> dict[str, Scenario]:
-    """The issue's eight check layouts (none equal to a layout it measured)."""
+    """The issue's eight check layouts (none equal to a layout it measured), the wall also with the
+    default ``max_cycles``."""
     return {
         "target 350 m at 90 deg": close_target(350.0, math.pi / 2),
         "target 400 m behind": close_target(400.0, math.pi),
@@ -87,6 +90,8 @@ def acceptance_layouts() -> dict[str, Scenario]:
         "gates 300 m apart": s_bend(300.0, (100.0, -100.0)),
         "block 100 m before the target": near_block("target", 100.0, 0.0, (150.0, 200.0)),
         "3 km wall, 120 m gaps": long_wall([(-800.0, 120.0), (0.0, 120.0), (800.0, 120.0)]),
+        "3 km wall, 120 m gaps, max_cycles 600": long_wall([(-800.0, 120.0), (0.0, 120.0),
+                                                            (800.0, 120.0)]).with_(max_cycles=600),
     }
 
 

@@ -195,19 +195,26 @@ def _check_ends(scenario: Scenario, cfg: FormationConfig) -> None:
     # The nominal ellipse flown straight on from the start: it must not meet an obstacle within
     # the turn radius at its initial speed (v_c0 / u_alpha_max): it can neither turn away nor
     # deform (u_a_max, u_b_max) in less (measured: blocks 20 to 50 m ahead of its nose failed).
+    # Meanwhile it may shrink both axes at u_a_max, u_b_max down to AREA_KEPT of the area; an
+    # overlap counts beyond the contract's 1 % of the ellipse's area.
     s0 = scenario.structure_state0(cfg)
-    sweep = max(scenario.v_c0, cfg.v_c_min) / max(cfg.u_alpha_max, 1e-9)
+    v0 = max(scenario.v_c0, cfg.v_c_min)
+    sweep = v0 / max(cfg.u_alpha_max, 1e-9)
     t = np.arange(0.0, sweep + GRID_STEP, GRID_STEP)
     states = np.tile(s0, (len(t), 1))
     states[:, 0] += t * math.cos(s0[3])
     states[:, 1] += t * math.sin(s0[3])
+    floor = math.sqrt(AREA_KEPT)
+    states[:, 5] *= np.maximum(floor, 1.0 - cfg.u_a_max * t / v0 / cfg.a0)
+    states[:, 6] *= np.maximum(floor, 1.0 - cfg.u_b_max * t / v0 / cfg.b0)
     over = structure_obstacle_areas(states[:, None, :], scenario.packed_obstacles)[:, 0]  # (T, L)
-    hit = np.flatnonzero(over.sum(-1) > OVERLAP_EPS)
+    hit = np.flatnonzero(over.sum(-1) > 0.01 * math.pi * states[:, 5] * states[:, 6])
     if len(hit):
         k, i = int(hit[0]), int(np.argmax(over[hit[0]]))
         raise ValueError(
             f"scenario {scenario.name!r}: obstacle {i} lies {t[k]:.0f} m ahead of the start on the initial heading: "
-            f"the structure (semi-axes {cfg.a0:g} x {cfg.b0:g} m) meets it before it can turn away or deform "
+            f"the structure (semi-axes {cfg.a0:g} x {cfg.b0:g} m, shrinking at u_a_max, u_b_max to "
+            f"{100 * AREA_KEPT:.0f} % of its area) meets it before it can turn away or deform "
             f"(turn radius v_c0 / u_alpha_max = {sweep:.0f} m); move it, the start or the heading")
     # At the target: semi-axes of at least l1 (J_abmin's floor) and at least AREA_KEPT of the area.
     d = np.array([_polygon_distance(np.array(scenario.target[:1]), np.array(scenario.target[1:]), o)[0]

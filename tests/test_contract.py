@@ -28,8 +28,8 @@ REFUSAL = re.compile(r"between obstacle \d+ and obstacle \d+: \d+ m available, \
                      r"|obstacle \d+ lies \d+ m ahead of the start"
                      r"|the target is \d+ m from obstacle \d+")
 #: Families whose accepted layouts the structure flies in the property test; see README
-#: "Structure layer alone" for the measured share of the others (s_bend, bent_corridor).
-FLOWN_FAMILIES = ("close_target", "narrow_gap", "near_block", "tilted_gate", "forest", "long_wall")
+#: "Structure layer alone" for the measured share of the other (s_bend: not all flown yet).
+FLOWN_FAMILIES = ("bent_corridor", "close_target", "narrow_gap", "near_block", "tilted_gate", "forest", "long_wall")
 
 
 def _flown(scen: Scenario) -> tuple[bool, str]:
@@ -74,7 +74,7 @@ def test_too_long_route_is_refused_naming_max_cycles_and_warned_by_the_env_check
     check_passable(wall.with_(max_cycles=1500), CFG)  # enough steps: accepted (flown around the wall)
 
 
-@settings(max_examples=24, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=24, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(family=st.sampled_from(DRAWN_FAMILIES), seed=st.integers(0, 2**32 - 1))
 def test_accepted_layouts_are_flown_and_refusals_name_the_problem(family: str, seed: int) -> None:
     scen = draw_layout(family, np.random.default_rng(seed))
@@ -83,6 +83,6 @@ def test_accepted_layouts_are_flown_and_refusals_name_the_problem(family: str, s
     except ValueError as e:
         assert REFUSAL.search(str(e)), str(e)
         return
+    ok, facts = _flown(scen)  # planning an accepted layout never crashes
     if family in FLOWN_FAMILIES:
-        ok, facts = _flown(scen)
         assert ok, facts

@@ -224,8 +224,14 @@ def _draw_near_block(rng: np.random.Generator, angle: float, num_uavs: int) -> S
     # the box's extent towards the point (its support in -direction), so its near side is at `gap`
     reach = float(np.max(box @ -direction))
     if where == "start":
+        import shapely
+        from shapely import affinity
+
         c, s_ = math.cos(phi), math.sin(phi)
         gap += 1.0 / math.sqrt((c / 100.0) ** 2 + (s_ / 200.0) ** 2)  # outside the initial ellipse
+        ellipse = affinity.scale(shapely.Point(0.0, 0.0).buffer(1.0, 64), 100.0, 200.0)
+        while ellipse.intersects(shapely.Polygon(box + (gap + reach) * direction)):
+            gap += 5.0  # the box's corner still meets the ellipse
         centre = (gap + reach) * direction
     else:
         centre = np.array([route, 0.0]) + (gap + reach) * direction

@@ -208,6 +208,7 @@ def _check_ends(scenario: Scenario, cfg: FormationConfig) -> None:
     states[:, 5] *= np.maximum(floor, 1.0 - cfg.u_a_max * t / v0 / cfg.a0)
     states[:, 6] *= np.maximum(floor, 1.0 - cfg.u_b_max * t / v0 / cfg.b0)
     over = structure_obstacle_areas(states[:, None, :], scenario.packed_obstacles)[:, 0]  # (T, L)
+    over[:, over[0] > OVERLAP_EPS] = 0.0  # overlapping at the start already: the user's set-up, not ahead
     hit = np.flatnonzero(over.sum(-1) > 0.01 * math.pi * states[:, 5] * states[:, 6])
     if len(hit):
         k, i = int(hit[0]), int(np.argmax(over[hit[0]]))

@@ -58,6 +58,10 @@ def test_bent_corridors_plan_without_numpy_errors(width: float) -> None:
     import shapely
 
     zigzag = bent_corridor(width, [math.radians(40), -math.radians(40)] * 2)
+    if width < 275.0:  # too narrow across the route after a 40 deg bend: refused, by name
+        with pytest.raises(ValueError, match=r"between obstacle \d+ and obstacle \d+ is about \d+ m wide"):
+            reference_path(zigzag, CFG)
+        return
     P = reference_path(zigzag, CFG)
     clearance = min(shapely.LineString(P).distance(shapely.Polygon(o)) for o in zigzag.obstacles)
     assert clearance >= pass_width(CFG) / 2 - 10.0  # the path keeps the bends, inside the corridor

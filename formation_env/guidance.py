@@ -146,7 +146,7 @@ def _checked(scenario: Scenario, cfg: FormationConfig) -> tuple[FloatArray, str]
             if out[1]:
                 warnings.warn(out[1], UserWarning, stacklevel=4)
         except ValueError as e:
-            out = e
+            out = ValueError(str(e))  # the message only: the traceback's frames hold the grid arrays
         _PATHS[key] = out
         if len(_PATHS) > 256:
             _PATHS.popitem(last=False)

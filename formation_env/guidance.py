@@ -243,8 +243,11 @@ def _across_half_width(cfg: FormationConfig, delta: FloatArray) -> FloatArray:
     K = AREA_KEPT * cfg.a0 * cfg.b0
     a = np.linspace(cfg.l1, K / cfg.l1, 200)
     b = K / a
-    c, s = np.cos(delta)[:, None], np.sin(delta)[:, None]
-    return np.sqrt(a * a * c * c + b * b * s * s).min(1)
+    grid = np.linspace(0.0, math.pi / 2, 91)  # by symmetry |delta| mod pi folded into [0, pi/2], 1 deg steps
+    c, s = np.cos(grid)[:, None], np.sin(grid)[:, None]
+    table = np.sqrt(a * a * c * c + b * b * s * s).min(1)
+    folded = np.abs(np.remainder(np.asarray(delta, float) + math.pi / 2, math.pi) - math.pi / 2)
+    return np.interp(folded, grid, table)
 
 
 def _check_corridors(scenario: Scenario, cfg: FormationConfig, path: FloatArray) -> None:

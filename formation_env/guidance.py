@@ -182,6 +182,7 @@ def flight_steps(scenario: Scenario, cfg: FormationConfig, path: FloatArray) -> 
 
 
 OVERLAP_EPS = 1.0  #: overlap areas below this are rounding [m^2]
+SWEEP_MAX = 1000.0  #: longest straight sweep after the start [m] (a tiny u_alpha_max gives a huge radius)
 AREA_KEPT = 0.75  #: the contract's area: the structure flies with at least this share of pi a0 b0
 
 
@@ -199,7 +200,7 @@ def _check_ends(scenario: Scenario, cfg: FormationConfig) -> None:
     # overlap counts beyond the contract's 1 % of the ellipse's area.
     s0 = scenario.structure_state0(cfg)
     v0 = max(scenario.v_c0, cfg.v_c_min)
-    sweep = v0 / max(cfg.u_alpha_max, 1e-9)
+    sweep = min(v0 / max(cfg.u_alpha_max, 1e-9), SWEEP_MAX)
     t = np.arange(0.0, sweep + GRID_STEP, GRID_STEP)
     states = np.tile(s0, (len(t), 1))
     states[:, 0] += t * math.cos(s0[3])
@@ -259,12 +260,15 @@ def _check_corridors(scenario: Scenario, cfg: FormationConfig, path: FloatArray)
     ref = ReferencePath(path)
     s = _samples(ref)
     p = ref.points_at(s)
-    c = _clearance_at(p, scenario.obstacles)
+    if len(scenario.obstacles) < 2:
+        return
+    d_all = np.sort(np.stack([_polygon_distance(p[:, 0], p[:, 1], o) for o in scenario.obstacles]), 0)
+    c, c2 = d_all[0], d_all[1]  # a corridor has walls on both sides: the two nearest obstacles
     heading = np.arctan2(*np.diff(ref.points_at(np.append(s, s[-1] + SPEED_STEP)), axis=0)[:, ::-1].T)
     theta = scenario.structure_state0(cfg)[4]
     delta = heading + math.pi / 2 - theta  # across the route, from the first axis
     need = _across_half_width(cfg, delta)
-    bad = (c < need + CORRIDOR_MARGIN) & (s < ref.length - scenario.goal_radius)
+    bad = (c2 < need + CORRIDOR_MARGIN) & (s < ref.length - scenario.goal_radius)
     run = int(CORRIDOR_LEN / SPEED_STEP)
     # too narrow over CORRIDOR_LEN on end: a corridor leg (a gate's slot is shorter, and the
     # ellipse may bulge out beyond its ends)
@@ -272,11 +276,12 @@ def _check_corridors(scenario: Scenario, cfg: FormationConfig, path: FloatArray)
     hit = np.flatnonzero(long_bad)
     if not len(hit):
         return
-    k = int(hit[np.argmax(need[hit] - c[hit])])
+    k = int(hit[np.argmax(need[hit] - c2[hit])])
     d = np.array([_polygon_distance(p[k : k + 1, 0], p[k : k + 1, 1], o)[0] for o in scenario.obstacles])
     i, j = sorted(int(m) for m in np.argsort(d)[:2]) if len(d) > 1 else (0, 0)
     raise ValueError(
-        f"scenario {scenario.name!r}: the passage between obstacle {i} and obstacle {j} is about {2 * c[k]:.0f} m wide "
+        f"scenario {scenario.name!r}: the passage between obstacle {i} and obstacle {j} is about "
+        f"{c[k] + c2[k]:.0f} m wide "
         f"over more than {CORRIDOR_LEN:g} m, at {math.degrees(abs(math.remainder(delta[k], math.pi))):.0f} deg to "
         f"the structure's initial course: a non-rotating ellipse keeping {100 * AREA_KEPT:.0f} % of its area needs "
         f"{2 * (need[k] + CORRIDOR_MARGIN):.0f} m there (u_theta_max = 0)")
@@ -332,6 +337,8 @@ def _turn_in(pts: FloatArray, scenario: Scenario, cfg: FormationConfig, r_min: f
     The arc turns towards that vertex, or away from it when the vertex lies inside that circle;
     unchanged when the heading is within ``TURN_IN_MIN`` of the first leg, or when no arc keeps
     ``r_min`` clearance."""
+    if cfg.u_alpha_max <= 0 or TURN_IN_RADIUS * cfg.v_c_min > SWEEP_MAX * cfg.u_alpha_max:
+        return pts  # no turning, or a radius beyond any layout: the path as planned
     R = TURN_IN_RADIUS * cfg.v_c_min / cfg.u_alpha_max
     p0, h = pts[0], scenario.alpha_c0
     far = np.flatnonzero(np.hypot(*(pts - p0).T) >= 2 * R)

@@ -23,6 +23,7 @@ from formation_env.structure_mpc import plan_structure
 CFG = FormationConfig()
 #: A refusal names the blocking pair with the widths, or the route's steps against max_cycles.
 REFUSAL = re.compile(r"between obstacle \d+ and obstacle \d+: \d+ m available, \d+ m needed"
+                     r"|between obstacle \d+ and obstacle \d+ is about \d+ m wide over .* needs \d+ m there"
                      r"|takes at least \d+ steps .* more than max_cycles = \d+"
                      r"|no passage from the start to the target at least \d+ m wide"
                      r"|obstacle \d+ lies \d+ m ahead of the start"

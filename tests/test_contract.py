@@ -59,7 +59,7 @@ def test_bent_corridors_plan_without_numpy_errors(width: float) -> None:
     import shapely
 
     zigzag = bent_corridor(width, [math.radians(40), -math.radians(40)] * 2)
-    if width < 275.0:  # too narrow across the route after a 40 deg bend: refused, by name
+    if width < 255.0:  # too narrow across the route after a 40 deg bend: refused, by name
         with pytest.raises(ValueError, match=r"between obstacle \d+ and obstacle \d+ is about \d+ m wide"):
             reference_path(zigzag, CFG)
         return

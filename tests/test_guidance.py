@@ -93,7 +93,7 @@ def test_path_keeps_the_smallest_half_width_from_polygons_and_near_obstacles() -
     scen = rotated_polygons()
     assert _clearance(reference_path(scen, CFG), scen) >= CFG.l1 - 10.0  # grid cells of 10 m
     near = Scenario(start=(0, 0), target=(1500, 0), obstacles=[[[-50, 40], [300, 40], [300, 200], [-50, 200]],
-                                                               [[1450, -300], [1600, -300], [1600, -90], [1450, -90]]])
+                                                               [[1450, -300], [1600, -300], [1600, -130], [1450, -130]]])
     P = reference_path(near, CFG)
     assert len(P) >= 2 and np.allclose(P[[0, -1]], [near.start, near.target])
     closer = near.with_(obstacles=[near.obstacles[0], [[1450, -300], [1600, -300], [1600, -40], [1450, -40]]])

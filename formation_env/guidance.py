@@ -114,9 +114,10 @@ def reference_path(scenario: Scenario, cfg: FormationConfig) -> FloatArray:
 
     Raises ValueError when no gap is at least :func:`pass_width` wide, naming the narrowest opening
     of the widest route, its width and the width needed (docs/model.md §Guidance, "The structure's
-    contract").  Warns (``UserWarning``, once per scenario and config) when the route takes more
-    steps than ``scenario.max_cycles`` even at the speed ceiling: the episode will be truncated
-    before the target (short episodes are a legitimate choice; :func:`check_passable` refuses them).
+    contract").  Warns (``UserWarning``, once per scenario and config) where :func:`check_passable`
+    refuses for its other rules (an obstacle met after the start, a target too close to obstacles,
+    a corridor too narrow across the route, a route longer than ``max_cycles`` allows): short
+    episodes and deliberately crowded set-ups stay possible in the env.
     Deterministic; cached per scenario and config, refusals included.
     """
     path, _ = _checked(scenario, cfg)
@@ -125,8 +126,10 @@ def reference_path(scenario: Scenario, cfg: FormationConfig) -> FloatArray:
 
 def check_passable(scenario: Scenario, cfg: FormationConfig) -> None:
     """Raise ValueError when the structure cannot fly ``scenario`` to its target: no passage wide
-    enough (as :func:`reference_path`), or a route longer than ``max_cycles`` allows, naming both
-    numbers.  ``guidance="literal"`` (eq. 7) has no path and is not checked."""
+    enough (as :func:`reference_path`), an obstacle it meets straight after the start, a target
+    with less than ``l1`` clearance or no 75 %-area fit, a corridor too narrow across the route,
+    or a route longer than ``max_cycles`` allows (naming both numbers).  ``guidance="literal"``
+    (eq. 7) has no path and is not checked."""
     if cfg.guidance != "path":
         return
     _, too_long = _checked(scenario, cfg)
@@ -139,12 +142,16 @@ def _checked(scenario: Scenario, cfg: FormationConfig) -> tuple[FloatArray, str]
            cfg.u_alpha_max)
     if key not in _PATHS:
         try:
-            _check_ends(scenario, cfg)
             path = _plan(scenario, cfg)
-            _check_corridors(scenario, cfg, path)
-            out: tuple[FloatArray, str] | ValueError = (path, _duration_message(scenario, cfg, path))
-            if out[1]:
-                warnings.warn(out[1], UserWarning, stacklevel=4)
+            try:  # the contract's other rules: refused by check_passable, warned by reference_path
+                _check_ends(scenario, cfg)
+                _check_corridors(scenario, cfg, path)
+                strict = _duration_message(scenario, cfg, path)
+            except ValueError as e:
+                strict = str(e)
+            out: tuple[FloatArray, str] | ValueError = (path, strict)
+            if strict:
+                warnings.warn(strict, UserWarning, stacklevel=4)
         except ValueError as e:
             out = ValueError(str(e))  # the message only: the traceback's frames hold the grid arrays
         _PATHS[key] = out
@@ -177,8 +184,9 @@ def flight_steps(scenario: Scenario, cfg: FormationConfig, path: FloatArray) -> 
     v = speed_ceiling(ref, scenario.obstacles, cfg, heading=scenario.alpha_c0)
     v0 = min(max(scenario.v_c0, cfg.v_c_min), cfg.v_c_max)
     v = np.clip(np.minimum(v, np.sqrt(v0 * v0 + 2.0 * cfg.u_v_max * s)), cfg.v_c_min, cfg.v_c_max)
+    v = np.maximum(v, 1e-6)  # v_c_min may be 0: a huge (finite) count, not a division by zero
     n = int(np.searchsorted(s, max(ref.length - scenario.goal_radius, 0.0)))
-    return math.ceil(float(np.sum(SPEED_STEP / v[:n])) / cfg.dt)
+    return min(math.ceil(float(np.sum(SPEED_STEP / v[:n])) / cfg.dt), 10**12)
 
 
 OVERLAP_EPS = 1.0  #: overlap areas below this are rounding [m^2]
@@ -242,7 +250,8 @@ def _across_half_width(cfg: FormationConfig, delta: FloatArray) -> FloatArray:
     """The smallest half-width [m] across a route at ``delta`` [rad] to the ellipse's second axis
     of an ellipse with ``a, b >= l1`` and at least ``AREA_KEPT`` of the nominal area."""
     K = AREA_KEPT * cfg.a0 * cfg.b0
-    a = np.linspace(cfg.l1, K / cfg.l1, 200)
+    lo = max(cfg.l1, cfg.axis_min, 1e-6)
+    a = np.linspace(lo, max(K / lo, lo), 200)
     b = K / a
     grid = np.linspace(0.0, math.pi / 2, 91)  # by symmetry |delta| mod pi folded into [0, pi/2], 1 deg steps
     c, s = np.cos(grid)[:, None], np.sin(grid)[:, None]

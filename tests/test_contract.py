@@ -61,7 +61,7 @@ def test_bent_corridors_plan_without_numpy_errors(width: float) -> None:
     zigzag = bent_corridor(width, [math.radians(40), -math.radians(40)] * 2)
     if width < 255.0:  # too narrow across the route after a 40 deg bend: refused, by name
         with pytest.raises(ValueError, match=r"between obstacle \d+ and obstacle \d+ is about \d+ m wide"):
-            reference_path(zigzag, CFG)
+            check_passable(zigzag, CFG)
         return
     P = reference_path(zigzag, CFG)
     clearance = min(shapely.LineString(P).distance(shapely.Polygon(o)) for o in zigzag.obstacles)

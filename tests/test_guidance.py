@@ -10,7 +10,14 @@ import pytest
 from formation_env import FormationConfig, Scenario
 from formation_env.costs import structure_obstacle_areas
 from formation_env.dynamics import SA, SB, structure_step
-from formation_env.guidance import SPEED_STEP, ReferencePath, reference_path, shape_reference, speed_ceiling
+from formation_env.guidance import (
+    SPEED_STEP,
+    ReferencePath,
+    check_passable,
+    reference_path,
+    shape_reference,
+    speed_ceiling,
+)
 from formation_env.scenarios import load_scenario
 from formation_env.structure_mpc import plan_structure
 
@@ -92,13 +99,14 @@ def test_path_runs_through_the_middle_of_a_shifted_gap(dy: float) -> None:
 def test_path_keeps_the_smallest_half_width_from_polygons_and_near_obstacles() -> None:
     scen = rotated_polygons()
     assert _clearance(reference_path(scen, CFG), scen) >= CFG.l1 - 10.0  # grid cells of 10 m
-    near = Scenario(start=(0, 0), target=(1500, 0), obstacles=[[[-50, 40], [300, 40], [300, 200], [-50, 200]],
-                                                               [[1450, -300], [1600, -300], [1600, -130], [1450, -130]]])
+    near = Scenario(start=(0, 0), target=(1500, 0),
+                    obstacles=[[[-50, 40], [300, 40], [300, 200], [-50, 200]],
+                               [[1450, -300], [1600, -300], [1600, -130], [1450, -130]]])
     P = reference_path(near, CFG)
     assert len(P) >= 2 and np.allclose(P[[0, -1]], [near.start, near.target])
     closer = near.with_(obstacles=[near.obstacles[0], [[1450, -300], [1600, -300], [1600, -40], [1450, -40]]])
     with pytest.raises(ValueError, match="the target is 40 m from obstacle 1: the structure needs l1 = 70 m"):
-        reference_path(closer, CFG)  # the contract: less than l1 of clearance at the target
+        check_passable(closer, CFG)  # the contract: less than l1 of clearance at the target
 
 
 def test_blocked_layout_is_rejected_naming_the_blocking_obstacles() -> None:

@@ -31,7 +31,9 @@ gap and between close gates) give the MPC what its 30-step horizon cannot see.
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
+import warnings
 from collections import OrderedDict
 
 import numba
@@ -108,43 +110,270 @@ class ReferencePath:
 # --------------------------------------------------------------------------
 
 def reference_path(scenario: Scenario, cfg: FormationConfig) -> FloatArray:
-    """The reference path ``(P, 2)`` [m] from the start to the target.
+    """The reference path ``(P, 2)`` [m] from the start to the target (the env's passability check).
 
-    Raises ValueError naming the blocking obstacles when no gap is at least
-    ``2 * cfg.l1`` wide.  Deterministic; cached per scenario and config.
+    Raises ValueError when no gap is at least :func:`pass_width` wide, naming the narrowest opening
+    of the widest route, its width and the width needed (docs/model.md §Guidance, "The structure's
+    contract").  Warns (``UserWarning``, once per scenario and config) where :func:`check_passable`
+    refuses for its other rules (an obstacle met after the start, a target too close to obstacles,
+    a corridor too narrow across the route, a route longer than ``max_cycles`` allows): short
+    episodes and deliberately crowded set-ups stay possible in the env.
+    Deterministic; cached per scenario and config, refusals included.
     """
-    key = (scenario.structure_key()[:3], cfg.l1, cfg.a0)
+    path, _ = _checked(scenario, cfg)
+    return path.copy()
+
+
+def check_passable(scenario: Scenario, cfg: FormationConfig) -> None:
+    """Raise ValueError when the structure cannot fly ``scenario`` to its target: no passage wide
+    enough (as :func:`reference_path`), an obstacle it meets straight after the start, a target
+    with less than ``l1`` clearance or no 75 %-area fit, a corridor too narrow across the route,
+    or a route longer than ``max_cycles`` allows (naming both numbers).  ``guidance="literal"``
+    (eq. 7) has no path and is not checked."""
+    if cfg.guidance != "path":
+        return
+    _, too_long = _checked(scenario, cfg)
+    if too_long:
+        raise ValueError(too_long)
+
+
+def _checked(scenario: Scenario, cfg: FormationConfig) -> tuple[FloatArray, str]:
+    key = (scenario.structure_key(), cfg.l1, cfg.a0, cfg.b0, cfg.dt, cfg.v_c_min, cfg.v_c_max, cfg.u_v_max,
+           cfg.u_alpha_max)
     if key not in _PATHS:
-        _PATHS[key] = _plan(scenario, cfg)
+        try:
+            path = _plan(scenario, cfg)
+            try:  # the contract's other rules: refused by check_passable, warned by reference_path
+                _check_ends(scenario, cfg)
+                _check_corridors(scenario, cfg, path)
+                strict = _duration_message(scenario, cfg, path)
+            except ValueError as e:
+                strict = str(e)
+            out: tuple[FloatArray, str] | ValueError = (path, strict)
+            if strict:
+                warnings.warn(strict, UserWarning, stacklevel=4)
+        except ValueError as e:
+            out = ValueError(str(e))  # the message only: the traceback's frames hold the grid arrays
+        _PATHS[key] = out
         if len(_PATHS) > 256:
             _PATHS.popitem(last=False)
-    return _PATHS[key].copy()
+    found = _PATHS[key]
+    if isinstance(found, ValueError):
+        raise ValueError(str(found))
+    return found
 
 
-_PATHS: OrderedDict[tuple, FloatArray] = OrderedDict()
+_PATHS: OrderedDict[tuple, tuple[FloatArray, str] | ValueError] = OrderedDict()
+
+PASS_MARGIN = 25.0  #: the narrowest gap flown is 2 * (l1 + PASS_MARGIN) [m] (measured: 176 to 240 m pass)
+
+
+def pass_width(cfg: FormationConfig) -> float:
+    """Width [m] of the narrowest gap the structure is planned through, ``2 (l1 + PASS_MARGIN)``:
+    190 m by default.  Between ``2 l1`` and about 175 m the MPC failed erratically (it arrives
+    with ``a`` near 117 m, then shrinks ``b`` to ``axis_min`` in front of the wall)."""
+    return 2.0 * (cfg.l1 + PASS_MARGIN)
+
+
+def flight_steps(scenario: Scenario, cfg: FormationConfig, path: FloatArray) -> int:
+    """A lower bound on the steps the structure needs to fly ``path`` to within the goal radius:
+    at its speed ceiling (:func:`speed_ceiling`, never exceeded), accelerating from ``v_c0`` at
+    most at ``u_v_max``."""
+    ref = ReferencePath(path)
+    s = _samples(ref)
+    v = speed_ceiling(ref, scenario.obstacles, cfg, heading=scenario.alpha_c0)
+    v0 = min(max(scenario.v_c0, cfg.v_c_min), cfg.v_c_max)
+    v = np.clip(np.minimum(v, np.sqrt(v0 * v0 + 2.0 * cfg.u_v_max * s)), cfg.v_c_min, cfg.v_c_max)
+    v = np.maximum(v, 1e-6)  # v_c_min may be 0: a huge (finite) count, not a division by zero
+    n = int(np.searchsorted(s, max(ref.length - scenario.goal_radius, 0.0)))
+    return min(math.ceil(float(np.sum(SPEED_STEP / v[:n])) / cfg.dt), 10**12)
+
+
+OVERLAP_EPS = 1.0  #: overlap areas below this are rounding [m^2]
+SWEEP_MAX = 1000.0  #: longest straight sweep after the start [m] (a tiny u_alpha_max gives a huge radius)
+AREA_KEPT = 0.75  #: the contract's area: the structure flies with at least this share of pi a0 b0
+
+
+def _check_ends(scenario: Scenario, cfg: FormationConfig) -> None:
+    """Refuse an obstacle the structure cannot avoid after the start, and a target too close to
+    obstacles for the structure to fit there (docs/model.md §Guidance, "The structure's contract")."""
+    from .costs import structure_obstacle_areas
+
+    if not scenario.obstacles:
+        return
+    # The nominal ellipse flown straight on from the start: it must not meet an obstacle within
+    # the turn radius at its initial speed (v_c0 / u_alpha_max): it can neither turn away nor
+    # deform (u_a_max, u_b_max) in less (measured: blocks 20 to 50 m ahead of its nose failed).
+    # Meanwhile it may shrink both axes at u_a_max, u_b_max down to AREA_KEPT of the area; an
+    # overlap counts beyond the contract's 1 % of the ellipse's area.
+    s0 = scenario.structure_state0(cfg)
+    v0 = max(scenario.v_c0, cfg.v_c_min)
+    sweep = min(v0 / max(cfg.u_alpha_max, 1e-9), SWEEP_MAX)
+    t = np.arange(0.0, sweep + GRID_STEP, GRID_STEP)
+    states = np.tile(s0, (len(t), 1))
+    states[:, 0] += t * math.cos(s0[3])
+    states[:, 1] += t * math.sin(s0[3])
+    floor = math.sqrt(AREA_KEPT)
+    states[:, 5] *= np.maximum(floor, 1.0 - cfg.u_a_max * t / v0 / cfg.a0)
+    states[:, 6] *= np.maximum(floor, 1.0 - cfg.u_b_max * t / v0 / cfg.b0)
+    over = structure_obstacle_areas(states[:, None, :], scenario.packed_obstacles)[:, 0]  # (T, L)
+    over[:, over[0] > OVERLAP_EPS] = 0.0  # overlapping at the start already: the user's set-up, not ahead
+    hit = np.flatnonzero(over.sum(-1) > 0.01 * math.pi * states[:, 5] * states[:, 6])
+    if len(hit):
+        k, i = int(hit[0]), int(np.argmax(over[hit[0]]))
+        raise ValueError(
+            f"scenario {scenario.name!r}: obstacle {i} lies {t[k]:.0f} m ahead of the start on the initial heading: "
+            f"the structure (semi-axes {cfg.a0:g} x {cfg.b0:g} m, shrinking at u_a_max, u_b_max to "
+            f"{100 * AREA_KEPT:.0f} % of its area) meets it before it can turn away or deform "
+            f"(turn radius v_c0 / u_alpha_max = {sweep:.0f} m); move it, the start or the heading")
+    # At the target: semi-axes of at least l1 (J_abmin's floor) and at least AREA_KEPT of the area.
+    d = np.array([_polygon_distance(np.array(scenario.target[:1]), np.array(scenario.target[1:]), o)[0]
+                  for o in scenario.obstacles])
+    i = int(np.argmin(d))
+    if d[i] < cfg.l1:
+        raise ValueError(
+            f"scenario {scenario.name!r}: the target is {d[i]:.0f} m from obstacle {i}: the structure needs "
+            f"l1 = {cfg.l1:g} m of clearance there (its smallest half-width); move the target or the obstacle")
+    fit = end_shape(scenario, cfg)
+    if fit is not None and fit[0] * fit[1] < AREA_KEPT * cfg.a0 * cfg.b0:
+        raise ValueError(
+            f"scenario {scenario.name!r}: the target is {d[i]:.0f} m from obstacle {i}: the largest ellipse that fits "
+            f"there (a = {fit[0]:.0f} m, b = {fit[1]:.0f} m) keeps less than {100 * AREA_KEPT:.0f} % of the nominal "
+            "area; move the target or the obstacle")
+
+
+CORRIDOR_LEN = 350.0  #: a narrow stretch this long must hold the ellipse across it [m] (a tilted gate: 250 m)
+CORRIDOR_MARGIN = 10.0  #: clearance kept there beyond the ellipse's half-width [m]
+
+
+def _across_half_width(cfg: FormationConfig, delta: FloatArray) -> FloatArray:
+    """The smallest half-width [m] across a route at ``delta`` [rad] to the ellipse's second axis
+    of an ellipse with ``a, b >= l1`` and at least ``AREA_KEPT`` of the nominal area."""
+    K = AREA_KEPT * cfg.a0 * cfg.b0
+    lo = max(cfg.l1, cfg.axis_min, 1e-6)
+    a = np.linspace(lo, max(K / lo, lo), 200)
+    b = K / a
+    grid = np.linspace(0.0, math.pi / 2, 91)  # by symmetry |delta| mod pi folded into [0, pi/2], 1 deg steps
+    c, s = np.cos(grid)[:, None], np.sin(grid)[:, None]
+    table = np.sqrt(a * a * c * c + b * b * s * s).min(1)
+    folded = np.abs(np.remainder(np.asarray(delta, float) + math.pi / 2, math.pi) - math.pi / 2)
+    return np.interp(folded, grid, table)
+
+
+def _check_corridors(scenario: Scenario, cfg: FormationConfig, path: FloatArray) -> None:
+    """Refuse a long narrow stretch (a corridor leg) too narrow for the non-rotating ellipse at the
+    route's direction there: its half-width across the route mixes ``a`` and ``b`` once the route
+    has turned (docs/model.md §Guidance).  Only with ``u_theta_max = 0`` and obstacles."""
+    if not scenario.obstacles or cfg.u_theta_max > 0:
+        return
+    ref = ReferencePath(path)
+    s = _samples(ref)
+    p = ref.points_at(s)
+    if len(scenario.obstacles) < 2:
+        return
+    d_all = np.sort(np.stack([_polygon_distance(p[:, 0], p[:, 1], o) for o in scenario.obstacles]), 0)
+    c, c2 = d_all[0], d_all[1]  # a corridor has walls on both sides: the two nearest obstacles
+    heading = np.arctan2(*np.diff(ref.points_at(np.append(s, s[-1] + SPEED_STEP)), axis=0)[:, ::-1].T)
+    theta = scenario.structure_state0(cfg)[4]
+    delta = heading + math.pi / 2 - theta  # across the route, from the first axis
+    need = _across_half_width(cfg, delta)
+    bad = (c2 < need + CORRIDOR_MARGIN) & (s < ref.length - scenario.goal_radius)
+    run = int(CORRIDOR_LEN / SPEED_STEP)
+    # too narrow over CORRIDOR_LEN on end: a corridor leg (a gate's slot is shorter, and the
+    # ellipse may bulge out beyond its ends)
+    long_bad = np.convolve(bad.astype(float), np.ones(run), "same") >= run - 0.5
+    hit = np.flatnonzero(long_bad)
+    if not len(hit):
+        return
+    k = int(hit[np.argmax(need[hit] - c2[hit])])
+    d = np.array([_polygon_distance(p[k : k + 1, 0], p[k : k + 1, 1], o)[0] for o in scenario.obstacles])
+    i, j = sorted(int(m) for m in np.argsort(d)[:2]) if len(d) > 1 else (0, 0)
+    raise ValueError(
+        f"scenario {scenario.name!r}: the passage between obstacle {i} and obstacle {j} is about "
+        f"{c[k] + c2[k]:.0f} m wide "
+        f"over more than {CORRIDOR_LEN:g} m, at {math.degrees(abs(math.remainder(delta[k], math.pi))):.0f} deg to "
+        f"the structure's initial course: a non-rotating ellipse keeping {100 * AREA_KEPT:.0f} % of its area needs "
+        f"{2 * (need[k] + CORRIDOR_MARGIN):.0f} m there (u_theta_max = 0)")
+
+
+def _duration_message(scenario: Scenario, cfg: FormationConfig, path: FloatArray) -> str:
+    """Empty when ``max_cycles`` covers :func:`flight_steps`, else what is wrong with both numbers."""
+    need = flight_steps(scenario, cfg, path)
+    if need <= scenario.max_cycles:
+        return ""
+    return (f"scenario {scenario.name!r}: the route is {ReferencePath(path).length:.0f} m long and takes at least "
+            f"{need} steps at the structure's speed ceiling (v_c_max = {cfg.v_c_max:g} m/s, slower at gaps and "
+            f"turns), more than max_cycles = {scenario.max_cycles}: episodes end before the target; raise "
+            f"max_cycles to at least {need} (about {int(1.3 * need)} leaves room for the MPC's lag)")
 
 
 def _plan(scenario: Scenario, cfg: FormationConfig) -> FloatArray:
     start, target = np.asarray(scenario.start), np.asarray(scenario.target)
     if not scenario.obstacles:
-        return np.stack([start, target])
-    r_min = cfg.l1
+        return _turn_in(np.stack([start, target]), scenario, cfg)
+    r_min = pass_width(cfg) / 2
     grid = _Grid(scenario, margin=2 * cfg.a0 + r_min)
     clear, owner = grid.clearance(scenario.obstacles)
     near_ends = (grid.dist_to(start) <= r_min) | (grid.dist_to(target) <= r_min)
-    free = (clear >= r_min) | (near_ends & (clear > 0))
+    free = (clear >= r_min - grid.h / 2) | (near_ends & (clear > 0))
     weight = 1.0 + CLEARANCE_WEIGHT * np.maximum(0.0, 1.0 - clear / cfg.a0) ** 2
     i0, i1 = grid.index(start), grid.index(target)
     free.flat[[i0, i1]] = True
     dist, parent = _dijkstra(free.ravel(), weight.ravel(), grid.nx, grid.ny, i0, i1)
     if not np.isfinite(dist[i1]):
-        raise ValueError(_blocked_message(scenario, grid, free, np.isfinite(dist), owner, r_min, i0, i1))
+        raise ValueError(_blocked_message(scenario, grid, free, np.isfinite(dist), owner, clear, near_ends,
+                                          r_min, i0, i1))
     cells = [i1]
     while cells[-1] != i0:
         cells.append(int(parent[cells[-1]]))
     pts = grid.centre(np.array(cells[::-1]))
     pts[0], pts[-1] = start, target
-    return _with_lead_ins(pts, scenario.obstacles, cfg, grid.h)
+    try:
+        out = _with_lead_ins(pts, scenario.obstacles, cfg, grid.h)
+    except (ValueError, IndexError):  # never a numpy error from planning: the plain string-pulled path
+        out = _pull_string(pts, _clearance_at(pts, scenario.obstacles), scenario.obstacles, cfg.a0, grid.h)
+    return _turn_in(out, scenario, cfg, r_min)
+
+
+TURN_IN_MIN = math.radians(20.0)  #: initial heading this far off the path's first leg: a turn-in arc [rad]
+TURN_IN_RADIUS = 1.5  #: radius of the turn-in arc, in units of the slowest turn radius v_c_min / u_alpha_max
+
+
+def _turn_in(pts: FloatArray, scenario: Scenario, cfg: FormationConfig, r_min: float | None = None) -> FloatArray:
+    """The path with its start replaced by an arc tangent to the initial heading, of radius
+    ``TURN_IN_RADIUS * v_c_min / u_alpha_max``, then the tangent to the first vertex at least two
+    radii away: the structure cannot turn on the spot (a close target off the heading was orbited).
+    The arc turns towards that vertex, or away from it when the vertex lies inside that circle;
+    unchanged when the heading is within ``TURN_IN_MIN`` of the first leg, or when no arc keeps
+    ``r_min`` clearance."""
+    if cfg.u_alpha_max <= 0 or TURN_IN_RADIUS * cfg.v_c_min > SWEEP_MAX * cfg.u_alpha_max:
+        return pts  # no turning, or a radius beyond any layout: the path as planned
+    R = TURN_IN_RADIUS * cfg.v_c_min / cfg.u_alpha_max
+    p0, h = pts[0], scenario.alpha_c0
+    far = np.flatnonzero(np.hypot(*(pts - p0).T) >= 2 * R)
+    k = int(far[0]) if len(far) else len(pts) - 1
+    q = pts[k]
+    off = math.remainder(math.atan2(q[1] - p0[1], q[0] - p0[0]) - h, 2 * math.pi)
+    if abs(off) < TURN_IN_MIN or np.hypot(*(q - p0)) < 1e-6:
+        return pts
+    normal = np.array([-math.sin(h), math.cos(h)])
+    for side in (math.copysign(1.0, off), -math.copysign(1.0, off)):
+        c = p0 + side * R * normal
+        d = float(np.hypot(*(q - c)))
+        if d <= R * 1.001:
+            continue
+        beta = math.atan2(q[1] - c[1], q[0] - c[0])
+        phi = beta - side * math.acos(R / d)
+        phi0 = math.atan2(p0[1] - c[1], p0[0] - c[0])
+        sweep = ((phi - phi0) * side) % (2 * math.pi)
+        n = max(2, math.ceil(R * sweep / GRID_STEP))
+        ang = phi0 + side * sweep * np.arange(n + 1) / n
+        arc = c + R * np.column_stack([np.cos(ang), np.sin(ang)])
+        out = np.concatenate([arc, pts[k:]])
+        if r_min is None or all(_segment_ok(a, b, r_min - GRID_STEP, scenario.obstacles, GRID_STEP)
+                                for a, b in itertools.pairwise(out)):
+            return out
+    return pts
 
 
 SPEED_STEP = 5.0  #: spacing of the speed ceiling's samples along the path [m]
@@ -153,7 +382,8 @@ SHAPE_MARGIN = 20.0  #: reference first semi-axis: the path's clearance less thi
 SHAPE_AHEAD, SHAPE_BEHIND = 250.0, 150.0  #: window of the reference shape around the centre [m]
 
 
-def speed_ceiling(path: ReferencePath, obstacles: tuple[FloatArray, ...], cfg: FormationConfig) -> FloatArray:
+def speed_ceiling(path: ReferencePath, obstacles: tuple[FloatArray, ...], cfg: FormationConfig,
+                  heading: float | None = None) -> FloatArray:
     """Speed ceiling ``(n,)`` [m/s] at arc lengths ``0, SPEED_STEP, ...`` (docs/model.md §Guidance).
 
     - gaps: where the path's clearance ``c`` is below ``a0`` the ceiling falls linearly from
@@ -162,6 +392,9 @@ def speed_ceiling(path: ReferencePath, obstacles: tuple[FloatArray, ...], cfg: F
     - turns: turning the path's total heading change over any ``TURN_WINDOW`` m at
       ``u_alpha_max`` takes no longer than flying that window;
     - it falls no faster ahead than ``u_v_max`` can slow the structure.
+
+    ``heading`` [rad], the structure's initial heading: its difference to the path's first
+    segment counts as a turn at arc length 0.
     """
     s = _samples(path)
     v_lo, v_hi = cfg.v_c_min, cfg.v_c_max
@@ -170,10 +403,12 @@ def speed_ceiling(path: ReferencePath, obstacles: tuple[FloatArray, ...], cfg: F
         c = _clearance_at(path.points_at(s), obstacles)
         gap = v_lo + (v_hi - v_lo) * np.clip((c - cfg.l1) / max(cfg.a0 - cfg.l1, 1e-9), 0.0, 1.0)
         v = np.minimum(v, _window_min(gap, 0, int(NECK_AHEAD / SPEED_STEP)))  # the slowest gap ahead
-    if len(path.points) > 2:
-        heading = np.arctan2(*np.diff(path.points, axis=0)[:, ::-1].T)
-        csum = np.concatenate([[0.0], np.cumsum(np.abs(np.angle(np.exp(1j * np.diff(heading)))))])
+    if len(path.points) > 2 or heading is not None:
+        seg = np.arctan2(*np.diff(path.points, axis=0)[:, ::-1].T)
         at = path.cum[1:-1]  # the inner vertices, where the heading changes
+        if heading is not None:
+            seg, at = np.concatenate([[heading], seg]), np.concatenate([[0.0], at])
+        csum = np.concatenate([[0.0], np.cumsum(np.abs(np.angle(np.exp(1j * np.diff(seg)))))])
         half = TURN_WINDOW / 2
         turn = csum[np.searchsorted(at, s + half, side="right")] - csum[np.searchsorted(at, s - half)]
         v = np.minimum(v, cfg.u_alpha_max * TURN_WINDOW / (TURN_SAFETY * np.maximum(turn, 1e-12)))
@@ -181,6 +416,39 @@ def speed_ceiling(path: ReferencePath, obstacles: tuple[FloatArray, ...], cfg: F
     ramp = 2.0 * cfg.u_v_max * SPEED_STEP * np.arange(len(s))
     v2 = np.clip(v, v_lo, v_hi) ** 2 + ramp
     return np.sqrt(np.maximum(np.minimum.accumulate(v2[::-1])[::-1] - ramp, 0.0))
+
+
+END_WINDOW = 300.0  #: the end shape applies over the path's last this many metres [m]
+END_MARGIN = 15.0  #: the end shape fits at the target with its semi-axes this much longer [m]
+
+
+def end_shape(scenario: Scenario, cfg: FormationConfig) -> tuple[float, float] | None:
+    """Reference semi-axes ``(a, b)`` [m] for the approach to a target near obstacles, or None when
+    the nominal ellipse fits there (docs/model.md §Guidance): of a grid of shapes at the target
+    (orientation ``theta0``) whose semi-axes ``END_MARGIN`` m longer overlap no obstacle, the one
+    closest to the nominal area, then to ``(a0, b0)``.  Without it the reference shape of the
+    detour stretched ``b`` to about 230 m, which cannot reach a target 100 m past a block."""
+    from .costs import structure_obstacle_areas
+
+    if not scenario.obstacles:
+        return None
+    s0 = scenario.structure_state0(cfg)
+    a = np.linspace(cfg.axis_min + 10.0, 1.25 * cfg.a0, 24)
+    b = np.linspace(cfg.axis_min + 10.0, 2.0 * cfg.b0, 24)
+    A, B = (x.ravel() for x in np.meshgrid(a, b, indexing="ij"))
+    states = np.tile(s0, (len(A) + 1, 1))
+    states[:, 0:2] = scenario.target
+    states[:, 5], states[:, 6] = np.append(A, cfg.a0) + END_MARGIN, np.append(B, cfg.b0) + END_MARGIN
+    over = structure_obstacle_areas(states[:, None, :], scenario.packed_obstacles)[:, 0].sum(-1)
+    if over[-1] <= OVERLAP_EPS:
+        return None
+    ok = over[:-1] <= OVERLAP_EPS
+    if not ok.any():
+        return None
+    area = np.minimum(A * B / (cfg.a0 * cfg.b0), 1.0)
+    score = np.where(ok, area - 1e-3 * (np.abs(A - cfg.a0) / cfg.a0 + np.abs(B - cfg.b0) / cfg.b0), -np.inf)
+    k = int(np.argmax(score))
+    return float(A[k]), float(B[k])
 
 
 def _samples(path: ReferencePath) -> FloatArray:
@@ -219,7 +487,10 @@ def _bottlenecks(clear: FloatArray, a0: float, window: int) -> list[tuple[int, i
             lo -= 1
         while hi < n - 1 and clear[hi + 1] <= c + 2.0:
             hi += 1
-        out.append((lo, hi))
+        if out and lo <= out[-1][1]:  # lo ran back into the previous run (a constant-width stretch): merge
+            out[-1] = (out[-1][0], max(hi, out[-1][1]))
+        else:
+            out.append((lo, hi))
     return out
 
 
@@ -236,9 +507,14 @@ def _with_lead_ins(pts: FloatArray, obstacles: tuple[FloatArray, ...], cfg: Form
         d_in = _lead(pts[e], -d, room[k], obstacles, cfg.l1)
         d_out = _lead(pts[x], d, room[k + 1], obstacles, cfg.l1)
         lead_in, lead_out = pts[e] - d_in * d, pts[x] + d_out * d
+        prev_i = min(prev_i, e)  # the previous lead-out may project past this neck's entry
         j = prev_i + int(np.argmin(np.hypot(*(pts[prev_i : e + 1] - lead_in).T)))
         out += _piece(prev_pt, pts[prev_i + 1 : j], lead_in, clear[prev_i + 1 : j], obstacles, cfg.a0, h)[:-1]
-        out += [lead_in, pts[e]] + ([pts[x]] if x > e else [])
+        out += [lead_in, pts[e]]
+        if x > e:  # a long neck (a bent corridor) keeps its bends: string-pulled unless straight is clear
+            straight = _segment_ok(pts[e], pts[x], min(clear[e : x + 1].min() - 1.0, cfg.a0), obstacles, h)
+            out += [pts[x]] if straight else _piece(pts[e], pts[e + 1 : x], pts[x], clear[e + 1 : x], obstacles,
+                                                     cfg.a0, h)[1:]
         prev_pt = lead_out
         prev_i = x + int(np.argmin(np.hypot(*(pts[x:] - lead_out).T)))
     out += _piece(prev_pt, pts[prev_i + 1 : -1], pts[-1], clear[prev_i + 1 : -1], obstacles, cfg.a0, h)
@@ -434,15 +710,83 @@ def _segment_ok(p: FloatArray, q: FloatArray, need: float, obstacles: tuple[Floa
 
 
 def _blocked_message(scenario: Scenario, grid: _Grid, free: NDArray[np.bool_], from_start: NDArray[np.bool_],
-                     owner: NDArray[np.intp], r_min: float, i0: int, i1: int) -> str:
-    """Name the obstacles whose surroundings (closer than ``r_min``) border both the region
-    reachable from the start and the region reachable from the target."""
+                     owner: NDArray[np.intp], clear: FloatArray, near_ends: NDArray[np.bool_], r_min: float,
+                     i0: int, i1: int) -> str:
+    """Name the narrowest opening of the widest route (the pair of obstacles whose gap decides
+    it, their distance against the width needed), then every obstacle whose surroundings
+    border both the region reachable from the start and the one reachable from the target."""
     from_target = np.isfinite(_dijkstra(free.ravel(), np.ones(free.size), grid.nx, grid.ny, i1, i0)[0])
     near_s, near_t = (_dilate(r.reshape(free.shape)) & ~free for r in (from_start, from_target))
     blocking = sorted(set(np.unique(owner[near_s]).tolist()) & set(np.unique(owner[near_t]).tolist()))
     names = ", ".join(f"obstacle {i}" for i in blocking) or "the obstacles"
-    return (f"scenario {scenario.name!r}: no passage from the start to the target at least {2 * r_min:g} m wide "
-            f"(2 * l1, the structure's smallest half-width doubled); blocked by {names}")
+    head = (f"scenario {scenario.name!r}: no passage from the start to the target at least {2 * r_min:g} m wide "
+            f"(the narrowest gap the structure flies: 2 * (l1 + {PASS_MARGIN:g} m))")
+    pair = _narrowest_pair(scenario, grid, clear, near_ends, i0, i1)
+    if pair is not None:
+        i, j, width = pair
+        head += (f"; the widest route is blocked between obstacle {i} and obstacle {j}: {width:.0f} m available, "
+                 f"{2 * r_min:g} m needed")
+    return f"{head}; the start's and the target's regions are blocked by {names}"
+
+
+def _narrowest_pair(scenario: Scenario, grid: _Grid, clear: FloatArray, near_ends: NDArray[np.bool_],
+                    i0: int, i1: int) -> tuple[int, int, float] | None:
+    """The two obstacles closest to the narrowest cell of the widest (max-min clearance) grid route,
+    and their exact distance [m]; None when only one obstacle is near there."""
+    import shapely
+
+    value = np.where(near_ends & (clear > 0), np.inf, clear).ravel()
+    value[[i0, i1]] = np.inf
+    best, parent = _widest_kernel(value, grid.nx, grid.ny, np.int64(i0), np.int64(i1), _MOVES)
+    if not np.isfinite(best[i1]) and best[i1] <= 0:
+        return None
+    cells, u = [], i1
+    while u != i0 and u >= 0 and len(cells) <= value.size:
+        cells.append(u)
+        u = int(parent[u])
+    if not cells:
+        return None
+    cells = np.array(cells)
+    low = cells[value[cells] <= value[cells].min() + grid.h]  # the route's narrowest cells
+    if len(scenario.obstacles) < 2:
+        return None
+    p = grid.centre(low)
+    d = np.stack([_polygon_distance(p[:, 0], p[:, 1], o) for o in scenario.obstacles], 1)  # (cells, L)
+    two = np.sort(d, 1)[:, :2]
+    k = int(np.argmin(two[:, 1] - two[:, 0]))  # the cell most nearly between two obstacles
+    if two[k, 1] > two[k, 0] + 2 * grid.h:
+        return None
+    i, j = (int(m) for m in np.argsort(d[k])[:2])
+    width = float(shapely.Polygon(scenario.obstacles[i]).distance(shapely.Polygon(scenario.obstacles[j])))
+    return min(i, j), max(i, j), width
+
+
+@numba.njit(cache=True)
+def _widest_kernel(value, nx, ny, src, dst, moves):  # pragma: no cover - compiled
+    """Max-min route (the widest): ``best[v]`` is the largest smallest ``value`` over routes to ``v``."""
+    n = nx * ny
+    best = np.full(n, -np.inf)
+    parent = np.full(n, -1, np.int64)
+    best[src] = value[src]
+    heap = [(-value[src], src)]
+    while heap:
+        nb, u = heapq.heappop(heap)
+        if -nb < best[u]:
+            continue
+        if u == dst:
+            break
+        ui, uj = u // ny, u % ny
+        for m in range(moves.shape[0]):
+            vi, vj = ui + moves[m, 0], uj + moves[m, 1]
+            if vi < 0 or vj < 0 or vi >= nx or vj >= ny:
+                continue
+            v = vi * ny + vj
+            w = min(-nb, value[v], value[(ui + moves[m, 0] // 2) * ny + uj + moves[m, 1] // 2])
+            if w > best[v]:
+                best[v] = w
+                parent[v] = u
+                heapq.heappush(heap, (-w, v))
+    return best, parent
 
 
 def _dilate(r: NDArray[np.bool_], k: int = 1) -> NDArray[np.bool_]:
@@ -454,3 +798,4 @@ def _dilate(r: NDArray[np.bool_], k: int = 1) -> NDArray[np.bool_]:
         d[:, :-1] |= r[:, 1:]
         r = d
     return r
+

@@ -10,7 +10,14 @@ import pytest
 from formation_env import FormationConfig, Scenario
 from formation_env.costs import structure_obstacle_areas
 from formation_env.dynamics import SA, SB, structure_step
-from formation_env.guidance import SPEED_STEP, ReferencePath, reference_path, shape_reference, speed_ceiling
+from formation_env.guidance import (
+    SPEED_STEP,
+    ReferencePath,
+    check_passable,
+    reference_path,
+    shape_reference,
+    speed_ceiling,
+)
 from formation_env.scenarios import load_scenario
 from formation_env.structure_mpc import plan_structure
 
@@ -92,10 +99,14 @@ def test_path_runs_through_the_middle_of_a_shifted_gap(dy: float) -> None:
 def test_path_keeps_the_smallest_half_width_from_polygons_and_near_obstacles() -> None:
     scen = rotated_polygons()
     assert _clearance(reference_path(scen, CFG), scen) >= CFG.l1 - 10.0  # grid cells of 10 m
-    near = Scenario(start=(0, 0), target=(1500, 0), obstacles=[[[-50, 40], [300, 40], [300, 200], [-50, 200]],
-                                                               [[1450, -300], [1600, -300], [1600, -40], [1450, -40]]])
+    near = Scenario(start=(0, 0), target=(1500, 0),
+                    obstacles=[[[-50, 40], [300, 40], [300, 200], [-50, 200]],
+                               [[1450, -300], [1600, -300], [1600, -130], [1450, -130]]])
     P = reference_path(near, CFG)
     assert len(P) >= 2 and np.allclose(P[[0, -1]], [near.start, near.target])
+    closer = near.with_(obstacles=[near.obstacles[0], [[1450, -300], [1600, -300], [1600, -40], [1450, -40]]])
+    with pytest.raises(ValueError, match="the target is 40 m from obstacle 1: the structure needs l1 = 70 m"):
+        check_passable(closer, CFG)  # the contract: less than l1 of clearance at the target
 
 
 def test_blocked_layout_is_rejected_naming_the_blocking_obstacles() -> None:
@@ -105,13 +116,17 @@ def test_blocked_layout_is_rejected_naming_the_blocking_obstacles() -> None:
             [[1750, -400], [2300, -400], [2300, -250], [1750, -250]],
             [[1550, -200], [1700, -200], [1700, 300], [1550, 300]]]
     scen = Scenario(obstacles=ring + [[[600, -900], [700, -900], [700, -800], [600, -800]]])
-    with pytest.raises(ValueError, match=r"140 m wide.*blocked by obstacle 0, obstacle 1, obstacle 2, obstacle 3$"):
+    with pytest.raises(ValueError, match=r"190 m wide.*between obstacle 2 and obstacle 3: 71 m available, 190 m "
+                                         r"needed.*blocked by obstacle 0, obstacle 1, obstacle 2, obstacle 3$"):
         reference_path(scen, CFG)
     with pytest.raises(ValueError, match="obstacle 3"):
         plan_structure(scen, CFG)
     plan_structure(scen.with_(max_cycles=3), FormationConfig(guidance="literal"))  # eq. 7 plans without a path
-    open_ring = Scenario(obstacles=ring[:3] + [[[1550, -200], [1700, -200], [1700, 100], [1550, 100]]])
-    assert reference_path(open_ring, CFG)[-1].tolist() == [2000.0, 0.0]  # a 150 m gap is enough
+    narrow = Scenario(obstacles=ring[:3] + [[[1550, -200], [1700, -200], [1700, 100], [1550, 100]]])
+    with pytest.raises(ValueError, match="between obstacle 0 and obstacle 3: 150 m available, 190 m needed"):
+        reference_path(narrow, CFG)  # 150 m: wider than 2 * l1, narrower than the structure flies
+    open_ring = Scenario(obstacles=ring[:3] + [[[1550, -200], [1700, -200], [1700, 50], [1550, 50]]])
+    assert reference_path(open_ring, CFG)[-1].tolist() == [2000.0, 0.0]  # a 200 m gap is enough
 
 
 def test_lookahead_moves_monotonically_and_ends_at_the_target() -> None:

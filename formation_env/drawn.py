@@ -30,7 +30,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from .scenarios import Scenario
+from .scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 

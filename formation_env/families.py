@@ -36,8 +36,11 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
+import numpy as np
+
 from .config import FormationConfig, check_choice, check_int
-from .guidance import reference_path
+from .drawn import DRAWN_FAMILIES, draw_layout
+from .guidance import check_passable, reference_path
 from .layouts import family_max_cycles, random_layout
 from .plans import atomic_write, cache_dir
 from .scenario import Scenario, scenario_from_dict, scenario_to_dict
@@ -224,3 +227,63 @@ def family_scenario(name: str, pool: Sequence[int], num_uavs: int = 8) -> Scenar
 
 
 register_family(RandomFamily())
+
+
+#: Truncation step of the drawn families: covers their longest route (a 3 km wall flown round, about
+#: 1,400 steps at the speeds flown) with margin; a shorter episode ends at the target.
+DRAWN_MAX_CYCLES = 2000
+#: Draws from a seed's stream before a drawn family gives up on that seed.
+DRAWN_REDRAWS = 50
+
+
+class DrawnFamily:
+    """Hand-drawn-style layouts (:mod:`formation_env.drawn`: bent corridors, narrow gaps, close targets,
+    S-bends, blocks near the ends, tilted gates, forests, long walls), one member family picked per draw
+    from the seed's stream and redrawn until the structure's contract accepts the layout for the env's
+    config (:func:`formation_env.guidance.check_passable`), so every level is one the structure flies."""
+
+    max_cycles = DRAWN_MAX_CYCLES
+    version = source_version("drawn", "guidance", "scenario", "geometry")
+
+    def __init__(self, name: str, members: Sequence[str]) -> None:
+        unknown = sorted(set(members) - set(DRAWN_FAMILIES))
+        if not members or unknown:
+            raise ValueError(f"members must be some of {DRAWN_FAMILIES}, got {list(members)}")
+        self.name, self.members = name, tuple(members)
+
+    def draw(self, seed: int, cfg: FormationConfig) -> Scenario:
+        rng = np.random.default_rng(seed)
+        for _ in range(DRAWN_REDRAWS):
+            member = self.members[int(rng.integers(len(self.members)))]
+            scen = draw_layout(member, rng).with_(max_cycles=self.max_cycles)
+            try:
+                check_passable(scen, cfg)
+            except ValueError:
+                continue
+            return scen
+        raise ValueError(f"family {self.name!r}: no layout the structure can fly in {DRAWN_REDRAWS} draws "
+                         f"from seed {seed} (members {self.members})")
+
+
+class MixedFamily:
+    """Levels drawn from several families: the family of seed ``s`` is picked from a stream keyed by
+    ``s`` alone (``weights``), and that family draws level ``s`` itself."""
+
+    def __init__(self, name: str, parts: Sequence[ScenarioFamily], weights: Sequence[float]) -> None:
+        w = np.asarray(weights, float)
+        if len(parts) != len(w) or not len(w) or np.any(w < 0) or w.sum() <= 0:
+            raise ValueError(f"one non-negative weight per family, not all zero, got {list(weights)}")
+        self.name, self.parts, self.p = name, tuple(parts), w / w.sum()
+        self.max_cycles = max(getattr(f, "max_cycles", None) or 0 for f in parts) or None
+        self.version = "+".join(str(getattr(f, "version", "")) for f in parts)
+
+    def draw(self, seed: int, cfg: FormationConfig) -> Scenario:
+        k = int(np.random.default_rng([int(seed), 0x4D1]).choice(len(self.parts), p=self.p))
+        return self.parts[k].draw(seed, cfg).with_(max_cycles=self.max_cycles)
+
+
+register_family(DrawnFamily("drawn", DRAWN_FAMILIES))
+for _member in DRAWN_FAMILIES:
+    register_family(DrawnFamily(f"drawn_{_member}", (_member,)))
+#: Training family covering both generators: half random-family levels, half drawn ones.
+register_family(MixedFamily("broad", (get_family("random"), get_family("drawn")), (0.5, 0.5)))

@@ -25,7 +25,7 @@ from .config import CONFIG_KEYS, FormationConfig, check_int, check_known_keys
 from .costs import UAV_TERMS
 from .episodes import EpisodeFactory
 from .families import levels
-from .guidance import reference_path
+from .guidance import check_passable
 from .observation import observation_bounds, observation_size
 from .rendering import Renderer, RenderFrame, episode_frame, world_extent  # pygame loads only when drawing
 from .scenarios import MAX_CYCLES_LIMIT, NAMED_SCENARIOS, Scenario, check_obstacles, make_scenario
@@ -226,9 +226,10 @@ class FormationEnv(ParallelEnv, EzPickle):
         self.scenario = make_scenario(scenario, **extra, **self._layout_overrides)
         self.cfg.check_team_size(self.scenario.num_uavs)
         if self.cfg.guidance == "path" and not self.scenario.random_pool:
-            # A layout with no gap wide enough is rejected here, naming the blocking obstacles
-            # (random layouts are drawn passable); the path is cached for the planner.
-            reference_path(self.scenario, self.cfg)
+            # The structure's contract (docs/model.md §Guidance): a layout it cannot fly is refused here,
+            # naming the blocking pair or both step counts; a max_cycles given here is the caller's
+            # episode length, so a route longer than it only warns. The path is cached for the planner.
+            check_passable(self.scenario, self.cfg, duration=max_cycles is None)
         self.max_cycles = self.scenario.max_cycles
         if plan_workers is not None:
             check_int("plan_workers", plan_workers, 0, 1024)

@@ -120,24 +120,25 @@ def reference_path(scenario: Scenario, cfg: FormationConfig) -> FloatArray:
     episodes and deliberately crowded set-ups stay possible in the env.
     Deterministic; cached per scenario and config, refusals included.
     """
-    path, _ = _checked(scenario, cfg)
+    path, _, _ = _checked(scenario, cfg)
     return path.copy()
 
 
-def check_passable(scenario: Scenario, cfg: FormationConfig) -> None:
+def check_passable(scenario: Scenario, cfg: FormationConfig, *, duration: bool = True) -> None:
     """Raise ValueError when the structure cannot fly ``scenario`` to its target: no passage wide
     enough (as :func:`reference_path`), an obstacle it meets straight after the start, a target
     with less than ``l1`` clearance or no 75 %-area fit, a corridor too narrow across the route,
-    or a route longer than ``max_cycles`` allows (naming both numbers).  ``guidance="literal"``
-    (eq. 7) has no path and is not checked."""
+    or (with ``duration``) a route longer than ``max_cycles`` allows (naming both numbers).
+    ``guidance="literal"`` (eq. 7) has no path and is not checked."""
     if cfg.guidance != "path":
         return
-    _, too_long = _checked(scenario, cfg)
-    if too_long:
-        raise ValueError(too_long)
+    _, layout, too_long = _checked(scenario, cfg)
+    if layout or (duration and too_long):
+        raise ValueError(layout or too_long)
 
 
-def _checked(scenario: Scenario, cfg: FormationConfig) -> tuple[FloatArray, str]:
+def _checked(scenario: Scenario, cfg: FormationConfig) -> tuple[FloatArray, str, str]:
+    """The path, the refusal of the layout rules ('' if none) and of the duration rule."""
     key = (scenario.structure_key(), cfg.l1, cfg.a0, cfg.b0, cfg.dt, cfg.v_c_min, cfg.v_c_max, cfg.u_v_max,
            cfg.u_alpha_max)
     if key not in _PATHS:
@@ -146,12 +147,13 @@ def _checked(scenario: Scenario, cfg: FormationConfig) -> tuple[FloatArray, str]
             try:  # the contract's other rules: refused by check_passable, warned by reference_path
                 _check_ends(scenario, cfg)
                 _check_corridors(scenario, cfg, path)
-                strict = _duration_message(scenario, cfg, path)
+                layout = ""
             except ValueError as e:
-                strict = str(e)
-            out: tuple[FloatArray, str] | ValueError = (path, strict)
-            if strict:
-                warnings.warn(strict, UserWarning, stacklevel=4)
+                layout = str(e)
+            too_long = _duration_message(scenario, cfg, path)
+            out: tuple[FloatArray, str, str] | ValueError = (path, layout, too_long)
+            if layout or too_long:
+                warnings.warn(layout or too_long, UserWarning, stacklevel=4)
         except ValueError as e:
             out = ValueError(str(e))  # the message only: the traceback's frames hold the grid arrays
         _PATHS[key] = out
@@ -163,7 +165,7 @@ def _checked(scenario: Scenario, cfg: FormationConfig) -> tuple[FloatArray, str]
     return found
 
 
-_PATHS: OrderedDict[tuple, tuple[FloatArray, str] | ValueError] = OrderedDict()
+_PATHS: OrderedDict[tuple, tuple[FloatArray, str, str] | ValueError] = OrderedDict()
 
 PASS_MARGIN = 25.0  #: the narrowest gap flown is 2 * (l1 + PASS_MARGIN) [m] (measured: 176 to 240 m pass)
 

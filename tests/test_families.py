@@ -173,3 +173,35 @@ def test_one_factory_serves_both_envs_and_overrides_apply_to_every_level() -> No
     assert isinstance(v._env.episodes, EpisodeFactory)
     v.reset(seed=0)
     assert all(lay.target == (2500.0, 100.0) for lay in v._layouts)
+
+
+def test_drawn_families_draw_only_layouts_the_contract_accepts() -> None:
+    from formation_env.drawn import DRAWN_FAMILIES
+    from formation_env.families import DRAWN_MAX_CYCLES, DrawnFamily, get_family
+    from formation_env.guidance import check_passable
+    from formation_env.scenario import scenario_to_dict
+
+    cfg = FormationConfig()
+    fam = get_family("drawn")
+    names = set()
+    for seed in range(3):
+        scen = fam.draw(seed, cfg)
+        check_passable(scen, cfg)  # raises if the structure could not fly it
+        assert scen.max_cycles == DRAWN_MAX_CYCLES
+        assert scenario_to_dict(scen) == scenario_to_dict(fam.draw(seed, cfg))  # pure in (seed, cfg)
+        names.add(scen.name)
+    assert len(names) == 3
+    assert get_family("drawn_close_target").draw(0, cfg).name.startswith("drawn:close_target")
+    for member in DRAWN_FAMILIES:
+        assert get_family(f"drawn_{member}").members == (member,)
+    with pytest.raises(ValueError, match="members"):
+        DrawnFamily("x", ("spiral",))
+
+
+def test_broad_family_mixes_random_and_drawn_levels_by_seed() -> None:
+    from formation_env.families import get_family
+
+    fam, cfg = get_family("broad"), FormationConfig()
+    kinds = [fam.draw(s, cfg).name.startswith("drawn:") for s in range(8)]
+    assert any(kinds) and not all(kinds)
+    assert kinds == [fam.draw(s, cfg).name.startswith("drawn:") for s in range(8)]

@@ -28,6 +28,7 @@ from .families import levels
 from .guidance import check_passable
 from .observation import observation_bounds, observation_size
 from .rendering import Renderer, RenderFrame, episode_frame, world_extent  # pygame loads only when drawing
+from .scenario import DEFAULT_MAX_CYCLES
 from .scenarios import MAX_CYCLES_LIMIT, NAMED_SCENARIOS, Scenario, check_obstacles, make_scenario
 from .simulator import Simulator, UAVFacts, structure_blocks
 
@@ -227,9 +228,10 @@ class FormationEnv(ParallelEnv, EzPickle):
         self.cfg.check_team_size(self.scenario.num_uavs)
         if self.cfg.guidance == "path" and not self.scenario.random_pool:
             # The structure's contract (docs/model.md §Guidance): a layout it cannot fly is refused here,
-            # naming the blocking pair or both step counts; a max_cycles given here is the caller's
-            # episode length, so a route longer than it only warns. The path is cached for the planner.
-            check_passable(self.scenario, self.cfg, duration=max_cycles is None)
+            # naming the blocking pair or both step counts. A max_cycles the caller chose (keyword or
+            # scenario field) is their episode length: a route longer than it only warns.
+            default_length = max_cycles is None and self.scenario.max_cycles == DEFAULT_MAX_CYCLES
+            check_passable(self.scenario, self.cfg, duration=default_length)
         self.max_cycles = self.scenario.max_cycles
         if plan_workers is not None:
             check_int("plan_workers", plan_workers, 0, 1024)

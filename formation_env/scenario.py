@@ -41,6 +41,9 @@ VERTEX_LIMIT = 128  #: vertices per obstacle (a shapely circle has 64)
 SCATTER_RELAXATIONS = 20
 
 
+DEFAULT_MAX_CYCLES = 600  #: truncation step of a scenario that does not choose one [steps]
+
+
 @dataclass(frozen=True, eq=False)
 class Scenario:
     """One mission.  Positions in m, angles in rad, speeds in m/s.
@@ -71,7 +74,7 @@ class Scenario:
     v_c0: float = 4.0
     scatter: float = 300.0
     goal_radius: float = 30.0
-    max_cycles: int = 600
+    max_cycles: int = DEFAULT_MAX_CYCLES
     random_pool: tuple[int, ...] | range = field(default=(), repr=False)
     family: str = "random"
 

@@ -193,9 +193,10 @@ def test_coordinates_at_the_limit_keep_planning_and_outputs_finite():
     def tri(x, y, h):
         return [[x - h, y - h], [x + h, y - h], [x, y + h]]
 
-    for scen in (Scenario(start=(-lim, -lim), target=(lim, lim), obstacles=(tri(-lim + 150, -lim + 150, 50),),
+    # Obstacles beside the route: one straight ahead of the start is refused by the contract.
+    for scen in (Scenario(start=(-lim, -lim), target=(lim, lim), obstacles=(tri(-lim + 600, -lim + 100, 50),),
                           uav_start="scattered", num_uavs=3, max_cycles=4),
-                 Scenario(start=(lim - 100, lim), target=(-lim, -lim), obstacles=(tri(lim - 300, lim - 10, 1.0),),
+                 Scenario(start=(lim - 100, lim), target=(-lim, -lim), obstacles=(tri(lim - 10, lim - 300, 1.0),),
                           num_uavs=2, max_cycles=4)):
         e = FormationEnv(scen)
         obs, _ = e.reset(seed=1)
@@ -347,7 +348,11 @@ def _check_outputs(e, obs, rewards, infos):
 @settings(max_examples=120, **FUZZ)
 @given(config_overrides(), scenarios(), st.data())
 def test_fuzz_valid_inputs_give_finite_consistent_outputs(kw, scen, data):
-    e = FormationEnv(scen, **kw)
+    try:
+        e = FormationEnv(scen, **kw)
+    except ValueError as err:  # the structure's contract: a layout this config cannot fly, refused by name
+        assert str(err).startswith("scenario "), err
+        return
     obs, infos = e.reset(seed=data.draw(st.integers(0, 2**31 - 1)))
     assert all(np.all(np.isfinite(o)) and e.observation_space(a).contains(o) for a, o in obs.items())
     assert set(infos[e.agents[0]]) >= set(TERMS)

@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import FormationConfig
+from .primitives import structure_step
 
 FloatArray = NDArray[np.float64]
 
@@ -46,12 +47,8 @@ def _rollout(s0, U, HP, p, traj):  # pragma: no cover - compiled
     for i in range(S):
         x, y, v, al, th, a, b = s0[0], s0[1], s0[2], s0[3], s0[4], s0[5], s0[6]
         for k in range(hc):
-            u = U[i, k]
-            nx, ny = x + dt * v * math.cos(al), y + dt * v * math.sin(al)
-            v = min(max(v + dt * u[0], vmin), vmax)
-            al, th = al + dt * u[1], th + dt * u[2]
-            a, b = max(a + dt * u[3], amin), max(b + dt * u[4], amin)
-            x, y = nx, ny
+            x, y, v, al, th, a, b = structure_step(x, y, v, al, th, a, b, U[i, k, 0], U[i, k, 1], U[i, k, 2],
+                                                   U[i, k, 3], U[i, k, 4], dt, vmin, vmax, amin)
             traj[i, k, 0], traj[i, k, 1], traj[i, k, 2], traj[i, k, 3] = x, y, v, al
             traj[i, k, 4], traj[i, k, 5], traj[i, k, 6] = th, a, b
         # Held tail in closed form, as structure_rollout_blocked computes it.

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import FormationConfig
-from .primitives import structure_step
+from .primitives import blend, structure_step
 
 FloatArray = NDArray[np.float64]
 
@@ -221,16 +221,6 @@ def _touches(uv):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _blend(x, l1, l2):  # pragma: no cover - compiled
-    t = min(max((x - l1) / l2, 0.0), 1.0)
-    if t <= 0.0:  # the values the formula gives there, without the cosine
-        return 1.0
-    if t >= 1.0:
-        return 0.0
-    return 0.5 * (1.0 + math.cos(math.pi * t))
-
-
-@numba.njit(cache=True)
 def _terms(traj, obstacles, goal, p, terms):  # pragma: no cover - compiled
     area0, a0, b0, l1, l2 = p[4], p[5], p[6], p[7], p[8]
     S, HP, L, V = traj.shape[0], traj.shape[1], obstacles.shape[0], obstacles.shape[1]
@@ -245,7 +235,7 @@ def _terms(traj, obstacles, goal, p, terms):  # pragma: no cover - compiled
             jt += math.sqrt(gx * gx + gy * gy)
             jv += abs(math.pi * a * b - area0)
             jab += abs(a - a0) / a0 + abs(b - b0) / b0
-            jmin += _blend(a, l1, l2) + _blend(b, l1, l2)
+            jmin += blend(a, l1, l2) + blend(b, l1, l2)
             hw = (HP - (k + 1)) / HP
             if hw > 0 and L > 0:
                 if th != th_prev:  # theta is often constant (u_theta = 0): skip the trigonometry

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import FormationConfig
-from .primitives import blend, structure_step
+from .primitives import blend, disc_segment, structure_step
 
 FloatArray = NDArray[np.float64]
 
@@ -112,15 +112,8 @@ def _disc_area_by_arcs(uv, ev):  # pragma: no cover - compiled
         n = (m + 1) % V
         ax, ay, bx, by = uv[m, 0], uv[m, 1], uv[n, 0], uv[n, 1]
         dx, dy = bx - ax, by - ay
-        dd = dx * dx + dy * dy
-        ad = ax * dx + ay * dy
-        disc = ad * ad - dd * (ax * ax + ay * ay - 1.0)
-        if not (disc > 0 and dd > 0):
-            continue
-        sq = math.sqrt(disc)
-        t1 = min(max((-ad - sq) / dd, 0.0), 1.0)
-        t2 = min(max((-ad + sq) / dd, 0.0), 1.0)
-        if t1 >= t2:
+        t1, t2 = disc_segment(ax, ay, dx, dy)
+        if t1 >= t2:  # also where the edge's line misses the disc (0, 0)
             continue
         p1x, p1y = ax + t1 * dx, ay + t1 * dy
         if t2 >= 1:
@@ -155,12 +148,7 @@ def _disc_area_by_edges(uv):  # pragma: no cover - compiled
         ax, ay, bx, by = uv[m, 0], uv[m, 1], uv[n, 0], uv[n, 1]
         dx, dy = bx - ax, by - ay
         dd = dx * dx + dy * dy
-        ad = ax * dx + ay * dy
-        disc = ad * ad - dd * (ax * ax + ay * ay - 1.0)
-        sq = math.sqrt(max(disc, 0.0))
-        inv = 1.0 / dd if (disc > 0 and dd > 0) else 0.0
-        t1 = min(max((-ad - sq) * inv, 0.0), 1.0)
-        t2 = min(max((-ad + sq) * inv, 0.0), 1.0)
+        t1, t2 = disc_segment(ax, ay, dx, dy)  # (0, 0) where the line misses: p1 = p2 = a
         p1x, p1y = ax + t1 * dx, ay + t1 * dy
         if t2 >= 1:
             p2x, p2y = bx, by
@@ -209,14 +197,9 @@ def _touches(uv):  # pragma: no cover - compiled
     for m in range(V):
         n = (m + 1) % V
         ax, ay = uv[m, 0], uv[m, 1]
-        dx, dy = uv[n, 0] - ax, uv[n, 1] - ay
-        dd = dx * dx + dy * dy
-        ad = ax * dx + ay * dy
-        disc = ad * ad - dd * (ax * ax + ay * ay - 1.0)
-        if disc > 0 and dd > 0:
-            sq = math.sqrt(disc)
-            if min(max((-ad - sq) / dd, 0.0), 1.0) < min(max((-ad + sq) / dd, 0.0), 1.0):
-                return True
+        t1, t2 = disc_segment(ax, ay, uv[n, 0] - ax, uv[n, 1] - ay)
+        if t1 < t2:
+            return True
     return False
 
 

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import FormationConfig
-from .primitives import blend, disc_segment, structure_step
+from .primitives import blend, clip, disc_segment, structure_step
 
 FloatArray = NDArray[np.float64]
 
@@ -58,7 +58,7 @@ def _rollout(s0, U, HP, p, traj):  # pragma: no cover - compiled
             j = (k - hc + 1) * dt
             cx += v_prev * math.cos(al_prev)
             cy += v_prev * math.sin(al_prev)
-            v_prev = min(max(v + j * u[0], vmin), vmax)
+            v_prev = clip(v + j * u[0], vmin, vmax)
             al_prev = al + j * u[1]
             traj[i, k, 0], traj[i, k, 1] = x + dt * cx, y + dt * cy
             traj[i, k, 2], traj[i, k, 3], traj[i, k, 4] = v_prev, al_prev, th + j * u[2]
@@ -303,7 +303,7 @@ def solve_structure(s0, warm, prims, noise, st, active, u_max, HP, p, obstacles,
         for i in range(n_samples):
             for k in range(HC):
                 for q in range(m):
-                    S[i, k, q] = min(max(mean[k, q] + noise[it, i, k, q] * std[k, q], -u_max[q]), u_max[q])
+                    S[i, k, q] = clip(mean[k, q] + noise[it, i, k, q] * std[k, q], -u_max[q], u_max[q])
         if st[5] > 0:
             S[0] = bU
         _costs(s0, S, HP, p, obstacles, goal, traj, terms, J)
@@ -331,8 +331,8 @@ def solve_structure(s0, warm, prims, noise, st, active, u_max, HP, p, obstacles,
             S[i] = bU
             S[n + i] = bU
             d = step * u_max[q]
-            S[i, k, q] = min(max(bU[k, q] + d, -u_max[q]), u_max[q])
-            S[n + i, k, q] = min(max(bU[k, q] + -d, -u_max[q]), u_max[q])
+            S[i, k, q] = clip(bU[k, q] + d, -u_max[q], u_max[q])
+            S[n + i, k, q] = clip(bU[k, q] + -d, -u_max[q], u_max[q])
         _costs(s0, S, HP, p, obstacles, goal, traj, terms, J)
         if not _keep(S, J, traj, terms, bU, bJ, btraj, bterms, False):
             step *= 0.5

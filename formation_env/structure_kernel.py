@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import FormationConfig
-from .primitives import blend, clip, disc_segment, structure_step
+from .primitives import blend, clip, disc_segment, sector, structure_step
 
 FloatArray = NDArray[np.float64]
 
@@ -63,11 +63,6 @@ def _rollout(s0, U, HP, p, traj):  # pragma: no cover - compiled
             traj[i, k, 0], traj[i, k, 1] = x + dt * cx, y + dt * cy
             traj[i, k, 2], traj[i, k, 3], traj[i, k, 4] = v_prev, al_prev, th + j * u[2]
             traj[i, k, 5], traj[i, k, 6] = max(a + j * u[3], amin), max(b + j * u[4], amin)
-
-
-@numba.njit(cache=True)
-def _sector(px, py, qx, qy):  # pragma: no cover - compiled
-    return 0.5 * math.atan2(px * qy - py * qx, px * qx + py * qy)
 
 
 @numba.njit(cache=True)
@@ -154,8 +149,8 @@ def _disc_area_by_edges(uv):  # pragma: no cover - compiled
             p2x, p2y = bx, by
         else:
             p2x, p2y = ax + t2 * dx, ay + t2 * dy
-        s2 = _sector(p2x, p2y, bx, by) if (t2 < 1 and dd > 0) else 0.0
-        s1 = _sector(ax, ay, p1x, p1y) if t1 > 0 else 0.0  # t1 = 0: p1 = a, a zero sector
+        s2 = sector(p2x, p2y, bx, by) if (t2 < 1 and dd > 0) else 0.0
+        s1 = sector(ax, ay, p1x, p1y) if t1 > 0 else 0.0  # t1 = 0: p1 = a, a zero sector
         total += s1 + 0.5 * (p1x * p2y - p1y * p2x) + s2
     return total
 

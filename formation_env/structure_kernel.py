@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import FormationConfig
-from .primitives import blend, clip, disc_segment, sector, structure_step
+from .primitives import blend, clip, disc_segment, edge_cross, sector, structure_step
 
 FloatArray = NDArray[np.float64]
 
@@ -86,7 +86,7 @@ def _area(cx, cy, a, b, c, s, polys, j, orient, uv, ev):  # pragma: no cover - c
         n = (m + 1) % V
         dx, dy = uv[n, 0] - uv[m, 0], uv[n, 1] - uv[m, 1]
         # signed distance (times the edge length) of the centre to the edge's line, positive inside
-        dist = dy * uv[m, 0] - dx * uv[m, 1]
+        dist = edge_cross(uv[m, 0], uv[m, 1], uv[n, 0], uv[n, 1], 0.0, 0.0)
         if dist < -1.000001 * math.sqrt(dx * dx + dy * dy):
             return 0.0
         inside = inside and dist >= 0

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import FormationConfig
-from .primitives import blend, clip, disc_segment, edge_cross, sector, structure_step
+from .primitives import blend, clip, disc_segment, edge_cross, ellipse_half_extents, sector, structure_step
 
 FloatArray = NDArray[np.float64]
 
@@ -161,7 +161,7 @@ def ellipse_polygon_area(cx, cy, a, b, theta, poly):  # pragma: no cover - compi
     polys = poly.reshape((1,) + poly.shape)
     box, orient = _boxes(polys)
     c, s = math.cos(theta), math.sin(theta)
-    hx, hy = math.sqrt((a * c) ** 2 + (b * s) ** 2), math.sqrt((a * s) ** 2 + (b * c) ** 2)
+    hx, hy = ellipse_half_extents(a, b, c, s)
     if not (cx + hx > box[0, 0] and cx - hx < box[0, 1] and cy + hy > box[0, 2] and cy - hy < box[0, 3]):
         return 0.0
     return _area(cx, cy, a, b, c, s, polys, 0, orient,
@@ -218,8 +218,7 @@ def _terms(traj, obstacles, goal, p, terms):  # pragma: no cover - compiled
             if hw > 0 and L > 0:
                 if th != th_prev:  # theta is often constant (u_theta = 0): skip the trigonometry
                     c, s, th_prev = math.cos(th), math.sin(th), th
-                ac, bs, as_, bc = a * c, b * s, a * s, b * c
-                hx, hy = math.sqrt(ac * ac + bs * bs), math.sqrt(as_ * as_ + bc * bc)
+                hx, hy = ellipse_half_extents(a, b, c, s)
                 ov = 0.0
                 for m in range(L):
                     # Bounding boxes apart: area 0, as the reference skips.  Tested here, not in

@@ -22,7 +22,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import FormationConfig
-from .primitives import blend, clip, disc_segment, edge_cross, ellipse_half_extents, sector, structure_step
+from .primitives import (
+    clip,
+    disc_segment,
+    edge_cross,
+    ellipse_half_extents,
+    sector,
+    structure_step,
+    structure_step_terms,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -209,11 +217,11 @@ def _terms(traj, obstacles, goal, p, terms):  # pragma: no cover - compiled
         jt, jv, jab, jmin, jc = 0.0, 0.0, 0.0, 0.0, 0.0
         for k in range(HP):
             x, y, th, a, b = traj[i, k, 0], traj[i, k, 1], traj[i, k, 4], traj[i, k, 5], traj[i, k, 6]
-            gx, gy = x - goal[k, 0], y - goal[k, 1]
-            jt += math.sqrt(gx * gx + gy * gy)
-            jv += abs(math.pi * a * b - area0)
-            jab += abs(a - a0) / a0 + abs(b - b0) / b0
-            jmin += blend(a, l1, l2) + blend(b, l1, l2)
+            et, ev_, eab, emin = structure_step_terms(x, y, a, b, goal[k, 0], goal[k, 1], area0, a0, b0, l1, l2)
+            jt += et
+            jv += ev_
+            jab += eab
+            jmin += emin
             hw = (HP - (k + 1)) / HP
             if hw > 0 and L > 0:
                 if th != th_prev:  # theta is often constant (u_theta = 0): skip the trigonometry

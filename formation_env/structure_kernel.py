@@ -16,6 +16,7 @@ With ``NUMBA_DISABLE_JIT=1`` the kernel still runs, as slow Python;
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numba
 import numpy as np
@@ -40,16 +41,39 @@ def kernel_available() -> bool:
     return not numba.config.DISABLE_JIT
 
 
+#: The scalars the kernel reads, in its order: name -> its value for a config (an entry's index is
+#: :data:`KERNEL_PARAM_INDEX`\ [name]; the structure MPC overwrites ``v_c_max``, ``a0``, ``b0`` per step).
+KERNEL_PARAMS: dict[str, Callable[[FormationConfig], float]] = {
+    "dt": lambda c: c.dt,  # [s]
+    "v_c_min": lambda c: c.v_c_min,  # [m/s]
+    "v_c_max": lambda c: c.v_c_max,  # [m/s]
+    "axis_min": lambda c: c.axis_min,  # [m]
+    "area0": lambda c: c.area0,  # [m^2]
+    "a0": lambda c: c.a0,  # [m]
+    "b0": lambda c: c.b0,  # [m]
+    "l1": lambda c: c.l1,  # [m]
+    "l2": lambda c: c.l2,  # [m]
+    "w_target": lambda c: c.structure_weights.w_target,
+    "w_v": lambda c: c.structure_weights.w_v,
+    "w_ab": lambda c: c.structure_weights.w_ab,
+    "w_abmin": lambda c: c.structure_weights.w_abmin,
+    "w_c": lambda c: c.structure_weights.w_c,
+}
+KERNEL_PARAM_INDEX: dict[str, int] = {k: i for i, k in enumerate(KERNEL_PARAMS)}
+_P = KERNEL_PARAM_INDEX
+_P_DT, _P_VMIN, _P_VMAX, _P_AMIN = _P["dt"], _P["v_c_min"], _P["v_c_max"], _P["axis_min"]
+_P_AREA0, _P_A0, _P_B0, _P_L1, _P_L2 = _P["area0"], _P["a0"], _P["b0"], _P["l1"], _P["l2"]
+_P_WT, _P_WV, _P_WAB, _P_WMIN, _P_WC = _P["w_target"], _P["w_v"], _P["w_ab"], _P["w_abmin"], _P["w_c"]
+
+
 def kernel_params(cfg: FormationConfig) -> FloatArray:
-    """The scalars the kernel reads, in its order."""
-    w = cfg.structure_weights
-    return np.array([cfg.dt, cfg.v_c_min, cfg.v_c_max, cfg.axis_min, cfg.area0, cfg.a0, cfg.b0, cfg.l1, cfg.l2,
-                     w.w_target, w.w_v, w.w_ab, w.w_abmin, w.w_c], dtype=np.float64)
+    """The scalars the kernel reads: :data:`KERNEL_PARAMS` evaluated for ``cfg``."""
+    return np.array([f(cfg) for f in KERNEL_PARAMS.values()], dtype=np.float64)
 
 
 @numba.njit(cache=True)
 def _rollout(s0, U, HP, p, traj):  # pragma: no cover - compiled
-    dt, vmin, vmax, amin = p[0], p[1], p[2], p[3]
+    dt, vmin, vmax, amin = p[_P_DT], p[_P_VMIN], p[_P_VMAX], p[_P_AMIN]
     S, HC = U.shape[0], U.shape[1]
     hc = min(HC, HP)
     for i in range(S):
@@ -208,7 +232,7 @@ def _touches(uv):  # pragma: no cover - compiled
 
 @numba.njit(cache=True)
 def _terms(traj, obstacles, goal, p, terms):  # pragma: no cover - compiled
-    area0, a0, b0, l1, l2 = p[4], p[5], p[6], p[7], p[8]
+    area0, a0, b0, l1, l2 = p[_P_AREA0], p[_P_A0], p[_P_B0], p[_P_L1], p[_P_L2]
     S, HP, L, V = traj.shape[0], traj.shape[1], obstacles.shape[0], obstacles.shape[1]
     box, orient = _boxes(obstacles)
     uv, ev = np.empty((V, 2)), np.empty((2 * V, 3))
@@ -234,8 +258,8 @@ def _terms(traj, obstacles, goal, p, terms):  # pragma: no cover - compiled
                     if x + hx > box[m, 0] and x - hx < box[m, 1] and y + hy > box[m, 2] and y - hy < box[m, 3]:
                         ov += _area(x, y, a, b, c, s, obstacles, m, orient, uv, ev)
                 jc += hw * ov
-        terms[i, 0], terms[i, 1], terms[i, 2] = p[9] * jt, p[10] * jv, p[11] * jab
-        terms[i, 3], terms[i, 4] = p[12] * jmin, p[13] * jc
+        terms[i, 0], terms[i, 1], terms[i, 2] = p[_P_WT] * jt, p[_P_WV] * jv, p[_P_WAB] * jab
+        terms[i, 3], terms[i, 4] = p[_P_WMIN] * jmin, p[_P_WC] * jc
 
 
 @numba.njit(cache=True)

@@ -62,7 +62,13 @@ from .plans import (  # noqa: F401  (the plan and its cache live in plans.py; re
     plan_key,
 )
 from .scenario import Scenario
-from .structure_kernel import evaluate_candidates, kernel_available, kernel_params, solve_structure
+from .structure_kernel import (
+    KERNEL_PARAM_INDEX,
+    evaluate_candidates,
+    kernel_available,
+    kernel_params,
+    solve_structure,
+)
 
 BACKENDS = ("auto", "numba", "numpy")
 
@@ -132,7 +138,12 @@ class StructureMPC:
         self.progress = 0.0  # arc length of the centre's projection on the path [m]
         self.goal = np.tile(self.target, (self.cfg.HP_ell, 1))
         self.step_cfg = self.cfg  # cfg with this step's speed ceiling
-        self._params[2], self._params[5], self._params[6] = self.cfg.v_c_max, self.cfg.a0, self.cfg.b0
+        self._set_step_params(self.cfg.v_c_max, self.cfg.a0, self.cfg.b0)
+
+    def _set_step_params(self, v_c_max: float, a0: float, b0: float) -> None:
+        """This step's speed ceiling [m/s] and reference semi-axes [m] in the kernel's parameters."""
+        for name, value in (("v_c_max", v_c_max), ("a0", a0), ("b0", b0)):
+            self._params[KERNEL_PARAM_INDEX[name]] = value
 
     def aim(self, s0: FloatArray) -> FloatArray:
         """The J_target points ``(HP, 2)`` for a centre at ``s0``: the target (eq. 7), or on the
@@ -197,7 +208,7 @@ class StructureMPC:
             a_ref, b_ref = self.end[1], self.end[2]
         if (v_cap, a_ref, b_ref) != (self.step_cfg.v_c_max, self.step_cfg.a0, self.step_cfg.b0):
             self.step_cfg = _step_view(self.cfg, v_c_max=v_cap, a0=a_ref, b0=b_ref)
-            self._params[2], self._params[5], self._params[6] = v_cap, a_ref, b_ref
+            self._set_step_params(v_cap, a_ref, b_ref)
         if self.backend == "numba":
             return self._solve_compiled(s0)
 

@@ -16,12 +16,22 @@ With ``NUMBA_DISABLE_JIT=1`` the kernel still runs, as slow Python;
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from .config import FormationConfig
+from .primitives import (
+    clip,
+    disc_segment,
+    edge_cross,
+    ellipse_half_extents,
+    sector,
+    structure_step,
+    structure_step_terms,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -31,27 +41,46 @@ def kernel_available() -> bool:
     return not numba.config.DISABLE_JIT
 
 
+#: The scalars the kernel reads, in its order: name -> its value for a config (an entry's index is
+#: :data:`KERNEL_PARAM_INDEX`\ [name]; the structure MPC overwrites ``v_c_max``, ``a0``, ``b0`` per step).
+KERNEL_PARAMS: dict[str, Callable[[FormationConfig], float]] = {
+    "dt": lambda c: c.dt,  # [s]
+    "v_c_min": lambda c: c.v_c_min,  # [m/s]
+    "v_c_max": lambda c: c.v_c_max,  # [m/s]
+    "axis_min": lambda c: c.axis_min,  # [m]
+    "area0": lambda c: c.area0,  # [m^2]
+    "a0": lambda c: c.a0,  # [m]
+    "b0": lambda c: c.b0,  # [m]
+    "l1": lambda c: c.l1,  # [m]
+    "l2": lambda c: c.l2,  # [m]
+    "w_target": lambda c: c.structure_weights.w_target,
+    "w_v": lambda c: c.structure_weights.w_v,
+    "w_ab": lambda c: c.structure_weights.w_ab,
+    "w_abmin": lambda c: c.structure_weights.w_abmin,
+    "w_c": lambda c: c.structure_weights.w_c,
+}
+KERNEL_PARAM_INDEX: dict[str, int] = {k: i for i, k in enumerate(KERNEL_PARAMS)}
+_P = KERNEL_PARAM_INDEX
+_P_DT, _P_VMIN, _P_VMAX, _P_AMIN = _P["dt"], _P["v_c_min"], _P["v_c_max"], _P["axis_min"]
+_P_AREA0, _P_A0, _P_B0, _P_L1, _P_L2 = _P["area0"], _P["a0"], _P["b0"], _P["l1"], _P["l2"]
+_P_WT, _P_WV, _P_WAB, _P_WMIN, _P_WC = _P["w_target"], _P["w_v"], _P["w_ab"], _P["w_abmin"], _P["w_c"]
+
+
 def kernel_params(cfg: FormationConfig) -> FloatArray:
-    """The scalars the kernel reads, in its order."""
-    w = cfg.structure_weights
-    return np.array([cfg.dt, cfg.v_c_min, cfg.v_c_max, cfg.axis_min, cfg.area0, cfg.a0, cfg.b0, cfg.l1, cfg.l2,
-                     w.w_target, w.w_v, w.w_ab, w.w_abmin, w.w_c], dtype=np.float64)
+    """The scalars the kernel reads: :data:`KERNEL_PARAMS` evaluated for ``cfg``."""
+    return np.array([f(cfg) for f in KERNEL_PARAMS.values()], dtype=np.float64)
 
 
 @numba.njit(cache=True)
 def _rollout(s0, U, HP, p, traj):  # pragma: no cover - compiled
-    dt, vmin, vmax, amin = p[0], p[1], p[2], p[3]
+    dt, vmin, vmax, amin = p[_P_DT], p[_P_VMIN], p[_P_VMAX], p[_P_AMIN]
     S, HC = U.shape[0], U.shape[1]
     hc = min(HC, HP)
     for i in range(S):
         x, y, v, al, th, a, b = s0[0], s0[1], s0[2], s0[3], s0[4], s0[5], s0[6]
         for k in range(hc):
-            u = U[i, k]
-            nx, ny = x + dt * v * math.cos(al), y + dt * v * math.sin(al)
-            v = min(max(v + dt * u[0], vmin), vmax)
-            al, th = al + dt * u[1], th + dt * u[2]
-            a, b = max(a + dt * u[3], amin), max(b + dt * u[4], amin)
-            x, y = nx, ny
+            x, y, v, al, th, a, b = structure_step(x, y, v, al, th, a, b, U[i, k, 0], U[i, k, 1], U[i, k, 2],
+                                                   U[i, k, 3], U[i, k, 4], dt, vmin, vmax, amin)
             traj[i, k, 0], traj[i, k, 1], traj[i, k, 2], traj[i, k, 3] = x, y, v, al
             traj[i, k, 4], traj[i, k, 5], traj[i, k, 6] = th, a, b
         # Held tail in closed form, as structure_rollout_blocked computes it.
@@ -61,16 +90,11 @@ def _rollout(s0, U, HP, p, traj):  # pragma: no cover - compiled
             j = (k - hc + 1) * dt
             cx += v_prev * math.cos(al_prev)
             cy += v_prev * math.sin(al_prev)
-            v_prev = min(max(v + j * u[0], vmin), vmax)
+            v_prev = clip(v + j * u[0], vmin, vmax)
             al_prev = al + j * u[1]
             traj[i, k, 0], traj[i, k, 1] = x + dt * cx, y + dt * cy
             traj[i, k, 2], traj[i, k, 3], traj[i, k, 4] = v_prev, al_prev, th + j * u[2]
             traj[i, k, 5], traj[i, k, 6] = max(a + j * u[3], amin), max(b + j * u[4], amin)
-
-
-@numba.njit(cache=True)
-def _sector(px, py, qx, qy):  # pragma: no cover - compiled
-    return 0.5 * math.atan2(px * qy - py * qx, px * qx + py * qy)
 
 
 @numba.njit(cache=True)
@@ -94,7 +118,7 @@ def _area(cx, cy, a, b, c, s, polys, j, orient, uv, ev):  # pragma: no cover - c
         n = (m + 1) % V
         dx, dy = uv[n, 0] - uv[m, 0], uv[n, 1] - uv[m, 1]
         # signed distance (times the edge length) of the centre to the edge's line, positive inside
-        dist = dy * uv[m, 0] - dx * uv[m, 1]
+        dist = edge_cross(uv[m, 0], uv[m, 1], uv[n, 0], uv[n, 1], 0.0, 0.0)
         if dist < -1.000001 * math.sqrt(dx * dx + dy * dy):
             return 0.0
         inside = inside and dist >= 0
@@ -115,15 +139,8 @@ def _disc_area_by_arcs(uv, ev):  # pragma: no cover - compiled
         n = (m + 1) % V
         ax, ay, bx, by = uv[m, 0], uv[m, 1], uv[n, 0], uv[n, 1]
         dx, dy = bx - ax, by - ay
-        dd = dx * dx + dy * dy
-        ad = ax * dx + ay * dy
-        disc = ad * ad - dd * (ax * ax + ay * ay - 1.0)
-        if not (disc > 0 and dd > 0):
-            continue
-        sq = math.sqrt(disc)
-        t1 = min(max((-ad - sq) / dd, 0.0), 1.0)
-        t2 = min(max((-ad + sq) / dd, 0.0), 1.0)
-        if t1 >= t2:
+        t1, t2 = disc_segment(ax, ay, dx, dy)
+        if t1 >= t2:  # also where the edge's line misses the disc (0, 0)
             continue
         p1x, p1y = ax + t1 * dx, ay + t1 * dy
         if t2 >= 1:
@@ -158,19 +175,14 @@ def _disc_area_by_edges(uv):  # pragma: no cover - compiled
         ax, ay, bx, by = uv[m, 0], uv[m, 1], uv[n, 0], uv[n, 1]
         dx, dy = bx - ax, by - ay
         dd = dx * dx + dy * dy
-        ad = ax * dx + ay * dy
-        disc = ad * ad - dd * (ax * ax + ay * ay - 1.0)
-        sq = math.sqrt(max(disc, 0.0))
-        inv = 1.0 / dd if (disc > 0 and dd > 0) else 0.0
-        t1 = min(max((-ad - sq) * inv, 0.0), 1.0)
-        t2 = min(max((-ad + sq) * inv, 0.0), 1.0)
+        t1, t2 = disc_segment(ax, ay, dx, dy)  # (0, 0) where the line misses: p1 = p2 = a
         p1x, p1y = ax + t1 * dx, ay + t1 * dy
         if t2 >= 1:
             p2x, p2y = bx, by
         else:
             p2x, p2y = ax + t2 * dx, ay + t2 * dy
-        s2 = _sector(p2x, p2y, bx, by) if (t2 < 1 and dd > 0) else 0.0
-        s1 = _sector(ax, ay, p1x, p1y) if t1 > 0 else 0.0  # t1 = 0: p1 = a, a zero sector
+        s2 = sector(p2x, p2y, bx, by) if (t2 < 1 and dd > 0) else 0.0
+        s1 = sector(ax, ay, p1x, p1y) if t1 > 0 else 0.0  # t1 = 0: p1 = a, a zero sector
         total += s1 + 0.5 * (p1x * p2y - p1y * p2x) + s2
     return total
 
@@ -181,7 +193,7 @@ def ellipse_polygon_area(cx, cy, a, b, theta, poly):  # pragma: no cover - compi
     polys = poly.reshape((1,) + poly.shape)
     box, orient = _boxes(polys)
     c, s = math.cos(theta), math.sin(theta)
-    hx, hy = math.sqrt((a * c) ** 2 + (b * s) ** 2), math.sqrt((a * s) ** 2 + (b * c) ** 2)
+    hx, hy = ellipse_half_extents(a, b, c, s)
     if not (cx + hx > box[0, 0] and cx - hx < box[0, 1] and cy + hy > box[0, 2] and cy - hy < box[0, 3]):
         return 0.0
     return _area(cx, cy, a, b, c, s, polys, 0, orient,
@@ -212,30 +224,15 @@ def _touches(uv):  # pragma: no cover - compiled
     for m in range(V):
         n = (m + 1) % V
         ax, ay = uv[m, 0], uv[m, 1]
-        dx, dy = uv[n, 0] - ax, uv[n, 1] - ay
-        dd = dx * dx + dy * dy
-        ad = ax * dx + ay * dy
-        disc = ad * ad - dd * (ax * ax + ay * ay - 1.0)
-        if disc > 0 and dd > 0:
-            sq = math.sqrt(disc)
-            if min(max((-ad - sq) / dd, 0.0), 1.0) < min(max((-ad + sq) / dd, 0.0), 1.0):
-                return True
+        t1, t2 = disc_segment(ax, ay, uv[n, 0] - ax, uv[n, 1] - ay)
+        if t1 < t2:
+            return True
     return False
 
 
 @numba.njit(cache=True)
-def _blend(x, l1, l2):  # pragma: no cover - compiled
-    t = min(max((x - l1) / l2, 0.0), 1.0)
-    if t <= 0.0:  # the values the formula gives there, without the cosine
-        return 1.0
-    if t >= 1.0:
-        return 0.0
-    return 0.5 * (1.0 + math.cos(math.pi * t))
-
-
-@numba.njit(cache=True)
 def _terms(traj, obstacles, goal, p, terms):  # pragma: no cover - compiled
-    area0, a0, b0, l1, l2 = p[4], p[5], p[6], p[7], p[8]
+    area0, a0, b0, l1, l2 = p[_P_AREA0], p[_P_A0], p[_P_B0], p[_P_L1], p[_P_L2]
     S, HP, L, V = traj.shape[0], traj.shape[1], obstacles.shape[0], obstacles.shape[1]
     box, orient = _boxes(obstacles)
     uv, ev = np.empty((V, 2)), np.empty((2 * V, 3))
@@ -244,17 +241,16 @@ def _terms(traj, obstacles, goal, p, terms):  # pragma: no cover - compiled
         jt, jv, jab, jmin, jc = 0.0, 0.0, 0.0, 0.0, 0.0
         for k in range(HP):
             x, y, th, a, b = traj[i, k, 0], traj[i, k, 1], traj[i, k, 4], traj[i, k, 5], traj[i, k, 6]
-            gx, gy = x - goal[k, 0], y - goal[k, 1]
-            jt += math.sqrt(gx * gx + gy * gy)
-            jv += abs(math.pi * a * b - area0)
-            jab += abs(a - a0) / a0 + abs(b - b0) / b0
-            jmin += _blend(a, l1, l2) + _blend(b, l1, l2)
+            et, ev_, eab, emin = structure_step_terms(x, y, a, b, goal[k, 0], goal[k, 1], area0, a0, b0, l1, l2)
+            jt += et
+            jv += ev_
+            jab += eab
+            jmin += emin
             hw = (HP - (k + 1)) / HP
             if hw > 0 and L > 0:
                 if th != th_prev:  # theta is often constant (u_theta = 0): skip the trigonometry
                     c, s, th_prev = math.cos(th), math.sin(th), th
-                ac, bs, as_, bc = a * c, b * s, a * s, b * c
-                hx, hy = math.sqrt(ac * ac + bs * bs), math.sqrt(as_ * as_ + bc * bc)
+                hx, hy = ellipse_half_extents(a, b, c, s)
                 ov = 0.0
                 for m in range(L):
                     # Bounding boxes apart: area 0, as the reference skips.  Tested here, not in
@@ -262,8 +258,8 @@ def _terms(traj, obstacles, goal, p, terms):  # pragma: no cover - compiled
                     if x + hx > box[m, 0] and x - hx < box[m, 1] and y + hy > box[m, 2] and y - hy < box[m, 3]:
                         ov += _area(x, y, a, b, c, s, obstacles, m, orient, uv, ev)
                 jc += hw * ov
-        terms[i, 0], terms[i, 1], terms[i, 2] = p[9] * jt, p[10] * jv, p[11] * jab
-        terms[i, 3], terms[i, 4] = p[12] * jmin, p[13] * jc
+        terms[i, 0], terms[i, 1], terms[i, 2] = p[_P_WT] * jt, p[_P_WV] * jv, p[_P_WAB] * jab
+        terms[i, 3], terms[i, 4] = p[_P_WMIN] * jmin, p[_P_WC] * jc
 
 
 @numba.njit(cache=True)
@@ -333,7 +329,7 @@ def solve_structure(s0, warm, prims, noise, st, active, u_max, HP, p, obstacles,
         for i in range(n_samples):
             for k in range(HC):
                 for q in range(m):
-                    S[i, k, q] = min(max(mean[k, q] + noise[it, i, k, q] * std[k, q], -u_max[q]), u_max[q])
+                    S[i, k, q] = clip(mean[k, q] + noise[it, i, k, q] * std[k, q], -u_max[q], u_max[q])
         if st[5] > 0:
             S[0] = bU
         _costs(s0, S, HP, p, obstacles, goal, traj, terms, J)
@@ -361,8 +357,8 @@ def solve_structure(s0, warm, prims, noise, st, active, u_max, HP, p, obstacles,
             S[i] = bU
             S[n + i] = bU
             d = step * u_max[q]
-            S[i, k, q] = min(max(bU[k, q] + d, -u_max[q]), u_max[q])
-            S[n + i, k, q] = min(max(bU[k, q] + -d, -u_max[q]), u_max[q])
+            S[i, k, q] = clip(bU[k, q] + d, -u_max[q], u_max[q])
+            S[n + i, k, q] = clip(bU[k, q] + -d, -u_max[q], u_max[q])
         _costs(s0, S, HP, p, obstacles, goal, traj, terms, J)
         if not _keep(S, J, traj, terms, bU, bJ, btraj, bterms, False):
             step *= 0.5

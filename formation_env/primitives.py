@@ -47,11 +47,14 @@ def wrap_angle(x: float) -> float:
 def blend(x: float, start: float, width: float) -> float:
     """The weighting function f of Fig. 2 (:func:`formation_env.geometry.f_blend`): 1 for
     ``x <= start``, 0 for ``x >= start + width``, a cosine in between.  The 1 and 0 outside the
-    blend are exact (cos 0 = 1 and cos(pi) = -1 in floating point); the one branch skips the
-    cosine below ``start``, the common case of J_n2's f(d_M, l3, l4) (docs/model.md §Compiled primitives)."""
+    blend are exact (cos 0 = 1 and cos(pi) = -1 in floating point); the branches skip the
+    cosine outside the blend: below ``start`` (J_n2's f(d_M, l3, l4)) and beyond it (J_abmin's
+    f(a, l1, l2) at the nominal axes) (docs/model.md §Compiled primitives)."""
     s = clip((x - start) / width, 0.0, 1.0)
     if s == 0.0:
         return 1.0
+    if s == 1.0:
+        return 0.0
     return 0.5 * (1.0 + math.cos(math.pi * s))
 
 

@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import FormationConfig
-from .primitives import clip
+from .primitives import clip, nearest_first
 
 FloatArray = NDArray[np.float64]
 
@@ -212,7 +212,7 @@ def comm_kernel(states, mode, t, key, sent, ok, heard_t, p, lay, lim, obs):
                     q = hs & R1
                     dist[m] = (sent[q, b, j, 0] - px) ** 2 + (sent[q, b, j, 1] - py) ** 2
                     m += 1
-            kept = _nearest_first(dist, m, n_nb, order)
+            kept = nearest_first(dist, m, n_nb, order)
             ob = obs[b, i]
             for k in range(n_nb):
                 q = o_nb + z_nb * k
@@ -234,25 +234,6 @@ def comm_kernel(states, mode, t, key, sent, ok, heard_t, p, lay, lim, obs):
                         ob[q + z] = 0.0
                     if k < n_a:
                         ob[o_a + k] = 0.0
-
-
-@nb.njit(cache=True, inline="always")
-def _nearest_first(dist, n, k, order):
-    """Indices of the ``min(k, n)`` smallest of ``dist[:n]`` into ``order``, ascending, ties by index
-    (what a stable argsort keeps); returns their count."""
-    kept = 0
-    for j in range(n):
-        d = dist[j]
-        if kept == k and (k == 0 or not d < dist[order[k - 1]]):
-            continue
-        pos = kept if kept < k else k - 1
-        while pos > 0 and d < dist[order[pos - 1]]:
-            order[pos] = order[pos - 1]
-            pos -= 1
-        order[pos] = j
-        if kept < k:
-            kept += 1
-    return kept
 
 
 def layout_indices(cfg: FormationConfig) -> NDArray[np.int64]:

@@ -236,3 +236,24 @@ def structure_step_terms(x: float, y: float, a: float, b: float, gx: float, gy: 
     dx, dy = x - gx, y - gy
     return (math.sqrt(dx * dx + dy * dy), abs(math.pi * a * b - area0), abs(a - a0) / a0 + abs(b - b0) / b0,
             blend(a, l1, l2) + blend(b, l1, l2))
+
+
+@_inline
+def nearest_first(dist, n: int, k: int, order) -> int:
+    """Indices of the ``min(k, n)`` smallest of ``dist[:n]`` into ``order``, ascending, ties by index
+    (what a stable argsort keeps); returns their count (the neighbour and obstacle slots' order)."""
+    kept = 0
+    if k <= 0:
+        return 0
+    for j in range(n):
+        d = dist[j]
+        if kept == k and not d < dist[order[k - 1]]:
+            continue  # full, and not nearer than the last kept (ties keep the lower index)
+        pos = kept if kept < k else k - 1
+        while pos > 0 and d < dist[order[pos - 1]]:
+            order[pos] = order[pos - 1]
+            pos -= 1
+        order[pos] = j
+        if kept < k:
+            kept += 1
+    return kept

@@ -40,7 +40,18 @@ from .observation import (
 )
 from .observation import points_in_convex_polygons as _in_each_polygon
 from .plans import StructurePlan
-from .primitives import blend, clip, closest_point_convex, g, j_n1_step, j_n2_step, j_u_step, mahalanobis, uav_step
+from .primitives import (
+    blend,
+    clip,
+    closest_point_convex,
+    g,
+    j_n1_step,
+    j_n2_step,
+    j_u_step,
+    mahalanobis,
+    nearest_first,
+    uav_step,
+)
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -185,27 +196,6 @@ def _advance(x, u, p, ua):
                                                       p[_P_VMIN], p[_P_VMAX])
 
 
-@nb.njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
-def _nearest_first(dist, n, k, order):
-    """Indices of the ``min(k, n)`` smallest of ``dist[:n]`` into ``order``, ascending, ties by index
-    (what a stable argsort keeps); returns their count."""
-    kept = 0
-    if k <= 0:
-        return 0
-    for j in range(n):
-        d = dist[j]
-        if kept == k and not d < dist[order[k - 1]]:
-            continue  # full, and not nearer than the last kept (ties keep the lower index)
-        pos = kept if kept < k else k - 1
-        while pos > 0 and d < dist[order[pos - 1]]:
-            order[pos] = order[pos - 1]
-            pos -= 1
-        order[pos] = j
-        if kept < k:
-            kept += 1
-    return kept
-
-
 @nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
 def _closest_points(px, py, verts, nverts, first, count, dist, qx, qy):
     """Closest point of each of the env's obstacles to ``(px, py)`` (squared distance in ``dist``,
@@ -289,7 +279,7 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
                 ob[q + 5] = feats[r, k, 5]
                 ob[q + 6] = feats[r, k, 6] * c + feats[r, k, 7] * s
                 ob[q + 7] = feats[r, k, 7] * c - feats[r, k, 6] * s
-            kept = _nearest_first(dist, N - 1, n_nb, order)
+            kept = nearest_first(dist, N - 1, n_nb, order)
             for j in range(n_nb):
                 q = o_nb + z_nb * j
                 if j < kept:
@@ -306,7 +296,7 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
                         ob[q + z] = 0.0
             n_poly = poly_idx[b, 1]
             in_obs = _closest_points(px, py, verts, nverts, poly_idx[b, 0], n_poly, odist, oqx, oqy)
-            kept = _nearest_first(odist, n_poly, n_ob, order)
+            kept = nearest_first(odist, n_poly, n_ob, order)
             for j in range(n_ob):
                 q = o_ob + z_ob * j
                 if j < kept:

@@ -125,11 +125,16 @@ class UAVMPCSettings:
     #: limits, docs/model.md §Communication): the sender has replanned age + 1 times since it made the
     #: plan, each time within ``consistency`` of the last (2.5 m gave violations at N = 16 with delay 1).
     age_margin: float = 5.0
+    #: A plan's age margin is a softer tier of the separation constraint: a step closer than
+    #: ``d1 + separation_margin + margin`` but not closer than ``d1 + separation_margin`` costs this
+    #: fraction of ``w_hard`` (docs/model.md §Communication: with one weight for both, a crowded,
+    #: infeasible search traded one predicted collision for several margin violations).
+    age_margin_weight: float = 0.1
 
     def __post_init__(self) -> None:
         bad = [k for k in ("neighbour_margin", "separation_margin", "obstacle_margin", "consistency",
                            "consistency_steps", "w_hard", "blocked_distance", "refine_col",
-                           "refine_again_col", "age_margin")
+                           "refine_again_col", "age_margin", "age_margin_weight")
                if not getattr(self, k) >= 0]
         if self.max_neighbours < 1:
             bad.append("max_neighbours")
@@ -186,6 +191,7 @@ PAIR_PARAMS: dict[str, Callable[[FormationConfig, UAVMPCSettings, Any], float]] 
     "d_safe": lambda c, st, p: c.d1 + st.separation_margin,  # [m]
     "obstacle_margin": lambda c, st, p: st.obstacle_margin,  # [m]
     "w_hard": lambda c, st, p: st.w_hard,
+    "age_margin_weight": lambda c, st, p: st.age_margin_weight,
 }
 DMPC_PARAMS: dict[str, Callable[[FormationConfig, UAVMPCSettings, Any], float]] = {
     "dt": lambda c, st, p: c.dt,  # [s]
@@ -204,7 +210,7 @@ DMPC_PARAMS: dict[str, Callable[[FormationConfig, UAVMPCSettings, Any], float]] 
 DMPC_TERMS = ("J_t", "J_col", "J_n1", "J_n2", "J_u", "J_sep", "J_obs", "J_cons")
 _R = {k: i for i, k in enumerate(PAIR_PARAMS)}
 _R_D1, _R_D2, _R_WCOL, _R_DSAFE = _R["d1"], _R["d2"], _R["w_col"], _R["d_safe"]
-_R_MARGIN, _R_WHARD = _R["obstacle_margin"], _R["w_hard"]
+_R_MARGIN, _R_WHARD, _R_WAGE = _R["obstacle_margin"], _R["w_hard"], _R["age_margin_weight"]
 _Q = {k: i for i, k in enumerate(DMPC_PARAMS)}
 _Q_DT, _Q_VMIN, _Q_VMAX, _Q_WT, _Q_WN1 = _Q["dt"], _Q["v_min"], _Q["v_max"], _Q["w_t"], _Q["w_n1"]
 _Q_WN2, _Q_L3, _Q_L4, _Q_HAS_PLAN = _Q["w_n2/HP"], _Q["l3"], _Q["l4"], _Q["has_plan"]
@@ -250,9 +256,10 @@ def _pair_obstacle_step(x: float, y: float, ox: FloatArray, oy: FloatArray, om: 
                         ny: FloatArray, r: FloatArray, tw: float,
                         prm: FloatArray) -> tuple[float, float, float]:  # pragma: no cover
     """Unweighted sum f(d_ij), separation and half-plane penalties of one predicted position
-    against the others' positions ``ox, oy`` (M,) (separation ``d - om >= d_safe``: ``om`` grows
-    with a message's age, docs/model.md §Communication) and the half-planes ``nx, ny, r`` (L,)."""
-    d1, d2, d_safe, margin = prm[_R_D1], prm[_R_D2], prm[_R_DSAFE], prm[_R_MARGIN]
+    against the others' positions ``ox, oy`` (M,) (separation ``d >= d_safe``, and where ``om > 0``
+    the softer tier ``d - om >= d_safe`` at ``w_age``: ``om`` grows with a message's age,
+    docs/model.md §Communication) and the half-planes ``nx, ny, r`` (L,)."""
+    d1, d2, d_safe, margin, w_age = prm[_R_D1], prm[_R_D2], prm[_R_DSAFE], prm[_R_MARGIN], prm[_R_WAGE]
     R = max(d1 + d2, d_safe)
     col = 0.0
     sep = 0.0
@@ -264,7 +271,10 @@ def _pair_obstacle_step(x: float, y: float, ox: FloatArray, oy: FloatArray, om: 
         if dd < Rm * Rm:
             d = math.sqrt(dd)
             col += blend(d, d1, d2)  # 0 beyond d1 + d2
-            sep += constraint_penalty(d - om[m], d_safe, tw)
+            if om[m] > 0.0:  # the age margin, a softer tier above the separation itself
+                sep += constraint_penalty(d, d_safe, tw) + w_age * constraint_penalty(d - om[m], d_safe, tw)
+            else:
+                sep += constraint_penalty(d, d_safe, tw)
     for m in range(nx.shape[0]):
         obs += constraint_penalty(x * nx[m] + y * ny[m] + r[m], margin, tw)
     return col, sep, obs
@@ -379,7 +389,9 @@ def pair_obstacle_terms(traj: FloatArray, others: FloatArray, points: FloatArray
         d_ij = predicted_pair_distances(traj, others[:, None])
         clear = halfplane_clearance(traj, points[:, None])
         return {"J_col": J_col(d_ij, cfg.uav_weights.w_col, cfg.d1, cfg.d2),
-                "J_sep": J_constraint(d_ij - om[:, None, None, :], d_safe, st.w_hard, tw),
+                "J_sep": J_constraint(d_ij, d_safe, st.w_hard, tw)
+                + J_constraint(np.where(om[:, None, None, :] > 0, d_ij - om[:, None, None, :], np.inf), d_safe,
+                               st.age_margin_weight * st.w_hard, tw),
                 "J_obs": J_constraint(clear, st.obstacle_margin, st.w_hard, tw)}
     out = np.empty((3,) + traj.shape[:2])
     _pair_obstacle_kernel(np.ascontiguousarray(traj[..., 0]), np.ascontiguousarray(traj[..., 1]),

@@ -126,14 +126,15 @@ def loss_uniform_reference(key: np.uint64, t: int, sender: NDArray, receiver: ND
 # The compiled step: buffers, deliveries, the neighbour slots and their ages
 # --------------------------------------------------------------------------
 #
-# ``sent`` (R, B, N, 4) is a ring of the messages ``(x, y, v cos alpha, v sin alpha)`` sent at the
-# last R >= max_age + 1 steps (R a power of 2: a slot is ``step & (R - 1)``,
-# no division; the velocity vector, so that no receiver slot needs a trig call);
-# ``ok`` (comm_delay + 1, B, N, N) a ring of whether the message j -> i (``ok[., b, i, j]``) sent
-# at that step will arrive.  ``heard_t`` (B, N, N) is the inbox: the send step of the last message
-# i received from j (-1: never); the message itself is read from the ring.  ``p``:
-# :data:`COMM_PARAMS`; ``lay``: (start, count, size) of the neighbour block, then (start, count)
-# of the age block of the observation layout.
+# ``sent`` (B, R, N, 4) is a ring of the messages ``(x, y, v cos alpha, v sin alpha)`` sent at the
+# last R >= max_age + 1 steps (R a power of 2: a slot is ``step & (R - 1)``, no division; the
+# velocity vector, so that no receiver slot needs a trig call), each env's ring contiguous (a few kB:
+# the random reads of the receivers stay in cache).  ``heard_t`` (B, N, N) is the inbox: the send
+# step of the last message i received from j (-1: never); the message itself is read from the ring.
+# Whether a message arrives is decided when it is due (``comm_delay`` steps after it was sent), from
+# the ring: the range from both positions at send time, the loss from its counter-based draw, so
+# nothing is stored in between.  ``p``: :data:`COMM_PARAMS`; ``lay``: (start, count, size) of the
+# neighbour block, then (start, count) of the age block of the observation layout.
 
 def _ring_length(n: int) -> int:
     """The smallest power of 2 >= n."""
@@ -158,82 +159,86 @@ _P = {k: i for i, k in enumerate(COMM_PARAMS)}
 _P_RANGE, _P_LOSS, _P_DELAY, _P_H, _P_L, _P_V = (_P[k] for k in COMM_PARAMS)
 
 
+@nb.njit(cache=True, inline="always")
+def _in_range(msg, i, j, rng2):
+    """Whether UAVs i and j were within range when they sent the messages ``msg`` (N, 4)."""
+    return rng2 == np.inf or (msg[j, 0] - msg[i, 0]) ** 2 + (msg[j, 1] - msg[i, 1]) ** 2 <= rng2
+
+
+@nb.njit(cache=True, inline="always")
+def _rank_order(dist, m, order):
+    """:func:`formation_env.primitives.nearest_first` keeping all ``m`` candidates: each one's rank is
+    the count of those nearer or as near with a lower index (the same order), without the insertion
+    sort's data-dependent branches (the usual case: no more candidates than slots)."""
+    for a in range(m):
+        r = 0
+        for e in range(m):
+            r += (dist[e] < dist[a]) | ((dist[e] == dist[a]) & (e < a))
+        order[r] = a
+    return m
+
+
 @nb.njit(cache=True, error_model="numpy")
-def comm_kernel(states, mode, t, key, sent, ok, heard_t, p, lay, lim, obs):
-    """One communication step of the envs whose mode is not 0 (2: a new episode, inboxes emptied):
-    send at step ``t[b]``, deliver what was sent ``comm_delay`` steps ago, and rewrite the neighbour
-    slots and the age block of ``obs`` (B, N, D) from the inboxes.  ``lim``: the position and the
-    velocity bounds of the observation."""
-    R1, Ro, N = sent.shape[0] - 1, ok.shape[0], states.shape[1]  # the ring length is a power of 2
+def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs):
+    """One communication step of the envs whose mode is not 0 (2: a new episode, inboxes emptied,
+    then the pre-flight exchange): send at step ``t[b]``, deliver what was sent ``comm_delay`` steps
+    ago, and rewrite the neighbour slots and the age block of ``obs`` (B, N, D) from the inboxes, in
+    one pass over each receiver's inbox.  ``lim``: the position and the velocity bounds of the observation."""
+    R1, N = sent.shape[1] - 1, states.shape[1]  # the ring length is a power of 2
     rng2 = p[_P_RANGE] * p[_P_RANGE]
     loss, delay, H = p[_P_LOSS], int(p[_P_DELAY]), int(p[_P_H])
     inv_L, inv_v, inv_H, plim, vlim = 1.0 / p[_P_L], 1.0 / p[_P_V], 1.0 / H, lim[0], lim[1]
     o_nb, n_nb, z_nb, o_a, n_a = lay[0], lay[1], lay[2], lay[3], lay[4]
     cand = np.empty(max(N, 1), np.int64)
     dist = np.empty(max(N, 1))
-    order = np.empty(max(n_nb, 1), np.int64)
+    slot = np.empty(max(N, 1), np.int64)
+    order = np.empty(max(N, 1), np.int64)
+    cs = np.empty(max(N, 1))
+    sns = np.empty(max(N, 1))
     for b in range(states.shape[0]):
         if mode[b] == 0:
             continue
-        tb = t[b]
-        x = states[b]
-        if mode[b] == 2:
-            heard_t[b, :, :] = -1
-        w = tb & R1
+        tb, x, ring, ht = t[b], states[b], sent[b], heard_t[b]
+        now = ring[tb & R1]
         for j in range(N):
-            sent[w, b, j, 0], sent[w, b, j, 1] = x[j, 0], x[j, 1]
-            sent[w, b, j, 2], sent[w, b, j, 3] = x[j, 2] * np.cos(x[j, 3]), x[j, 2] * np.sin(x[j, 3])
-        wo = tb % Ro
-        for i in range(N):
-            ok[wo, b, i, i] = False
-            for j in range(i + 1, N):  # each pair's range once (the squared distance is symmetric)
-                near = rng2 == np.inf or (x[j, 0] - x[i, 0]) ** 2 + (x[j, 1] - x[i, 1]) ** 2 <= rng2
-                a_ij = a_ji = near
-                if near and loss > 0.0:
-                    a_ij = loss_uniform(key[b], tb, j, i) >= loss
-                    a_ji = loss_uniform(key[b], tb, i, j) >= loss
-                ok[wo, b, i, j], ok[wo, b, j, i] = a_ij, a_ji
-        s = tb - delay
-        if s >= 0:
-            r = s % Ro
+            c, sn = np.cos(x[j, 3]), np.sin(x[j, 3])
+            cs[j], sns[j] = c, sn
+            now[j, 0], now[j, 1], now[j, 2], now[j, 3] = x[j, 0], x[j, 1], x[j, 2] * c, x[j, 2] * sn
+        if mode[b] == 2:  # the pre-flight exchange: the starting states, known to all in range, lossless
             for i in range(N):
                 for j in range(N):
-                    if ok[r, b, i, j]:
-                        heard_t[b, i, j] = s
+                    ht[i, j] = tb if i != j and _in_range(now, i, j, rng2) else -1
+        s = tb - delay
+        due = ring[s & R1]  # the messages sent at s, due now
         for i in range(N):
-            px, py = x[i, 0], x[i, 1]
-            c, sn = np.cos(x[i, 3]), np.sin(x[i, 3])
-            vx, vy = x[i, 2] * c, x[i, 2] * sn
+            px, py, vx, vy, c, sn = x[i, 0], x[i, 1], now[i, 2], now[i, 3], cs[i], sns[i]
             m = 0
             for j in range(N):
-                hs = heard_t[b, i, j]
+                if s >= 0 and j != i and _in_range(due, i, j, rng2) and (
+                        loss == 0.0 or loss_uniform(key[b], s, j, i) >= loss):
+                    ht[i, j] = s
+                hs = ht[i, j]
                 if hs >= 0 and tb - hs <= H:
-                    cand[m] = j
                     q = hs & R1
-                    dist[m] = (sent[q, b, j, 0] - px) ** 2 + (sent[q, b, j, 1] - py) ** 2
+                    cand[m], slot[m] = j, q
+                    dist[m] = (ring[q, j, 0] - px) ** 2 + (ring[q, j, 1] - py) ** 2
                     m += 1
-            kept = nearest_first(dist, m, n_nb, order)
             ob = obs[b, i]
-            for k in range(n_nb):
-                q = o_nb + z_nb * k
-                if k < kept:
-                    j = cand[order[k]]
-                    hs = heard_t[b, i, j]
-                    h = hs & R1
-                    ddx, ddy = sent[h, b, j, 0] - px, sent[h, b, j, 1] - py
-                    dvx, dvy = sent[h, b, j, 2] - vx, sent[h, b, j, 3] - vy
-                    ob[q] = clip((c * ddx + sn * ddy) * inv_L, -plim, plim)
-                    ob[q + 1] = clip((c * ddy - sn * ddx) * inv_L, -plim, plim)
-                    ob[q + 2] = clip((c * dvx + sn * dvy) * inv_v, -vlim, vlim)
-                    ob[q + 3] = clip((c * dvy - sn * dvx) * inv_v, -vlim, vlim)
-                    ob[q + 4] = 1.0
-                    if k < n_a:
-                        ob[o_a + k] = (tb - hs) * inv_H
-                else:
-                    for z in range(z_nb):
-                        ob[q + z] = 0.0
-                    if k < n_a:
-                        ob[o_a + k] = 0.0
+            kept = _rank_order(dist, m, order) if m <= n_nb else nearest_first(dist, m, n_nb, order)
+            for k in range(kept):
+                a = order[k]
+                o, j, q = o_nb + z_nb * k, cand[a], slot[a]
+                ddx, ddy = ring[q, j, 0] - px, ring[q, j, 1] - py
+                dvx, dvy = ring[q, j, 2] - vx, ring[q, j, 3] - vy
+                ob[o] = clip((c * ddx + sn * ddy) * inv_L, -plim, plim)
+                ob[o + 1] = clip((c * ddy - sn * ddx) * inv_L, -plim, plim)
+                ob[o + 2] = clip((c * dvx + sn * dvy) * inv_v, -vlim, vlim)
+                ob[o + 3] = clip((c * dvy - sn * dvx) * inv_v, -vlim, vlim)
+                ob[o + 4] = 1.0
+                if k < n_a:
+                    ob[o_a + k] = (tb - ht[i, j]) * inv_H
+            ob[o_nb + z_nb * kept:o_nb + z_nb * n_nb] = 0.0  # the empty slots
+            ob[o_a + min(kept, n_a):o_a + n_a] = 0.0
 
 
 def layout_indices(cfg: FormationConfig) -> NDArray[np.int64]:
@@ -253,8 +258,7 @@ class CommState:
         B, N = num_envs, num_uavs
         self.cfg = cfg
         self.key = np.zeros(B, np.uint64)
-        self.sent = np.zeros((_ring_length(max_age(cfg) + 1), B, N, 4))
-        self.ok = np.zeros((cfg.comm_delay + 1, B, N, N), bool)
+        self.sent = np.zeros((B, _ring_length(max_age(cfg) + 1), N, 4))
         self.heard_t = np.full((B, N, N), _NEVER, np.int64)  #: inbox send steps (receiver, sender); -1 never
         self.params = np.array([f(cfg) for f in COMM_PARAMS.values()], np.float64)
         self.layout = layout_indices(cfg)
@@ -266,8 +270,7 @@ class CommState:
 
     def run(self, states: NDArray, mode: NDArray, t: NDArray, obs: NDArray) -> None:
         """:func:`comm_kernel` on the simulator's arrays (after its step)."""
-        comm_kernel(states, mode, t, self.key, self.sent, self.ok, self.heard_t, self.params, self.layout,
-                    self.limits, obs)
+        comm_kernel(states, mode, t, self.key, self.sent, self.heard_t, self.params, self.layout, self.limits, obs)
 
     def step_layout(self, layout: NDArray[np.int64]) -> NDArray[np.int64]:
         """The simulator kernel's layout with no neighbour slots: :func:`comm_kernel` writes them."""
@@ -282,7 +285,7 @@ class CommState:
         ht = self.heard_t[b]
         use = (ht >= 0) & (t - ht <= max_age(self.cfg))
         N = ht.shape[0]
-        msg = self.sent[ht & (len(self.sent) - 1), b, np.arange(N)[None, :]]
+        msg = self.sent[b, ht & (self.sent.shape[1] - 1), np.arange(N)[None, :]]
         return np.where(use[..., None], msg, np.nan)
 
     def ages(self, b: int, t: int) -> NDArray[np.int64]:
@@ -294,20 +297,26 @@ class CommState:
 def comm_reference(states: FloatArray, t: int, key: int, cfg: FormationConfig,
                    history: list[FloatArray]) -> tuple[NDArray[np.int64], FloatArray]:
     """The inbox of one env at step ``t`` from scratch (the oracle of :func:`comm_kernel`):
-    ``history[s]`` (N, 4) the states at steps 0..t.  Returns the send steps ``(N, N)`` (-1 never)
+    ``history[s]`` (N, 4) the states at steps 0..t (the starting states reach every UAV in range at
+    once, without loss: the pre-flight exchange).  Returns the send steps ``(N, N)`` (-1 never)
     and the last messages heard ``(N, N, 4)`` (x, y, vx, vy)."""
     N = states.shape[0]
     heard_t = np.full((N, N), _NEVER, np.int64)
     heard = np.zeros((N, N, 4))
     recv, send = np.meshgrid(np.arange(N), np.arange(N), indexing="ij")
-    for s in range(0, t - cfg.comm_delay + 1):
+
+    def message(s: int) -> tuple[FloatArray, NDArray[np.bool_]]:
+        """The messages sent at step s and which pairs were in range then."""
         x = np.asarray(history[s], float)
         x = np.stack([x[:, 0], x[:, 1], x[:, 2] * np.cos(x[:, 3]), x[:, 2] * np.sin(x[:, 3])], -1)
         d = np.hypot(x[None, :, 0] - x[:, None, 0], x[None, :, 1] - x[:, None, 1])
-        arrive = (recv != send) & (d <= cfg.comm_range)
-        if cfg.comm_loss > 0:
+        return x, (recv != send) & (d <= cfg.comm_range)
+
+    for s in [-1, *range(t - cfg.comm_delay + 1)]:
+        x, arrive = message(max(s, 0))
+        if s >= 0 and cfg.comm_loss > 0:  # s = -1: the pre-flight exchange of the starting states, lossless
             arrive &= loss_uniform_reference(np.uint64(key), s, send, recv) >= cfg.comm_loss
-        heard_t = np.where(arrive, s, heard_t)
+        heard_t = np.where(arrive, max(s, 0), heard_t)
         heard = np.where(arrive[..., None], x[None, :, :], heard)
     return heard_t, heard
 

@@ -1,15 +1,17 @@
 """The README's communication table: policies against communication range, delay and loss.
 
     python scripts/comm_table.py [--policies mpc,pursuit,sb3:baselines/models/ppo_formation/model.zip]
-                                 [--sizes 8,16] [--seeds 3] [--settings all] [--workers 2]
+                                 [--sizes 8,16] [--seeds 3] [--settings table] [--workers 2]
                                  [--out comm_table.jsonl]
 
 Settings: delay {0, 1, 2, 4} and loss {0, 0.1, 0.3} at infinite range, range {inf, 200, 100} m at no
-delay and no loss (``none`` is the shared zero setting).  Each row of ``--out`` is one episode; the
-table prints, per layout, team size, policy and setting: separation violations (pair-steps closer
-than d1) / UAV-steps inside obstacles, both summed over the seeds, / the lowest inside fraction /
-the mean return.  The learned policy was trained without communication: it reads the observation
-without the age block (:func:`formation_env.comm.own_features`), its neighbour slots the messages heard.
+delay and no loss (``none`` is the shared zero setting); ``--settings all`` adds the edges of the
+distributed MPC's target range (loss 0.2, range 150 m, and all three limits at once with delay 2).
+Each row of ``--out`` is one episode; the table prints, per layout, team size, policy and setting:
+separation violations (pair-steps closer than d1) / UAV-steps inside obstacles, both summed over the
+seeds, / the lowest inside fraction / the mean return.  The learned policy was trained without
+communication: it reads the observation without the age block
+(:func:`formation_env.comm.own_features`), its neighbour slots the messages heard.
 Rows already in ``--out`` are not run again, so an interrupted run resumes.
 """
 
@@ -32,7 +34,12 @@ SETTINGS: dict[str, dict[str, Any]] = {
     "loss 0.3": {"comm_loss": 0.3},
     "range 200": {"comm_range": 200.0},
     "range 100": {"comm_range": 100.0},
+    # The edges of the distributed MPC's target range (the named presets), not columns of the README table.
+    "loss 0.2": {"comm_loss": 0.2},
+    "range 150": {"comm_range": 150.0},
+    "all three": {"comm_delay": 2, "comm_loss": 0.2, "comm_range": 150.0},
 }
+TABLE = ("none", "delay 1", "delay 2", "delay 4", "loss 0.1", "loss 0.3", "range 200", "range 100")
 LAYOUTS = {"paper_passage": "paper_passage", "three_gates": "scripts/scenarios/three_gates.json"}
 LEARNED = "sb3:baselines/models/ppo_formation/model.zip"
 
@@ -97,14 +104,15 @@ def main() -> None:
     p.add_argument("--policies", default=f"mpc,pursuit,{LEARNED}")
     p.add_argument("--sizes", default="8,16")
     p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--settings", default="all", help="comma-separated names of SETTINGS, or all")
+    p.add_argument("--settings", default="table",
+                   help="comma-separated names of SETTINGS, or table (the README's columns) or all")
     p.add_argument("--layouts", default=",".join(LAYOUTS))
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", default="comm_table.jsonl")
     p.add_argument("--print-only", action="store_true", help="print the table of --out, run nothing")
     a = p.parse_args()
     policies, sizes = a.policies.split(","), [int(s) for s in a.sizes.split(",")]
-    settings = list(SETTINGS) if a.settings == "all" else a.settings.split(",")
+    settings = {"all": list(SETTINGS), "table": list(TABLE)}.get(a.settings) or a.settings.split(",")
     unknown = [s for s in settings if s not in SETTINGS]
     if unknown:
         p.error(f"unknown settings {unknown}; choose from {list(SETTINGS)}")

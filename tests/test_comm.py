@@ -146,8 +146,9 @@ def test_delay_a_message_arrives_delay_steps_later_with_its_age() -> None:
     for t in range(5):
         heard_t, heard = inboxes[t][0][0], inboxes[t][1][0]
         ob = observations[t][0, 0]
-        if t < 2:
-            assert heard_t[0, 1] == -1 and np.all(ob[o_nb:o_nb + 5] == 0)  # not heard yet: empty slot
+        if t < 2:  # only the pre-flight exchange's starting state so far, aged t
+            assert heard_t[0, 1] == 0 and heard[0, 1, 1] == 0.0
+            assert ob[o_nb + 4] == 1.0 and ob[o_a] == np.float32(t / max_age(cfg)) and ob[o_nb + 1] == 0.0
         else:
             assert heard_t[0, 1] == t - 2 and heard[0, 1, 1] == 10.0 * (t - 2)
             assert ob[o_nb + 4] == 1.0 and ob[o_a] == np.float32(2 / max_age(cfg))
@@ -178,8 +179,8 @@ def test_loss_drops_exactly_the_messages_whose_draw_is_below_the_loss() -> None:
     traj = _line(40, 20.0)
     inboxes, _ = _run(cfg, traj, [99])
     arrived = [t for t in range(40) if inboxes[t][0][0][0, 1] == t]
-    want = [t for t in range(40) if loss_uniform(np.uint64(99), t, 1, 0) >= 0.6]
-    assert arrived == want and 5 < len(want) < 30
+    want = [t for t in range(1, 40) if loss_uniform(np.uint64(99), t, 1, 0) >= 0.6]
+    assert arrived == [0, *want] and 5 < len(want) < 30  # the pre-flight exchange (step 0) is never lost
 
 
 # --------------------------------------------------------------------------- env
@@ -193,7 +194,9 @@ def test_default_path_has_no_comm_state_and_keeps_the_observation_size() -> None
     env = formation_env.parallel_env(num_uavs=4, comm_delay=1)
     obs, _ = env.reset(seed=0)
     assert obs["uav_0"].shape == (136 + 7,) and env.observation_space("uav_0").contains(obs["uav_0"])
-    assert np.all(obs["uav_0"][observation_offsets(env.cfg)["o"][0]::5][:3] == 0)  # nothing heard at step 0
+    o_nb, o_a = observation_offsets(env.cfg)["o"][0], observation_offsets(env.cfg)["a"][0]
+    assert np.all(obs["uav_0"][o_nb + 4:o_nb + 5 * 3:5] == 1)  # the pre-flight exchange: all 3 heard at step 0
+    assert np.all(obs["uav_0"][o_a:o_a + 7] == 0)  # aged 0
 
 
 def test_communication_changes_no_layout_and_is_deterministic_under_seed() -> None:
@@ -349,3 +352,36 @@ def test_the_one_learner_view_flies_the_others_on_the_slots() -> None:
     for _ in range(5):
         obs, *_ = env.step(np.zeros(2, np.float32))
     assert env.others_policy.messages is not None and not env.others_policy._reads_messages(3)
+
+
+def test_rank_order_equals_nearest_first_with_ties() -> None:
+    from formation_env.comm import _rank_order
+    from formation_env.primitives import nearest_first
+
+    rng = np.random.default_rng(3)
+    for m in range(0, 9):
+        for _ in range(20):
+            dist = rng.integers(0, 4, m).astype(float)  # many ties
+            want, got = np.zeros(max(m, 1), np.int64), np.zeros(max(m, 1), np.int64)
+            assert nearest_first(dist, m, m, want) == _rank_order(dist, m, got) == m
+            assert np.array_equal(got[:m], want[:m]) and np.array_equal(got[:m], np.argsort(dist, kind="stable"))
+
+
+def test_age_margin_is_a_softer_tier_than_the_separation() -> None:
+    """Against one plan of margin om: inside d_safe + om only, a step costs age_margin_weight of a
+    hard violation; inside d_safe it costs the full hard penalty as well (docs/model.md §Communication)."""
+    from baselines.uav_mpc import constraint_weights, pair_obstacle_terms
+
+    cfg, st = FormationConfig(), UAVMPCSettings()
+    HP, d_safe = cfg.HP_uav, cfg.d1 + st.separation_margin
+    traj = np.zeros((1, 1, HP, 4))
+    tw = constraint_weights(HP)
+    for d, base in ((d_safe + 4.0, False), (d_safe - 2.0, True)):
+        others = np.zeros((1, HP, 1, 2))
+        others[0, 0, 0] = (d, 0.0)  # near at the first predicted step only
+        others[0, 1:, 0] = (1e3, 0.0)
+        for kernel in (True, False):
+            got = pair_obstacle_terms(traj, others, None, cfg, st, use_kernel=kernel, margins=np.array([[10.0]]))
+            soft = st.age_margin_weight * st.w_hard * tw[0] * (1 + (d_safe + 10.0 - d) / d_safe)
+            hard = st.w_hard * tw[0] * (1 + (d_safe - d) / d_safe) if base else 0.0
+            np.testing.assert_allclose(got["J_sep"][0, 0], soft + hard, rtol=1e-12)

@@ -694,7 +694,8 @@ class MPCPolicy:
             return UAVProblem(dec["own"], structure, others)
         margin = None
         own_plan = self.channel.own_plans(dec["structure"][:, 0])
-        if self._reads_messages(len(dec["v"])):  # plans as received, aged, extrapolated (docs/model.md §Communication)
+        if self._reads_messages(len(dec["v"])) and self.messages.t > 0:  # plans as received, aged, extrapolated
+            # (docs/model.md §Communication; at the first step no plan is sent yet: the slots' pre-flight states)
             plans, margin = self.messages.receive(dec, self.inbox(), own_plan, cfg.d1 + cfg.d2 + st.neighbour_margin,
                                                   st.max_neighbours, st.age_margin)
         elif comm_enabled(cfg):  # no inbox: the heard states flown straight on, margins by age

@@ -125,11 +125,13 @@ class UAVMPCSettings:
     #: limits, docs/model.md §Communication): the sender has replanned age + 1 times since it made the
     #: plan, each time within ``consistency`` of the last (2.5 m gave violations at N = 16 with delay 1).
     age_margin: float = 5.0
-    #: A plan's age margin is a softer tier of the separation constraint: a step closer than
-    #: ``d1 + separation_margin + margin`` but not closer than ``d1 + separation_margin`` costs this
-    #: fraction of ``w_hard`` (docs/model.md §Communication: with one weight for both, a crowded,
-    #: infeasible search traded one predicted collision for several margin violations).
-    age_margin_weight: float = 0.1
+    #: A plan's age margin is a soft tier above the separation constraint: a step closer than
+    #: ``d1 + separation_margin + margin`` costs this fraction of ``w_hard`` (about J_col's scale at 0.02),
+    #: one closer than ``d1 + separation_margin`` the full ``w_hard`` as well (docs/model.md §Communication:
+    #: with one weight for both, the crowded, infeasible searches of the gathering phase traded a predicted
+    #: collision for a few margin violations; 0.1 and 1.0 gave 8 and 7 violations on paper_passage, 16 UAVs,
+    #: delay 2, seed 1, 0.02 none).
+    age_margin_weight: float = 0.02
 
     def __post_init__(self) -> None:
         bad = [k for k in ("neighbour_margin", "separation_margin", "obstacle_margin", "consistency",

@@ -5,7 +5,9 @@ Each step ``t`` every UAV broadcasts a message: its state ``(x, y, v, alpha)`` a
 ``t + comm_delay`` if ``|p_i(t) - p_j(t)| <= comm_range`` at send time and it is not lost
 (probability ``comm_loss``, independent per sender, receiver and step).  Each UAV keeps the last
 message received from each other UAV (its *inbox*: the state and the send step); the age of a
-message is ``now - send step``.  A neighbour slot of the observation shows the last message
+message is ``now - send step``.  At reset the starting states reach every UAV in range at once,
+without loss (the pre-flight exchange), so that nobody starts blind while the first messages are due.
+A neighbour slot of the observation shows the last message
 (position and velocity relative to the receiver's true state now) and its age (the ``a`` block,
 present only with communication, in units of :func:`max_age`); messages older than
 :func:`max_age` steps (:data:`AGE_HORIZON` steps after they arrived) and UAVs never heard from

@@ -184,8 +184,8 @@ def _rank_order(dist, m, order):
 def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs):
     """One communication step of the envs whose mode is not 0 (2: a new episode, inboxes emptied,
     then the pre-flight exchange): send at step ``t[b]``, deliver what was sent ``comm_delay`` steps
-    ago, and rewrite the neighbour slots and the age block of ``obs`` (B, N, D) from the inboxes, in
-    one pass over each receiver's inbox.  ``lim``: the position and the velocity bounds of the observation."""
+    ago, and rewrite the neighbour slots and the age block of ``obs`` (B, N, D) from the inboxes.
+    ``lim``: the position and the velocity bounds of the observation."""
     R1, N = sent.shape[1] - 1, states.shape[1]  # the ring length is a power of 2
     rng2 = p[_P_RANGE] * p[_P_RANGE]
     loss, delay, H = p[_P_LOSS], int(p[_P_DELAY]), int(p[_P_H])
@@ -211,14 +211,23 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs):
                 for j in range(N):
                     ht[i, j] = tb if i != j and _in_range(now, i, j, rng2) else -1
         s = tb - delay
-        due = ring[s & R1]  # the messages sent at s, due now
+        if s >= 0:  # deliver the messages sent at s, due now; each pair's range once (it is symmetric)
+            due = ring[s & R1]
+            for i in range(N):
+                for j in range(i + 1, N):
+                    if _in_range(due, i, j, rng2):
+                        if loss == 0.0:
+                            ht[i, j] = ht[j, i] = s
+                        else:  # both directions' draws together
+                            u_ij, u_ji = loss_uniform(key[b], s, j, i), loss_uniform(key[b], s, i, j)
+                            if u_ij >= loss:
+                                ht[i, j] = s
+                            if u_ji >= loss:
+                                ht[j, i] = s
         for i in range(N):
             px, py, vx, vy, c, sn = x[i, 0], x[i, 1], now[i, 2], now[i, 3], cs[i], sns[i]
             m = 0
             for j in range(N):
-                if s >= 0 and j != i and _in_range(due, i, j, rng2) and (
-                        loss == 0.0 or loss_uniform(key[b], s, j, i) >= loss):
-                    ht[i, j] = s
                 hs = ht[i, j]
                 if hs >= 0 and tb - hs <= H:
                     q = hs & R1

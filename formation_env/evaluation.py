@@ -12,7 +12,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import pickle
 import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,9 +24,12 @@ import numpy as np
 from numba.core import event as numba_event
 from numpy.typing import NDArray
 
+from .config import FormationConfig
 from .costs import UAV_TERMS, structure_obstacle_areas
 from .dynamics import SA, SB
 from .formation_v0 import FormationEnv
+from .plan import Progress
+from .plan import _context as worker_context
 from .policy import Policy, PolicyFactory, resolve_policy
 from .scenarios import scenario_to_dict
 
@@ -187,7 +193,7 @@ def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     """Means over episodes (booleans as rates; gather_steps over gathered episodes)."""
     out: dict[str, Any] = {"episodes": len(episodes)}
     for k, v in episodes[0].items():
-        if k == "seed":
+        if k in ("seed", "level"):
             continue
         if k == "cost_terms":
             out[k] = {t: float(np.mean([e[k][t] for e in episodes])) for t in v}
@@ -206,58 +212,172 @@ def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
 
 def evaluate(policy: Policy | PolicyFactory, scenario: Any = "paper_passage", episodes: int = 1, seed: int = 0,
              out: str | Path | None = None, video: bool = False, plots: bool = True,
-             progress: bool = False, name: str | None = None, **env_kwargs: Any) -> dict[str, Any]:
+             progress: bool = False, name: str | None = None, workers: int = 1,
+             levels: Sequence[int] | None = None, **env_kwargs: Any) -> dict[str, Any]:
     """Evaluate ``policy`` (a :class:`Policy`, or a factory ``env -> Policy`` called with the
     env built here, e.g. ``baselines.policies.policy_factory("mpc")``) on a scenario.
 
-    Seeds are ``seed, seed+1, ...``.  ``name`` labels the results (default: the
-    policy's class name).  Writes ``out/metrics.json``; with ``video`` a GIF (or
-    MP4 if imageio-ffmpeg is installed) of the first episode; with ``plots`` PNG
-    figures (see :mod:`formation_env.plots`).  Returns the metrics dict.
+    Seeds are ``seed, seed+1, ...``.  ``levels`` (a family's level seeds, one per episode): episode
+    ``e`` flies level ``levels[e]`` alone, so that every episode is a different, known layout (else a
+    family's reset draws its level from the pool).  ``workers > 1`` runs the episodes in that many
+    processes, each with its own env and policy (``policy`` must then pickle); every episode's
+    metrics are those of ``workers=1`` but for the timings.  ``name`` labels the results (default:
+    the policy's class name).  Writes ``out/metrics.json``; with ``video`` a GIF (or MP4 if
+    imageio-ffmpeg is installed) of the first episode; with ``plots`` PNG figures (see
+    :mod:`formation_env.plots`).  ``progress``: a bar on stderr.  Returns the metrics dict.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes!r}")
-    render_mode = "rgb_array" if video else None
-    env = FormationEnv(scenario, render_mode=render_mode, render_camera="overview" if video else "follow",
-                       **env_kwargs)
-    try:
-        pol = resolve_policy(policy, env)
-    except BaseException:
-        env.close()
-        raise
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    if levels is not None:
+        levels = [int(v) for v in levels]
+        if len(levels) != episodes:
+            raise ValueError(f"levels gives one level per episode: {len(levels)} levels for {episodes} episodes")
+    runner = _EpisodeRunner(policy, scenario, video, env_kwargs)
+    env, pol = runner.open(None if levels is None else levels[0])  # checks the env keywords and the policy
     name = name or type(pol).__name__
-    eps, first = [], None
-    for e in _progress(range(episodes), progress, f"{name} on {env.scenario.name}"):
-        m, rec = run_episode(env, pol, seed + e, video_every=2 if (video and e == 0) else 0)
-        eps.append(m)
-        first = first or rec
-    env.close()
-    result = {
-        "scenario": env.scenario.name,
-        "scenario_spec": _jsonable(scenario_to_dict(env.scenario)),
-        "policy": name,
-        "config": _jsonable(dataclasses.asdict(env.cfg)),
-        "metric_definitions": EPISODE_METRICS,
-        "episodes": eps,
-        "summary": summarize(eps),
-    }
+    jobs = [(e, seed + e, None if levels is None else levels[e], bool(e == 0 and (video or plots)))
+            for e in range(episodes)]
+    workers = min(workers, episodes)
+    if workers > 1 and levels is None:
+        env.episodes.prepare()  # plan a pool's missing levels once (disk cache), not once per worker
+    meta = {"scenario": env.scenario.name, "scenario_spec": _jsonable(scenario_to_dict(env.scenario)),
+            "config": _jsonable(dataclasses.asdict(env.cfg))}
+    if levels is not None:
+        meta["scenario_spec"]["random_pool"] = levels
+    bar = progress_bar(episodes, f"{name} on {env.scenario.name}", progress)
+    try:
+        done = _run_serial(runner, jobs, bar) if workers == 1 else _run_parallel(runner, jobs, workers, bar)
+    finally:
+        bar.close()
+        runner.close()
+    eps = [m for m, _ in done]
+    if levels is not None:
+        for m, lvl in zip(eps, levels, strict=True):
+            m["level"] = lvl
+    result = {**meta, "policy": name, "metric_definitions": EPISODE_METRICS, "episodes": eps,
+              "summary": summarize(eps)}
+    if levels is not None:
+        result["levels"] = levels
     if out is not None:
-        _write_outputs(Path(out), result, first, env, video, plots)
+        _write_outputs(Path(out), result, done[0][1], env.metadata["render_fps"], env.cfg, video, plots)
     return result
 
 
-def _write_outputs(out: Path, result: dict[str, Any], rec: EpisodeRecord | None, env: FormationEnv,
-                   video: bool, plots: bool) -> None:
+#: Per-episode keys that are timings (differ between runs; everything else is a function of the seed).
+TIMING_METRICS = ("policy_ms_per_step", "env_ms_per_step", "compile_ms")
+
+
+class _EpisodeRunner:
+    """Runs episodes ``(index, seed, level, keep_record)`` with its own env and policy, built on
+    first use (in a worker process: there); one env per level when levels are given."""
+
+    def __init__(self, policy: Policy | PolicyFactory, scenario: Any, video: bool, env_kwargs: dict[str, Any]) -> None:
+        self.policy, self.scenario, self.video, self.env_kwargs = policy, scenario, video, env_kwargs
+        self._env: FormationEnv | None = None
+        self._pol: Policy | None = None
+        self._level: int | None = None
+
+    def __getstate__(self) -> dict[str, Any]:  # a worker builds its own env and policy
+        return {**self.__dict__, "_env": None, "_pol": None, "_level": None}
+
+    def open(self, level: int | None) -> tuple[FormationEnv, Policy]:
+        """The env (for ``level``, if given) and the policy built for it."""
+        if self._env is not None and level == self._level:
+            return self._env, self._pol  # type: ignore[return-value]
+        self.close()
+        kw = dict(self.env_kwargs)
+        if level is not None:
+            kw["random_pool"] = (level,)
+        env = FormationEnv(self.scenario, render_mode="rgb_array" if self.video else None,
+                           render_camera="overview" if self.video else "follow", **kw)
+        try:
+            self._pol = resolve_policy(self.policy, env)
+        except BaseException:
+            env.close()
+            raise
+        self._env, self._level = env, level
+        return env, self._pol
+
+    def run(self, job: tuple[int, int, int | None, bool]) -> tuple[dict[str, Any], EpisodeRecord | None]:
+        index, seed, level, keep = job
+        env, pol = self.open(level)
+        m, rec = run_episode(env, pol, seed, video_every=2 if (self.video and index == 0) else 0)
+        return m, rec if keep else None
+
+    def close(self) -> None:
+        if self._env is not None:
+            self._env.close()
+        self._env = self._pol = self._level = None
+
+
+def _run_serial(runner: _EpisodeRunner, jobs: list, bar: Any) -> list[tuple[dict[str, Any], EpisodeRecord | None]]:
+    done = []
+    for job in jobs:
+        done.append(runner.run(job))
+        bar.update()
+    return done
+
+
+_WORKER: _EpisodeRunner | None = None
+
+
+def _worker_init(runner: _EpisodeRunner) -> None:
+    global _WORKER
+    runner.env_kwargs.setdefault("plan_workers", 0)  # no process pools inside a worker
+    _WORKER = runner
+
+
+def _worker_run(job: tuple[int, int, int | None, bool]) -> tuple[dict[str, Any], EpisodeRecord | None]:
+    assert _WORKER is not None
+    return _WORKER.run(job)
+
+
+def _run_parallel(runner: _EpisodeRunner, jobs: list, workers: int,
+                  bar: Any) -> list[tuple[dict[str, Any], EpisodeRecord | None]]:
+    """The jobs in ``workers`` processes (forked where safe, else spawned), results in job order."""
+    try:
+        pickle.dumps(runner)
+    except Exception as e:
+        raise TypeError(f"workers > 1 needs a picklable policy or factory (e.g. baselines.policies.policy_factory"
+                        f"(spec)), got {type(runner.policy).__name__}: {e}") from None
+    runner.close()  # the main process's env is not needed while the workers run
+    done: dict[int, tuple[dict[str, Any], EpisodeRecord | None]] = {}
+    with ProcessPoolExecutor(workers, mp_context=worker_context(), initializer=_worker_init,
+                             initargs=(runner,)) as pool:
+        futures = {pool.submit(_worker_run, job): job[0] for job in jobs}
+        for f in as_completed(futures):
+            done[futures[f]] = f.result()
+            bar.update()
+    return [done[i] for i in range(len(jobs))]
+
+
+def progress_bar(total: int, desc: str, enabled: bool = True) -> Any:
+    """A bar with ``update()`` / ``close()`` on stderr: tqdm when installed, else a plain line
+    (:class:`formation_env.plan.Progress`); a silent one when not ``enabled``."""
+    if enabled:
+        try:
+            from tqdm.auto import tqdm
+
+            return tqdm(total=total, desc=desc, unit="episode")
+        except ImportError:
+            pass
+    return Progress(total, desc, enabled)
+
+
+def _write_outputs(out: Path, result: dict[str, Any], rec: EpisodeRecord | None, fps: int,
+                   cfg: FormationConfig, video: bool, plots: bool) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(result, indent=2))
     if rec is None:
         return
     if video and rec.frames:
-        write_video(rec.frames, out / "episode", fps=env.metadata["render_fps"])
+        write_video(rec.frames, out / "episode", fps=fps)
     if plots:
         from .plots import plot_episode
 
-        plot_episode(rec, env.cfg, out, title=f"{result['policy']} on {result['scenario']}")
+        plot_episode(rec, cfg, out, title=f"{result['policy']} on {result['scenario']}")
 
 
 def write_video(frames: list[NDArray[np.uint8]], stem: Path, fps: int = 20) -> Path:
@@ -300,14 +420,3 @@ def _fmt(v: Any) -> str:
 
 def _jsonable(x: Any) -> Any:
     return json.loads(json.dumps(x, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
-
-
-def _progress(it: Any, enabled: bool, desc: str) -> Any:
-    if not enabled:
-        return it
-    try:
-        from tqdm.auto import tqdm
-
-        return tqdm(it, desc=desc)
-    except ImportError:
-        return it

@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 import shapely
 
-from baselines.policies import RandomPolicy, policy_factory
+from baselines.policies import RandomPolicy, make_policy, policy_factory
 from formation_env.costs import UAV_TERMS
-from formation_env.evaluation import EPISODE_METRICS, evaluate, run_episode, summarize
+from formation_env.evaluation import EPISODE_METRICS, TIMING_METRICS, evaluate, run_episode, summarize
+from formation_env.families import TEST_LEVELS_START
 from formation_env.formation_v0 import FormationEnv
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -144,3 +145,47 @@ def test_cli_evaluates_a_family_on_held_out_levels_by_default(tmp_path: Path) ->
 
     assert pool() == [1_000_000, 1_000_001]  # the test split, one level per episode
     assert pool("--split", "train", "--num-levels", "3") == [0, 1, 2]
+
+
+def _no_timings(episodes: list[dict]) -> list[dict]:
+    return [{k: v for k, v in e.items() if k not in TIMING_METRICS} for e in episodes]
+
+
+def test_workers_give_the_serial_results() -> None:
+    serial = evaluate(policy_factory("random"), CROWDED, episodes=3, seed=4)
+    parallel = evaluate(policy_factory("random"), CROWDED, episodes=3, seed=4, workers=2)
+    assert [e["seed"] for e in parallel["episodes"]] == [4, 5, 6]
+    assert _no_timings(parallel["episodes"]) == _no_timings(serial["episodes"])
+    assert len({e["return_mean"] for e in serial["episodes"]}) == 3  # the seeds matter: a real comparison
+    with pytest.raises(TypeError, match="picklable"):
+        evaluate(lambda env: RandomPolicy(env.cfg), CROWDED, episodes=2, workers=2)
+    with pytest.raises(ValueError, match="workers"):
+        evaluate(policy_factory("random"), CROWDED, workers=0)
+
+
+def test_one_level_per_episode_flies_each_level_alone_in_any_worker() -> None:
+    lv = [TEST_LEVELS_START + 3, TEST_LEVELS_START + 5]
+    res = evaluate(policy_factory("pursuit"), "random", episodes=2, seed=1, levels=lv, workers=2, max_cycles=5)
+    assert res["levels"] == lv == [e["level"] for e in res["episodes"]]
+    assert res["scenario_spec"]["random_pool"] == lv
+    for e, lvl in zip(res["episodes"], lv, strict=True):  # the same episode as an env holding that level only
+        env = FormationEnv("random", random_pool=(lvl,), max_cycles=5)
+        ref, _ = run_episode(env, make_policy("pursuit", env), seed=e["seed"])
+        assert _no_timings([ref]) == _no_timings([{k: v for k, v in e.items() if k != "level"}])
+        assert env.layout.name == f"random[{lvl}]"
+    with pytest.raises(ValueError, match="one level per episode"):
+        evaluate(policy_factory("pursuit"), "random", episodes=3, levels=lv)
+
+
+def test_cli_runs_workers_one_level_each_and_silences_progress(tmp_path: Path) -> None:
+    cmd = [sys.executable, str(ROOT / "scripts" / "evaluate.py"), "--policy", "random", "--scenario", "random",
+           "--episodes", "2", "--max-cycles", "4", "--level-per-episode", "--start-level", "7", "--workers", "2",
+           "--no-progress", "--no-plots", "--out", str(tmp_path)]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "episode/s" not in r.stderr and "it/s" not in r.stderr
+    assert json.loads((tmp_path / "metrics.json").read_text())["levels"] == [TEST_LEVELS_START + 7,
+                                                                               TEST_LEVELS_START + 8]
+    bad = subprocess.run(cmd[:4] + ["--scenario", "paper_passage", "--level-per-episode"], capture_output=True,
+                         text=True, timeout=120)
+    assert bad.returncode == 2 and "needs a scenario family" in bad.stderr

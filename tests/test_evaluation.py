@@ -9,13 +9,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.stats as scipy_stats
 import shapely
 
 from baselines.policies import RandomPolicy, make_policy, policy_factory
 from formation_env.costs import UAV_TERMS
 from formation_env.evaluation import EPISODE_METRICS, TIMING_METRICS, evaluate, run_episode, summarize
-from formation_env.families import TEST_LEVELS_START
+from formation_env.families import TEST_LEVELS_START, FunctionFamily, register_family
 from formation_env.formation_v0 import FormationEnv
+from formation_env.scenario import Scenario
+from formation_env.scenarios import PASSAGE_OBSTACLES
 
 ROOT = Path(__file__).resolve().parents[1]
 BLOCK = [[140.0, -20.0], [180.0, -20.0], [180.0, 20.0], [140.0, 20.0]]
@@ -189,3 +192,122 @@ def test_cli_runs_workers_one_level_each_and_silences_progress(tmp_path: Path) -
     bad = subprocess.run(cmd[:4] + ["--scenario", "paper_passage", "--level-per-episode"], capture_output=True,
                          text=True, timeout=120)
     assert bad.returncode == 2 and "needs a scenario family" in bad.stderr
+
+
+# ---------------------------------------------------------------- reference results and learning curves
+
+sys.path.insert(0, str(ROOT / "scripts"))
+import learning_curves as lc  # noqa: E402
+import reference_results as rr  # noqa: E402
+
+MODEL = ROOT / "baselines" / "models" / "ppo_formation"
+
+
+def _gap_level(seed: int, cfg) -> Scenario:  # UAVs start inside the ellipse: positive returns from step 1
+    dy = 10.0 * (seed % 5 - 2)
+    return Scenario(name=f"gap_test[{seed}]", uav_start="line",
+                    obstacles=tuple(tuple((x, y + dy) for x, y in o) for o in PASSAGE_OBSTACLES))
+
+
+register_family(FunctionFamily("gap_test", _gap_level), replace=True)
+
+
+def _learned_root(tmp_path: Path, seeds: int = 2) -> Path:
+    """runs/ref/imitation/seed<k>/run.json with relative paths, two checkpoints (the shipped model)."""
+    for k in range(seeds):
+        d = tmp_path / "runs" / "ref" / "imitation" / f"seed{k}"
+        d.mkdir(parents=True)
+        for f in ("model.zip", "formation_sb3.json"):
+            (d / f).write_bytes((MODEL / f).read_bytes())
+        rel = f"sb3:runs/ref/imitation/seed{k}/model.zip"
+        (d / "run.json").write_text(json.dumps({
+            "row": "imitation", "seed": 10 + k, "command": f"train --seed {10 + k}", "wall_s": 60.0 * (k + 1),
+            "agent_steps": 2_000_000, "policy": rel,
+            "checkpoints": [{"agent_steps": 1_000_000, "policy": rel}, {"agent_steps": 2_000_000, "policy": rel}]}))
+    return tmp_path
+
+
+def _args(root: Path, *extra: str) -> list[str]:
+    return ["--runs-root", str(root), "--episodes", "2", "--seeds", "2", "--max-cycles", "4", "--reps", "300",
+            "--cache", str(root / "cache"), "--no-progress", *extra]
+
+
+def test_reference_table_pairs_each_episode_with_the_mpc_and_caches_cells(tmp_path: Path, monkeypatch) -> None:
+    root = _learned_root(tmp_path)
+    argv = _args(root, "--rows", "imitation,pursuit", "--sets", "gap_test,paper_passage", "--doc",
+                 str(root / "results.md"))
+    assert rr.main(argv) == 0
+    res = rr.build(rr.parse(argv))  # every cell from the cache now
+    assert list(res.table) == ["imitation", "pursuit"] and [r.seed for r in res.runs["imitation"]] == [10, 11]
+    for s in ("gap_test", "paper_passage"):
+        mpc = np.array([[e["return_mean"] for e in eps] for eps in res.episodes["mpc"][s]])
+        for row in ("imitation", "pursuit"):
+            eps = res.episodes[row][s]
+            assert [[e["seed"] for e in x] for x in eps] == [[0, 1], [1000, 1001]]
+            ratio = np.array([[e["return_mean"] for e in x] for x in eps]) / mpc
+            est = res.table[row][s]["return_fraction"]
+            assert est.value == pytest.approx(scipy_stats.trim_mean(ratio.ravel(), 0.25))
+            assert est.low <= est.value <= est.high
+    assert [e["level"] for e in res.episodes["pursuit"]["gap_test"][1]] == [TEST_LEVELS_START, TEST_LEVELS_START + 1]
+    doc = (root / "results.md").read_text()
+    assert "| imitation | 2 | 1.5 (1.0-2.0) | 2.00M |" in doc and "`train --seed 11`" in doc
+    assert "Agarwal" in doc and "--level-per-episode" in doc
+    cached = json.loads(rr.cell_path(root / "cache", "imitation", 1, "gap_test").read_text())
+    assert cached["command"].startswith("python scripts/evaluate.py --policy sb3:")
+    assert "--seed 1000 " in cached["command"]
+
+    monkeypatch.setattr(rr, "evaluate", lambda *a, **k: pytest.fail("a cached cell was evaluated again"))
+    rr.build(rr.parse(argv))
+    (root / "runs" / "ref" / "imitation" / "seed0" / "model.zip").touch()  # a retrained model: evaluated again
+    with pytest.raises(BaseException, match="evaluated again"):
+        rr.build(rr.parse(argv))
+
+
+def test_reference_scores_refuse_unpaired_or_non_positive_references() -> None:
+    ep = {"seed": 0, "level": 5, "return_mean": 10.0, "cost": 0.0, "separation_violations": 0,
+          "uav_obstacle_hits": 0, "inside_fraction": 1.0}
+    s = rr.episode_scores([ep], [{**ep, "return_mean": 20.0}])
+    assert s["return_fraction"].tolist() == [0.5] and s["safe"].tolist() == [1.0]
+    with pytest.raises(ValueError, match="unpaired"):
+        rr.episode_scores([ep], [{**ep, "level": 6}])
+    with pytest.raises(ValueError, match="<= 0"):
+        rr.episode_scores([ep], [{**ep, "return_mean": -1.0}])
+
+
+def test_a_row_another_interpreter_needs_is_evaluated_by_it(tmp_path: Path, monkeypatch) -> None:
+    """A benchmarl: row where BenchMARL is missing: the script runs itself for that row under
+    --clients-python (here a wrapper that logs and runs this interpreter) and reads its cells."""
+    root = _learned_root(tmp_path, seeds=1)
+    log = tmp_path / "calls.log"
+    wrapper = tmp_path / "python"
+    wrapper.write_text(f"#!/bin/sh\necho \"$@\" >> {log}\nexec {sys.executable} \"$@\"\n")
+    wrapper.chmod(0o755)
+    monkeypatch.setattr(rr, "needs_clients", lambda spec: spec.startswith("sb3:"))
+    argv = _args(root, "--rows", "imitation", "--sets", "paper_passage", "--seeds", "1", "--episodes", "1",
+                 "--clients-python", str(wrapper), "--doc", str(root / "r.md"))
+    assert rr.main(argv) == 0
+    calls = log.read_text().splitlines()
+    assert len(calls) == 1 and calls[0].endswith("--rows imitation --eval-only")
+    assert json.loads(rr.cell_path(root / "cache", "imitation", 0, "paper_passage").read_text())["episodes"]
+
+
+def test_learning_curves_plot_each_checkpoint_against_the_paired_mpc(tmp_path: Path) -> None:
+    root = _learned_root(tmp_path)
+    out = root / "fig" / "curves.png"
+    argv = ["--runs-root", str(root), "--scenario", "gap_test", "--episodes", "2", "--max-cycles", "4",
+            "--reps", "300", "--cache", str(root / "cache"), "--out", str(out), "--no-progress"]
+    assert lc.main(argv) == 0
+    assert out.stat().st_size > 10_000
+    data = json.loads(out.with_suffix(".json").read_text())
+    pts = data["curves"]["imitation"]
+    assert [p["agent_steps"] for p in pts] == [1e6, 2e6] and pts[0]["seeds"] == 2
+    mpc = [rr.load_cell(rr.cell_path(root / "cache", "mpc", j, "gap_test"),
+                        rr.Cell("mpc", "gap_test", j, 2, 4)) for j in (0, 1)]
+    own = [rr.load_cell(rr.cell_path(root / "cache", "imitation", j, "gap_test", "curve/1000000"),
+                        rr.Cell(f"sb3:{(root / 'runs/ref/imitation' / f'seed{j}' / 'model.zip').resolve()}",
+                                "gap_test", j, 2, 4)) for j in (0, 1)]
+    ratio = [e["return_mean"] / m["return_mean"] for o, r in zip(own, mpc, strict=True)
+             for e, m in zip(o, r, strict=True)]
+    assert pts[0]["return_fraction"][0] == pytest.approx(np.mean(ratio))
+    assert pts[0]["return_fraction"][1] <= pts[0]["return_fraction"][0] <= pts[0]["return_fraction"][2]
+    assert set(data["pursuit"]) == {"return_fraction", "cost"}

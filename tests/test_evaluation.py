@@ -166,6 +166,13 @@ def test_workers_give_the_serial_results() -> None:
         evaluate(policy_factory("random"), CROWDED, workers=0)
 
 
+def test_workers_on_a_layout_pool_give_the_serial_results() -> None:
+    kw = {"split": "test", "num_levels": 3, "max_cycles": 4}
+    serial = evaluate(policy_factory("pursuit"), "random", episodes=3, seed=2, **kw)
+    parallel = evaluate(policy_factory("pursuit"), "random", episodes=3, seed=2, workers=3, **kw)
+    assert _no_timings(parallel["episodes"]) == _no_timings(serial["episodes"])
+
+
 def test_one_level_per_episode_flies_each_level_alone_in_any_worker() -> None:
     lv = [TEST_LEVELS_START + 3, TEST_LEVELS_START + 5]
     res = evaluate(policy_factory("pursuit"), "random", episodes=2, seed=1, levels=lv, workers=2, max_cycles=5)

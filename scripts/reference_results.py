@@ -83,6 +83,7 @@ class Run:
     wall_s: float | None = None
     agent_steps: int | None = None
     checkpoints: list[dict[str, Any]] = field(default_factory=list)
+    given: str = ""  # the spec as run.json writes it
 
 
 def resolve_spec(spec: str, root: Path) -> str:
@@ -108,7 +109,8 @@ def learned_runs(runs_root: Path) -> dict[str, list[Run]]:
         ds.sort(key=lambda d: int(d["seed"]))
         rows[row] = [Run(row, int(d["seed"]), j, resolve_spec(d["policy"], runs_root), True, d.get("command", ""),
                          d.get("wall_s"), d.get("agent_steps"),
-                         [{**c, "policy": resolve_spec(c["policy"], runs_root)} for c in d.get("checkpoints", [])])
+                         [{**c, "policy": resolve_spec(c["policy"], runs_root)} for c in d.get("checkpoints", [])],
+                         d["policy"])
                      for j, d in enumerate(ds)]
     return {r: rows[r] for r in sorted(rows, key=lambda r: (LEARNED.index(r) if r in LEARNED else len(LEARNED), r))}
 
@@ -349,7 +351,7 @@ def write_doc(path: Path, table: dict, runs: dict[str, list[Run]], args: argpars
         lines += ["| seed | wall [min] | agent-steps | policy | command |", "|---|---|---|---|---|"]
         for r in rs:
             wall_min = f"{r.wall_s / 60:.1f}" if r.wall_s is not None else "-"
-            lines.append(f"| {r.seed} | {wall_min} | {_steps(r.agent_steps)} | `{_rel(r.spec)}` | "
+            lines.append(f"| {r.seed} | {wall_min} | {_steps(r.agent_steps)} | `{r.given}` | "
                          f"`{r.command}` |")
         lines.append("")
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -372,10 +374,6 @@ def curves_section(data_path: Path) -> list[str]:
             r, c = Estimate(*p["return_fraction"]), Estimate(*p["cost"])
             lines.append(f"| {row} | {_steps(p['agent_steps'])} | {r.fmt(100)} | {c.fmt()} |")
     return [*lines, ""]
-
-
-def _rel(spec: str) -> str:
-    return spec.replace(str(ROOT) + "/", "")
 
 
 # ------------------------------------------------------------------ main

@@ -57,8 +57,9 @@ class Estimate:
     level: float = 0.95
 
     def fmt(self, scale: float = 1.0, digits: int = 3) -> str:
-        """``value [low, high]`` times ``scale``, ``digits`` significant digits."""
-        v, lo, hi = (f"{scale * x:.{digits}g}" for x in (self.value, self.low, self.high))
+        """``value [low, high]`` times ``scale``, ``digits`` significant digits (whole numbers beyond them)."""
+        v, lo, hi = (f"{x:.{digits}g}" if abs(x) < 10**digits else f"{x:.0f}"
+                     for x in (scale * self.value, scale * self.low, scale * self.high))
         return f"{v} [{lo}, {hi}]"
 
 

@@ -94,3 +94,4 @@ def test_stratified_mean_interval_covers_with_unequal_tasks() -> None:
 
 def test_estimate_formats_with_a_scale() -> None:
     assert Estimate(0.8123, 0.75, 0.9).fmt(100, 3) == "81.2 [75, 90]"
+    assert Estimate(-18.456, -19.4, 0.0123).fmt(100) == "-1846 [-1940, 1.23]"

@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import FormationConfig
+from .primitives import polygon_closest, polygon_distance
 from .scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -229,7 +230,7 @@ def _check_ends(scenario: Scenario, cfg: FormationConfig) -> None:
             f"{100 * AREA_KEPT:.0f} % of its area) meets it before it can turn away or deform "
             f"(turn radius v_c0 / u_alpha_max = {sweep:.0f} m); move it, the start or the heading")
     # At the target: semi-axes of at least l1 (J_abmin's floor) and at least AREA_KEPT of the area.
-    d = np.array([_polygon_distance(np.array(scenario.target[:1]), np.array(scenario.target[1:]), o)[0]
+    d = np.array([polygon_distance(np.array(scenario.target[:1]), np.array(scenario.target[1:]), o)[0]
                   for o in scenario.obstacles])
     i = int(np.argmin(d))
     if d[i] < cfg.l1:
@@ -273,7 +274,7 @@ def _check_corridors(scenario: Scenario, cfg: FormationConfig, path: FloatArray)
     p = ref.points_at(s)
     if len(scenario.obstacles) < 2:
         return
-    d_all = np.sort(np.stack([_polygon_distance(p[:, 0], p[:, 1], o) for o in scenario.obstacles]), 0)
+    d_all = np.sort(np.stack([polygon_distance(p[:, 0], p[:, 1], o) for o in scenario.obstacles]), 0)
     c, c2 = d_all[0], d_all[1]  # a corridor has walls on both sides: the two nearest obstacles
     heading = np.arctan2(*np.diff(ref.points_at(np.append(s, s[-1] + SPEED_STEP)), axis=0)[:, ::-1].T)
     theta = scenario.structure_state0(cfg)[4]
@@ -288,7 +289,7 @@ def _check_corridors(scenario: Scenario, cfg: FormationConfig, path: FloatArray)
     if not len(hit):
         return
     k = int(hit[np.argmax(need[hit] - c2[hit])])
-    d = np.array([_polygon_distance(p[k : k + 1, 0], p[k : k + 1, 1], o)[0] for o in scenario.obstacles])
+    d = np.array([polygon_distance(p[k : k + 1, 0], p[k : k + 1, 1], o)[0] for o in scenario.obstacles])
     i, j = sorted(int(m) for m in np.argsort(d)[:2]) if len(d) > 1 else (0, 0)
     raise ValueError(
         f"scenario {scenario.name!r}: the passage between obstacle {i} and obstacle {j} is about "
@@ -556,23 +557,13 @@ def _axis(pts: FloatArray, e: int, x: int, obstacles: tuple[FloatArray, ...], h:
     along = pts[min(x + w, len(pts) - 1)] - pts[max(e - w, 0)]
     along = along / max(np.hypot(*along), 1e-12)
     mid = 0.5 * (pts[e] + pts[x])
-    near = sorted((float(np.hypot(*(q - mid))), i, q) for i, q in enumerate(_closest_points(mid, obstacles)))
+    closest = [polygon_closest(mid, o) for o in obstacles]
+    near = sorted((float(np.hypot(*(q - mid))), i, q) for i, q in enumerate(closest))
     if len(near) < 2 or near[1][0] > 1.5 * near[0][0] + h:
         return along
     cross = near[1][2] - near[0][2]
     d = np.array([-cross[1], cross[0]]) / max(np.hypot(*cross), 1e-12)
     return d if d @ along >= 0 else -d
-
-
-def _closest_points(p: FloatArray, obstacles: tuple[FloatArray, ...]) -> list[FloatArray]:
-    """The closest point of each convex polygon to ``p`` (``p`` outside them)."""
-    out = []
-    for poly in obstacles:
-        a, e = poly, np.roll(poly, -1, 0) - poly
-        t = np.clip(np.einsum("ij,ij->i", p - a, e) / np.maximum(np.einsum("ij,ij->i", e, e), 1e-12), 0.0, 1.0)
-        q = a + t[:, None] * e
-        out.append(q[np.argmin(np.hypot(q[:, 0] - p[0], q[:, 1] - p[1]))])
-    return out
 
 
 def _lead(p: FloatArray, d: FloatArray, length: float, obstacles: tuple[FloatArray, ...], r_min: float) -> float:
@@ -621,21 +612,8 @@ class _Grid:
 
     def clearance(self, obstacles: tuple[FloatArray, ...]) -> tuple[FloatArray, NDArray[np.intp]]:
         """Distance [m] of each cell to the nearest obstacle (0 inside), and that obstacle."""
-        d = np.stack([_polygon_distance(self.x, self.y, o) for o in obstacles])
+        d = np.stack([polygon_distance(self.x, self.y, o) for o in obstacles])
         return d.min(0), d.argmin(0)
-
-
-def _polygon_distance(x: FloatArray, y: FloatArray, poly: FloatArray) -> FloatArray:
-    """Distance of points to a convex counter-clockwise polygon (0 inside)."""
-    out = np.full(x.shape, np.inf)
-    inside = np.ones(x.shape, bool)
-    for a, b in zip(poly, np.roll(poly, -1, 0), strict=True):
-        e = b - a
-        px, py = x - a[0], y - a[1]
-        inside &= e[0] * py - e[1] * px >= 0
-        t = np.clip((px * e[0] + py * e[1]) / max(e @ e, 1e-12), 0.0, 1.0)
-        out = np.minimum(out, np.hypot(px - t * e[0], py - t * e[1]))
-    return np.where(inside, 0.0, out)
 
 
 _MOVES = np.array([(di, dj) for di in range(-2, 3) for dj in range(-2, 3)
@@ -643,15 +621,21 @@ _MOVES = np.array([(di, dj) for di in range(-2, 3) for dj in range(-2, 3)
 
 
 @numba.njit(cache=True)
-def _dijkstra_kernel(free, weight, nx, ny, src, dst, moves):  # pragma: no cover - compiled
+def _grid_search(cell, nx, ny, src, dst, moves, widest):  # pragma: no cover - compiled
+    """Best-first search over the 16-connected grid from ``src`` until ``dst`` is settled: ``(cost, parent)``.
+
+    ``widest=False``: Dijkstra, ``cell`` the weight per metre (``inf``: blocked); a move costs its
+    length times the mean weight of its two cells.  ``widest=True``: the max-min route, ``cell`` the
+    value of each cell; ``-cost[v]`` is the largest smallest value over routes to ``v``.  A knight
+    move counts its two halves' shared cell: it must not jump a blocked (or narrow) corner."""
     n = nx * ny
-    dist = np.full(n, np.inf)
+    cost = np.full(n, np.inf)
     parent = np.full(n, -1, np.int64)
-    dist[src] = 0.0
-    heap = [(0.0, src)]
+    cost[src] = -cell[src] if widest else 0.0
+    heap = [(cost[src], src)]
     while heap:
-        d, u = heapq.heappop(heap)
-        if d > dist[u]:
+        c, u = heapq.heappop(heap)
+        if c > cost[u]:
             continue
         if u == dst:
             break
@@ -661,24 +645,29 @@ def _dijkstra_kernel(free, weight, nx, ny, src, dst, moves):  # pragma: no cover
             if vi < 0 or vj < 0 or vi >= nx or vj >= ny:
                 continue
             v = vi * ny + vj
-            # A knight move must not jump a blocked corner: its two halves' cells must be free.
-            if not free[v] or not free[(ui + moves[m, 0] // 2) * ny + uj + moves[m, 1] // 2]:
+            corner = cell[(ui + moves[m, 0] // 2) * ny + uj + moves[m, 1] // 2]
+            if widest:
+                nc = max(c, -cell[v], -corner)
+            elif cell[v] == np.inf or corner == np.inf:
                 continue
-            nd = d + math.hypot(moves[m, 0], moves[m, 1]) * 0.5 * (weight[u] + weight[v])
-            if nd < dist[v]:
-                dist[v] = nd
+            else:
+                nc = c + math.hypot(moves[m, 0], moves[m, 1]) * 0.5 * (cell[u] + cell[v])
+            if nc < cost[v]:
+                cost[v] = nc
                 parent[v] = u
-                heapq.heappush(heap, (nd, v))
-    return dist, parent
+                heapq.heappush(heap, (nc, v))
+    return cost, parent
 
 
 def _dijkstra(free: NDArray[np.bool_], weight: FloatArray, nx: int, ny: int,
               src: int, dst: int) -> tuple[FloatArray, NDArray[np.int64]]:
-    return _dijkstra_kernel(free, weight, nx, ny, np.int64(src), np.int64(dst), _MOVES)
+    """Shortest weighted route over the ``free`` cells: ``(dist, parent)`` (``inf``: unreached)."""
+    cell = np.where(free, weight, np.inf)
+    return _grid_search(cell, nx, ny, np.int64(src), np.int64(dst), _MOVES, False)
 
 
 def _clearance_at(p: FloatArray, obstacles: tuple[FloatArray, ...]) -> FloatArray:
-    return np.min([_polygon_distance(p[:, 0], p[:, 1], o) for o in obstacles], axis=0)
+    return np.min([polygon_distance(p[:, 0], p[:, 1], o) for o in obstacles], axis=0)
 
 
 def _pull_string(pts: FloatArray, clear: FloatArray, obstacles: tuple[FloatArray, ...], r_pref: float,
@@ -739,7 +728,8 @@ def _narrowest_pair(scenario: Scenario, grid: _Grid, clear: FloatArray, near_end
 
     value = np.where(near_ends & (clear > 0), np.inf, clear).ravel()
     value[[i0, i1]] = np.inf
-    best, parent = _widest_kernel(value, grid.nx, grid.ny, np.int64(i0), np.int64(i1), _MOVES)
+    cost, parent = _grid_search(value, grid.nx, grid.ny, np.int64(i0), np.int64(i1), _MOVES, True)
+    best = -cost
     if not np.isfinite(best[i1]) and best[i1] <= 0:
         return None
     cells, u = [], i1
@@ -753,7 +743,7 @@ def _narrowest_pair(scenario: Scenario, grid: _Grid, clear: FloatArray, near_end
     if len(scenario.obstacles) < 2:
         return None
     p = grid.centre(low)
-    d = np.stack([_polygon_distance(p[:, 0], p[:, 1], o) for o in scenario.obstacles], 1)  # (cells, L)
+    d = np.stack([polygon_distance(p[:, 0], p[:, 1], o) for o in scenario.obstacles], 1)  # (cells, L)
     two = np.sort(d, 1)[:, :2]
     k = int(np.argmin(two[:, 1] - two[:, 0]))  # the cell most nearly between two obstacles
     if two[k, 1] > two[k, 0] + 2 * grid.h:
@@ -761,34 +751,6 @@ def _narrowest_pair(scenario: Scenario, grid: _Grid, clear: FloatArray, near_end
     i, j = (int(m) for m in np.argsort(d[k])[:2])
     width = float(shapely.Polygon(scenario.obstacles[i]).distance(shapely.Polygon(scenario.obstacles[j])))
     return min(i, j), max(i, j), width
-
-
-@numba.njit(cache=True)
-def _widest_kernel(value, nx, ny, src, dst, moves):  # pragma: no cover - compiled
-    """Max-min route (the widest): ``best[v]`` is the largest smallest ``value`` over routes to ``v``."""
-    n = nx * ny
-    best = np.full(n, -np.inf)
-    parent = np.full(n, -1, np.int64)
-    best[src] = value[src]
-    heap = [(-value[src], src)]
-    while heap:
-        nb, u = heapq.heappop(heap)
-        if -nb < best[u]:
-            continue
-        if u == dst:
-            break
-        ui, uj = u // ny, u % ny
-        for m in range(moves.shape[0]):
-            vi, vj = ui + moves[m, 0], uj + moves[m, 1]
-            if vi < 0 or vj < 0 or vi >= nx or vj >= ny:
-                continue
-            v = vi * ny + vj
-            w = min(-nb, value[v], value[(ui + moves[m, 0] // 2) * ny + uj + moves[m, 1] // 2])
-            if w > best[v]:
-                best[v] = w
-                parent[v] = u
-                heapq.heappush(heap, (-w, v))
-    return best, parent
 
 
 def _dilate(r: NDArray[np.bool_], k: int = 1) -> NDArray[np.bool_]:

@@ -11,13 +11,20 @@ so it is compiled with the caller's flags (the simulator's ``fastmath`` and
 ``error_model``) and costs no call: switching a kernel to a primitive leaves its
 arithmetic, operation by operation, as it was.  Scalars in, scalars (or tuples) out:
 no array is allocated.  Units as in the references: m, m/s, rad, s.
+
+The last section holds the numpy form of the convex-polygon geometry (vectorised over points,
+not compiled) that the planners and the scenario's validation share: the guidance's clearance
+grid, its bottleneck axes and the start/target check (:func:`polygon_edges` and its reductions).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import numba as nb
+import numpy as np
+from numpy.typing import NDArray
 
 _inline = nb.njit(cache=True, inline="always")
 
@@ -257,3 +264,47 @@ def nearest_first(dist, n: int, k: int, order) -> int:
         if kept < k:
             kept += 1
     return kept
+
+
+# --------------------------------------------------------------------------
+# Convex polygons in numpy, vectorised over points (the planners and the validation)
+# --------------------------------------------------------------------------
+
+def polygon_edges(x, y, poly: NDArray[np.float64]) -> Iterator[tuple]:
+    """Per edge ``v -> w`` of the convex CCW polygon ``poly`` ``(V, 2)``, seen from the points
+    ``(x, y)`` [m] (arrays of one shape, or scalars): ``(v, e, t, cross, dist)``, with ``e = w - v``,
+    ``t`` in [0, 1] the projection clamped to the edge (its closest point is ``v + t e``), ``cross``
+    as :func:`edge_cross` (> 0 left of the edge: inside for every edge) and ``dist`` [m] the
+    distance to that closest point.  The one numpy definition behind the reductions below."""
+    for v, w in zip(poly, np.roll(poly, -1, 0), strict=True):
+        e = w - v
+        rx, ry = x - v[0], y - v[1]
+        t = np.clip((rx * e[0] + ry * e[1]) / max(e @ e, 1e-12), 0.0, 1.0)
+        yield v, e, t, e[0] * ry - e[1] * rx, np.hypot(rx - t * e[0], ry - t * e[1])
+
+
+def polygon_distance(x, y, poly: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Distance [m] of the points ``(x, y)`` to the convex CCW polygon ``poly`` (0 inside or on it)."""
+    out = np.full(np.shape(x), np.inf)
+    inside = np.ones(np.shape(x), bool)
+    for _, _, _, cross, dist in polygon_edges(x, y, poly):
+        inside &= cross >= 0
+        out = np.minimum(out, dist)
+    return np.where(inside, 0.0, out)
+
+
+def polygon_closest(p: NDArray[np.float64], poly: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The point ``(2,)`` of the boundary of the convex CCW polygon ``poly`` closest to ``p`` ``(2,)``
+    (the first of equally close edges wins)."""
+    best, q = math.inf, p
+    for v, e, t, _, _ in polygon_edges(p[0], p[1], poly):
+        c = v + t * e
+        dist = np.hypot(c[0] - p[0], c[1] - p[1])  # the candidate's own distance: at a vertex both edges tie
+        if dist < best:
+            best, q = dist, c
+    return q
+
+
+def polygon_contains(p: NDArray[np.float64], poly: NDArray[np.float64]) -> bool:
+    """Whether ``p`` ``(2,)`` lies strictly inside the convex CCW polygon ``poly`` (its boundary excluded)."""
+    return all(cross > 0 for _, _, _, cross, _ in polygon_edges(p[0], p[1], poly))

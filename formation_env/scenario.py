@@ -1,7 +1,7 @@
 """The :class:`Scenario` value type (docs/model.md §Scenarios): where the structure starts, where it
 goes, the obstacles and how the UAVs start, each field validated once, at construction.
 
-A plain value: this module imports only the config and the geometry, so every layer (guidance,
+A plain value: this module imports only the config, the geometry and the primitives, so every layer (guidance,
 the planner, the layout generators, the registry of families in :mod:`formation_env.families`)
 can import it without importing the others.
 """
@@ -28,6 +28,7 @@ from .config import (
     check_real,
 )
 from .geometry import as_convex_polygon, pack_polygons
+from .primitives import polygon_contains
 
 FloatArray = NDArray[np.float64]
 UAV_START_MODES = ("line", "scattered")
@@ -223,8 +224,7 @@ def _check_outside(key: str, point: tuple[float, float], obstacles: tuple[FloatA
     start in collision, or aim where it cannot be clear); the boundary is allowed."""
     p = np.asarray(point)
     for i, v in enumerate(obstacles):
-        e, r = np.roll(v, -1, axis=0) - v, p - v
-        if np.all(e[:, 0] * r[:, 1] - e[:, 1] * r[:, 0] > 0):  # left of every edge of a CCW polygon
+        if polygon_contains(p, v):
             raise ValueError(f"{key} must lie outside every obstacle, got {key}={point} inside obstacle {i}")
 
 

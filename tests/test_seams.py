@@ -14,15 +14,14 @@ from typing import Any
 
 import numpy as np
 import pytest
+from _compare import step_alongside
 
 import formation_env
 from baselines.uav_mpc import UAVMPC, UAVMPCSettings, UAVProblem, constraint_weights, dmpc_terms
 from formation_env import guidance, structure_mpc
 from formation_env.config import FormationConfig
 from formation_env.costs import J_c, J_constraint, horizon_weights
-from formation_env.formation_v0 import INFO_KEYS
 from formation_env.scenarios import make_scenario
-from formation_env.vector import FormationVectorEnv
 
 # --------------------------------------------------------------------------
 # Vector env == ParallelEnv, on episodes that terminate and episodes that truncate
@@ -30,10 +29,6 @@ from formation_env.vector import FormationVectorEnv
 
 #: A target 200 m ahead: the structure plan reaches it at step 16 (paper_gathering's obstacles).
 NEAR_TARGET = {"target": (200.0, 0.0), "num_uavs": 3}
-
-
-def _stack(d: dict[str, Any], agents: list[str]) -> np.ndarray:
-    return np.stack([np.asarray(d[a]) for a in agents])
 
 
 @pytest.mark.parametrize(("max_cycles", "ending"), [(60, "terminated"), (10, "truncated")])
@@ -44,44 +39,17 @@ def test_vector_env_equals_parallel_env_on_episodes_that_reach_the_target_or_tru
     step limit truncates."""
     scen = make_scenario("paper_gathering").with_(max_cycles=max_cycles, **NEAR_TARGET)
     B, seed = 2, 5
-    v = FormationVectorEnv(B, scenario=scen)
-    envs = [formation_env.parallel_env(scen) for _ in range(B)]
-    obs, infos = v.reset(seed=seed)
-    for k, e in enumerate(envs):
-        o, _ = e.reset(seed=seed + k)
-        assert np.array_equal(obs[k], _stack(o, e.possible_agents))
-    reach = envs[0].plan.reached_step  # None: not within the plan's max_cycles steps
+    e = formation_env.parallel_env(scen)
+    e.reset(seed=seed)
+    reach = e.plan.reached_step  # None: not within the plan's max_cycles steps
     assert (reach is not None) == (ending == "terminated"), reach
     length = max_cycles if reach is None else reach
-    rng = np.random.default_rng(1)
-    counts = {"terminated": np.zeros(B, int), "truncated": np.zeros(B, int)}
-    lengths: list[int] = []
-    t_ep = np.zeros(B, int)
-    for t in range(2 * (length + 1) + 3):
-        act = rng.uniform(-1.5, 1.5, v.action_space.shape).astype(np.float32)
-        obs, rew, term, trunc, infos = v.step(act)
-        for k, e in enumerate(envs):
-            agents = e.possible_agents
-            if e.agents:
-                o, r, te, tr, i = e.step({a: act[k, j] for j, a in enumerate(agents)})
-                assert bool(term[k]) == all(te.values()) == any(te.values()), (t, k)
-                assert bool(trunc[k]) == all(tr.values()) == any(tr.values()), (t, k)
-                assert rew[k].tolist() == [r[a] for a in agents], (t, k)
-                t_ep[k] += 1
-                if term[k] or trunc[k]:
-                    assert not (term[k] and trunc[k])
-                    counts["terminated" if term[k] else "truncated"][k] += 1
-                    lengths.append(int(t_ep[k]))
-                    t_ep[k] = 0
-            else:  # the next-step autoreset
-                o, i = e.reset()
-                assert not term[k] and not trunc[k] and np.all(rew[k] == 0.0), (t, k)
-            assert np.array_equal(obs[k], _stack(o, agents)), (t, k)
-            for key in INFO_KEYS:
-                assert np.array_equal(infos[key][k], [i[a][key] for a in agents]), (t, k, key)
+    ends = step_alongside(scen, B, seed=seed, steps=2 * (length + 1) + 3)
+    counts = {kind: np.bincount([x.env for x in ends if x.kind == kind], minlength=B)
+              for kind in ("terminated", "truncated")}
     other = "truncated" if ending == "terminated" else "terminated"
     assert np.all(counts[ending] >= 2) and np.all(counts[other] == 0), counts
-    assert set(lengths) == {length}, lengths
+    assert {x.length for x in ends} == {length}, ends
 
 
 # --------------------------------------------------------------------------

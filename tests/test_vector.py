@@ -7,14 +7,11 @@ from typing import Any
 import gymnasium
 import numpy as np
 import pytest
+from _compare import stack, step_alongside
 
 import formation_env
 from formation_env.formation_v0 import INFO_KEYS
 from formation_env.vector import FormationVectorEnv
-
-
-def _stack(d: dict[str, Any], agents: list[str]) -> np.ndarray:
-    return np.stack([np.asarray(d[a]) for a in agents])
 
 
 def test_make_vec_returns_the_native_vector_env_with_its_spaces() -> None:
@@ -39,36 +36,9 @@ def test_make_vec_returns_the_native_vector_env_with_its_spaces() -> None:
 def test_each_sub_env_equals_the_parallel_env_across_autoresets(scenario: str, kwargs: dict[str, Any]) -> None:
     """Sub-env k after reset(seed=s) is parallel_env(same keywords).reset(seed=s + k), episode after
     episode (max_cycles 40: 130 steps cross three episode ends; the step after an end resets)."""
-    B, seed, kw = 3, 11, {"max_cycles": 40, **kwargs}
-    v = FormationVectorEnv(B, scenario=scenario, **kw)
-    envs = [formation_env.parallel_env(scenario, **kw) for _ in range(B)]
-    obs, infos = v.reset(seed=seed)
-    for k, e in enumerate(envs):
-        o, i = e.reset(seed=seed + k)
-        agents = e.possible_agents
-        assert np.array_equal(obs[k], _stack(o, agents))
-        assert all(np.array_equal(infos[key][k], [i[a][key] for a in agents]) for key in INFO_KEYS)
-    rng = np.random.default_rng(0)
-    ends = 0
-    for t in range(130):
-        act = rng.uniform(-2, 2, v.action_space.shape).astype(np.float32)
-        obs, rew, term, trunc, infos = v.step(act)
-        for k, e in enumerate(envs):
-            agents = e.possible_agents
-            if e.agents:
-                o, r, te, tr, i = e.step({a: act[k, j] for j, a in enumerate(agents)})
-                assert term[k] == all(te.values()) and trunc[k] == all(tr.values()), (t, k)
-                assert rew[k].tolist() == [r[a] for a in agents], (t, k)
-                ends += bool(term[k] or trunc[k])
-            else:  # the next-step autoreset
-                o, i = e.reset()
-                assert not term[k] and not trunc[k] and np.all(rew[k] == 0.0), (t, k)
-            assert np.array_equal(obs[k], _stack(o, agents)), (t, k)
-            for key in INFO_KEYS:
-                assert np.array_equal(infos[key][k], [i[a][key] for a in agents]), (t, k, key)
-            if k == 0:
-                assert np.array_equal(v.world_state()[1][0], e.world_state()[1])
-    assert ends >= 3 * B
+    B, kw = 3, {"max_cycles": 40, **kwargs}
+    ends = step_alongside(scenario, B, seed=11, steps=130, action_scale=2.0, action_seed=0, **kw)
+    assert len(ends) >= 3 * B
 
 
 def test_seed_list_and_reset_without_seed_continue_each_generator() -> None:
@@ -81,7 +51,7 @@ def test_seed_list_and_reset_without_seed_continue_each_generator() -> None:
     e.reset(seed=9)
     o, _ = e.reset()
     oa, _ = a.reset()
-    assert np.array_equal(oa[1], _stack(o, e.possible_agents))
+    assert np.array_equal(oa[1], stack(o, e.possible_agents))
     with pytest.raises(ValueError, match="seeds"):
         a.reset(seed=[1, 2, 3])
 

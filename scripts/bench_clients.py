@@ -36,24 +36,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from sidebyside import side_by_side
+
 ROOT = Path(__file__).resolve().parents[1]
 N_UAVS = 8
 SCENARIO = "random"
 ENV_KW = {"reward_scale": 1e-4}
-
-
-def _side_by_side(ours: Callable[[], float], ref: Callable[[], float], rounds: int) -> dict[str, float]:
-    a, b = [], []
-    for _ in range(rounds):
-        a.append(ours())
-        b.append(ref())
-    ratios = [x / y for x, y in zip(a, b, strict=True)]
-    return {"ours": statistics.median(a), "ref": statistics.median(b), "ratio": statistics.median(ratios),
-            "lo": min(ratios), "hi": max(ratios)}
-
-
-def _ratio(r: dict[str, float]) -> str:
-    return f"{r['ratio']:.2f}x (range {r['lo']:.2f}-{r['hi']:.2f}x over rounds)"
 
 
 def _continuing(env: Any, steps: int) -> Callable[[], float]:
@@ -87,12 +75,12 @@ def bench_torchrl(quick: bool) -> None:
     vmas = _continuing(VmasEnv("simple_spread", num_envs=B, n_agents=N_UAVS, continuous_actions=True,
                                device="cpu", seed=0), steps)
     ours(), vmas()  # warm-up
-    r = _side_by_side(ours, vmas, 3 if quick else 5)
+    r = side_by_side(ours, vmas, 3 if quick else 5)
     print(f"## TorchRL rollout frames/s, B={B}, random actions, {torch.get_num_threads()} torch thread(s)")
     print(f"  cold start, FormationTorchRLEnv({B}, {SCENARIO!r}) built and reset: {cold:.1f} s")
-    print(f"  FormationTorchRLEnv {SCENARIO}: {r['ours']:.0f} frames/s ({N_UAVS * r['ours']:.0f} agent-steps/s)")
-    print(f"  VmasEnv simple_spread N={N_UAVS}: {r['ref']:.0f} frames/s")
-    print(f"  ratio: {_ratio(r)}  (target >= 2x)")
+    print(f"  FormationTorchRLEnv {SCENARIO}: {r.ours:.0f} frames/s ({N_UAVS * r.ours:.0f} agent-steps/s)")
+    print(f"  VmasEnv simple_spread N={N_UAVS}: {r.ref:.0f} frames/s")
+    print(f"  ratio: {r.line()}  (target >= 2x)")
 
 
 def _pettingzoo_rate(steps: int) -> Callable[[], float]:
@@ -163,10 +151,10 @@ def bench_rllib(quick: bool) -> None:
     print("## RLlib PPO env-steps per iteration second (paper_passage; vector route: 64 sub-envs per runner)")
     its = 2 if quick else 3
     for runners in (0, 1, 2):
-        r = _side_by_side(lambda n=runners: _rllib_rate("vector", n, its),
+        r = side_by_side(lambda n=runners: _rllib_rate("vector", n, its),
                           lambda n=runners: _rllib_rate("pettingzoo", n, its), 1 if quick else 2)
-        print(f"  {runners} env runner(s): vector {r['ours']:.0f}, pettingzoo (today's settings) {r['ref']:.0f}; "
-              f"ratio {_ratio(r)}  (target >= 10x)")
+        print(f"  {runners} env runner(s): vector {r.ours:.0f}, pettingzoo (today's settings) {r.ref:.0f}; "
+              f"ratio {r.line()}  (target >= 10x)")
 
 
 SECTIONS = ("torchrl", "pettingzoo", "benchmarl", "rllib")

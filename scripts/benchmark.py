@@ -39,6 +39,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from sidebyside import rate, side_by_side
 
 from formation_env.config import FormationConfig
 from formation_env.scenarios import make_scenario
@@ -46,32 +47,6 @@ from formation_env.structure_mpc import StructureMPC, StructureMPCSettings, plan
 
 HIGH_EFFORT_STRUCTURE = StructureMPCSettings(n_samples=1500, n_iters=12, n_elite=40, n_polish=8)
 N_UAVS = 8
-
-
-def _rate(run: Callable[[], int], min_s: float) -> float:
-    """Units per second of ``run()`` (returns units done) repeated for at least ``min_s`` seconds."""
-    n, t0 = 0, time.perf_counter()
-    while True:
-        n += run()
-        dt = time.perf_counter() - t0
-        if dt >= min_s:
-            return n / dt
-
-
-def _side_by_side(ours: Callable[[], float], ref: Callable[[], float], rounds: int) -> dict[str, float]:
-    """Alternate two rate measurements over ``rounds``: median rates, median/min/max per-round ratio."""
-    a, b = [], []
-    for _ in range(rounds):
-        a.append(ours())
-        b.append(ref())
-    ratios = [x / y for x, y in zip(a, b, strict=True)]
-    return {"ours": statistics.median(a), "ref": statistics.median(b), "ratio": statistics.median(ratios),
-            "ratio_min": min(ratios), "ratio_max": max(ratios)}
-
-
-def _ratio_line(r: dict[str, float]) -> str:
-    return (f"{r['ratio']:.2f}x (median of rounds; range {r['ratio_min']:.2f}-{r['ratio_max']:.2f}x; "
-            f"ratio of median rates {r['ours'] / r['ref']:.2f}x)")
 
 
 def bench_area(quick: bool) -> None:
@@ -143,11 +118,11 @@ def bench_env(quick: bool) -> None:
     ours = _parallel_stepper(parallel_env("paper_passage"))  # the reset plans (and caches) the structure
     mpe = _parallel_stepper(simple_spread_v4.parallel_env(N=N_UAVS, max_cycles=10**9, continuous_actions=True))
     min_s = 0.5 if quick else 1.5
-    r = _side_by_side(lambda: _rate(ours, min_s), lambda: _rate(mpe, min_s), 3)
+    r = side_by_side(lambda: rate(ours, min_s), lambda: rate(mpe, min_s), 3)
     print(f"## ParallelEnv steps/s, random actions, N={N_UAVS}")
-    print(f"  formation_env paper_passage: {r['ours']:.0f} steps/s ({N_UAVS * r['ours']:.0f} agent-steps/s)")
-    print(f"  MPE2 simple_spread_v4 N={N_UAVS}: {r['ref']:.0f} steps/s")
-    print(f"  ratio formation_env / MPE2: {_ratio_line(r)}")
+    print(f"  formation_env paper_passage: {r.ours:.0f} steps/s ({N_UAVS * r.ours:.0f} agent-steps/s)")
+    print(f"  MPE2 simple_spread_v4 N={N_UAVS}: {r.ref:.0f} steps/s")
+    print(f"  ratio formation_env / MPE2: {r.line()}")
 
 
 def _vector_stepper(B: int, seed: int = 0) -> Callable[[], int]:
@@ -189,9 +164,9 @@ def bench_vector(quick: bool) -> None:
     for B in (1024, 4096, 8192):
         ours, ref = _vector_stepper(B), _vmas_stepper(B)
         ours(), ref()  # warm-up (compilation, allocations)
-        r = _side_by_side(lambda o=ours: _rate(o, min_s), lambda v=ref: _rate(v, min_s), 2 if quick else 3)
-        print(f"  B={B}: FormationVectorEnv paper_passage {r['ours']:.0f}, VMAS simple_spread N={N_UAVS} "
-              f"{r['ref']:.0f} env-steps/s; ratio {_ratio_line(r)}")
+        r = side_by_side(lambda o=ours: rate(o, min_s), lambda v=ref: rate(v, min_s), 2 if quick else 3)
+        print(f"  B={B}: FormationVectorEnv paper_passage {r.ours:.0f}, VMAS simple_spread N={N_UAVS} "
+              f"{r.ref:.0f} env-steps/s; ratio {r.line()}")
 
 
 def _dummy_vec_env(num_envs: int, obs_space: Any, act_space: Any) -> Any:
@@ -262,17 +237,17 @@ def bench_train(quick: bool) -> None:
         splits[name].append(cb)
         return (m.num_timesteps - n0) / (time.perf_counter() - t0)
 
-    r = _side_by_side(lambda: learn("ours"), lambda: learn("dummy"), 2 if quick else 5)
+    r = side_by_side(lambda: learn("ours"), lambda: learn("dummy"), 2 if quick else 5)
     ours = splits["ours"]
     share = statistics.median(c.env_s / c.wall_s for c in ours)
     p = s.ppo
     print(f"## PPO training agent-steps/s (paper_passage, {s.n_envs} sub-envs x {stack.num_uavs} UAVs = "
           f"{vec.num_envs} SB3 envs; n_steps {p.n_steps}, batch {p.batch_size}, {p.n_epochs} epochs, "
           f"net {list(p.net_arch)}, 1 torch thread)")
-    print(f"  end to end (FormationVectorEnv + SB3VecEnv): {r['ours']:.0f} agent-steps/s, "
+    print(f"  end to end (FormationVectorEnv + SB3VecEnv): {r.ours:.0f} agent-steps/s, "
           f"env share {100 * share:.0f} %")
-    print(f"  SB3 PPO on a zero-cost dummy VecEnv, same shape and settings: {r['ref']:.0f} agent-steps/s")
-    print(f"  ratio end to end / dummy: {_ratio_line(r)}")
+    print(f"  SB3 PPO on a zero-cost dummy VecEnv, same shape and settings: {r.ref:.0f} agent-steps/s")
+    print(f"  ratio end to end / dummy: {r.line()}")
     for name, cbs in splits.items():
         c = statistics.median(x.collect_s / x.wall_s for x in cbs)
         print(f"  {name}: collection {100 * c:.0f} %, PPO update {100 * (1 - c):.0f} % of wall")
@@ -490,7 +465,7 @@ def bench_resets(quick: bool) -> None:
         before = v.before_any_end(100)
         v.to_steady_state()
         v.ends = 0
-        steady = _rate(v.run, 1.0 if quick else 2.0)
+        steady = rate(v.run, 1.0 if quick else 2.0)
         befores.append(before)
         steadies.append(steady)
         ratios.append(steady / before)
@@ -505,10 +480,10 @@ def bench_resets(quick: bool) -> None:
     ref = _vmas_stepper(4096)
     ref()
     big.ends = 0
-    r = _side_by_side(lambda: _rate(big.run, 1.0), lambda: _rate(ref, 1.0), 2 if quick else 3)
-    print(f"  B=4096 random in steady state (after every sub-env ended once, {settle:.0f} s): {r['ours']:.0f} "
-          f"env-steps/s ({big.ends} autoresets), VMAS simple_spread N={N_UAVS} 1 thread {r['ref']:.0f}; "
-          f"ratio {_ratio_line(r)} (target >= 3.5x)")
+    r = side_by_side(lambda: rate(big.run, 1.0), lambda: rate(ref, 1.0), 2 if quick else 3)
+    print(f"  B=4096 random in steady state (after every sub-env ended once, {settle:.0f} s): {r.ours:.0f} "
+          f"env-steps/s ({big.ends} autoresets), VMAS simple_spread N={N_UAVS} 1 thread {r.ref:.0f}; "
+          f"ratio {r.line()} (target >= 3.5x)")
 
     with tempfile.TemporaryDirectory() as home:
         cold = _first_reset_s(home)
@@ -580,12 +555,12 @@ def bench_train_random(quick: bool) -> None:
         splits[name].append(cb)
         return (m.num_timesteps - n0) / (time.perf_counter() - t0)
 
-    r = _side_by_side(lambda: learn("random"), lambda: learn("paper_passage"), 2 if quick else 4)
+    r = side_by_side(lambda: learn("random"), lambda: learn("paper_passage"), 2 if quick else 4)
     share = {k: statistics.median(c.env_s / c.wall_s for c in v) for k, v in splits.items()}
     print("## PPO (the training defaults) on random vs paper_passage, alternated, 1 torch thread")
-    print(f"  random: {r['ours']:.0f} agent-steps/s, env share {100 * share['random']:.1f} % (target <= 5 %); "
-          f"paper_passage: {r['ref']:.0f} agent-steps/s, env share {100 * share['paper_passage']:.1f} %")
-    print(f"  ratio random / paper_passage: {_ratio_line(r)} (target >= 0.9)")
+    print(f"  random: {r.ours:.0f} agent-steps/s, env share {100 * share['random']:.1f} % (target <= 5 %); "
+          f"paper_passage: {r.ref:.0f} agent-steps/s, env share {100 * share['paper_passage']:.1f} %")
+    print(f"  ratio random / paper_passage: {r.line()} (target >= 0.9)")
     for _, st in stacks.values():
         st.vec.close()
 

@@ -1,0 +1,70 @@
+"""Side-by-side timing, shared by the benchmarks (scripts/benchmark.py, scripts/bench_clients.py).
+
+The machine is shared and its load changes from second to second, so a ratio is measured by
+alternating the contenders over rounds: each round times one after the other, the per-round
+ratios share that round's load, and their median (with its range) is the figure printed.
+
+    from sidebyside import rate, side_by_side
+
+    r = side_by_side(lambda: rate(ours_run, 1.0), lambda: rate(ref_run, 1.0), rounds=3)
+    print(f"ours {r.ours:.0f}/s, reference {r.ref:.0f}/s, ratio {r.line()}")
+
+- :func:`rate`: units per second of a callable that returns how many units it did, repeated for
+  at least ``min_s`` seconds;
+- :func:`side_by_side`: two rate callables (each returns a rate: higher is better) alternated over
+  ``rounds``, as a :class:`SideBySide` (median rates, median and range of the per-round ratios);
+- :func:`compare`: the same statistics from rates already measured in alternation (several
+  contenders against one baseline: call each in turn per round, then ``compare(xs, baseline)``).
+
+A script in scripts/ imports it by name (the script's folder is on ``sys.path``).
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+
+def rate(run: Callable[[], float], min_s: float) -> float:
+    """Units per second of ``run()`` (it returns the units it did) repeated for at least ``min_s`` seconds."""
+    n, t0 = 0.0, time.perf_counter()
+    while True:
+        n += run()
+        dt = time.perf_counter() - t0
+        if dt >= min_s:
+            return n / dt
+
+
+@dataclass(frozen=True)
+class SideBySide:
+    """Two contenders' rates over rounds: ``ours`` and ``ref`` the median rates, ``ratio`` the median of
+    the per-round ratios ours / ref, ``lo`` and ``hi`` their range."""
+
+    ours: float
+    ref: float
+    ratio: float
+    lo: float
+    hi: float
+
+    def line(self) -> str:
+        """``"1.23x (median of rounds; range 1.10-1.30x; ratio of median rates 1.21x)"``."""
+        return (f"{self.ratio:.2f}x (median of rounds; range {self.lo:.2f}-{self.hi:.2f}x; "
+                f"ratio of median rates {self.ours / self.ref:.2f}x)")
+
+
+def compare(ours: Sequence[float], ref: Sequence[float]) -> SideBySide:
+    """The statistics of two contenders' rates measured in alternation (round ``i`` is ``ours[i], ref[i]``)."""
+    ratios = [x / y for x, y in zip(ours, ref, strict=True)]
+    return SideBySide(statistics.median(ours), statistics.median(ref), statistics.median(ratios),
+                      min(ratios), max(ratios))
+
+
+def side_by_side(ours: Callable[[], float], ref: Callable[[], float], rounds: int) -> SideBySide:
+    """Alternate two rate measurements (``ours()`` then ``ref()``) over ``rounds`` rounds."""
+    a, b = [], []
+    for _ in range(rounds):
+        a.append(ours())
+        b.append(ref())
+    return compare(a, b)

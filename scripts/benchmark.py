@@ -39,7 +39,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from sidebyside import rate, side_by_side
+from sidebyside import rate, side_by_side, vector_stepper
 
 from formation_env.config import FormationConfig
 from formation_env.scenarios import make_scenario
@@ -125,22 +125,6 @@ def bench_env(quick: bool) -> None:
     print(f"  ratio formation_env / MPE2: {r.line()}")
 
 
-def _vector_stepper(B: int, seed: int = 0) -> Callable[[], int]:
-    from formation_env.vector import FormationVectorEnv
-
-    env = FormationVectorEnv(B, scenario="paper_passage")
-    env.reset(seed=seed)
-    rng = np.random.default_rng(seed)
-    box = env.single_action_space
-    acts = [rng.uniform(box.low, box.high, (B, *box.shape)).astype(np.float32) for _ in range(4)]
-
-    def run() -> int:
-        for a in acts:
-            env.step(a)
-        return B * len(acts)
-    return run
-
-
 def _vmas_stepper(B: int, seed: int = 0) -> Callable[[], int]:
     import torch
     import vmas
@@ -162,7 +146,7 @@ def bench_vector(quick: bool) -> None:
     print(f"## vector env env-steps/s (one env-step = {N_UAVS} UAVs), random actions, CPU, 1 torch thread")
     min_s = 0.5 if quick else 1.0
     for B in (1024, 4096, 8192):
-        ours, ref = _vector_stepper(B), _vmas_stepper(B)
+        ours, ref = vector_stepper(B), _vmas_stepper(B)
         ours(), ref()  # warm-up (compilation, allocations)
         r = side_by_side(lambda o=ours: rate(o, min_s), lambda v=ref: rate(v, min_s), 2 if quick else 3)
         print(f"  B={B}: FormationVectorEnv paper_passage {r.ours:.0f}, VMAS simple_spread N={N_UAVS} "

@@ -14,7 +14,9 @@ ratios share that round's load, and their median (with its range) is the figure 
 - :func:`side_by_side`: two rate callables (each returns a rate: higher is better) alternated over
   ``rounds``, as a :class:`SideBySide` (median rates, median and range of the per-round ratios);
 - :func:`compare`: the same statistics from rates already measured in alternation (several
-  contenders against one baseline: call each in turn per round, then ``compare(xs, baseline)``).
+  contenders against one baseline: call each in turn per round, then ``compare(xs, baseline)``);
+- :func:`vector_stepper`: a :func:`rate` callable stepping a ``FormationVectorEnv`` with four
+  fixed batches of random actions (env-steps per call), for the vector-env rows.
 
 A script in scripts/ imports it by name (the script's folder is on ``sys.path``).
 """
@@ -25,6 +27,9 @@ import statistics
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
 
 
 def rate(run: Callable[[], float], min_s: float) -> float:
@@ -68,3 +73,21 @@ def side_by_side(ours: Callable[[], float], ref: Callable[[], float], rounds: in
         a.append(ours())
         b.append(ref())
     return compare(a, b)
+
+
+def vector_stepper(B: int, scenario: str = "paper_passage", seed: int = 0, **kw: Any) -> Callable[[], int]:
+    """``FormationVectorEnv(B, scenario=scenario, **kw)`` reset with ``seed``; each call steps it with
+    four batches of uniform random actions (drawn once, from ``seed``) and returns ``4 B`` env-steps."""
+    from formation_env.vector import FormationVectorEnv
+
+    env = FormationVectorEnv(B, scenario=scenario, **kw)
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    box = env.single_action_space
+    acts = [rng.uniform(box.low, box.high, (B, *box.shape)).astype(np.float32) for _ in range(4)]
+
+    def run() -> int:
+        for a in acts:
+            env.step(a)
+        return B * len(acts)
+    return run

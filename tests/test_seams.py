@@ -3,7 +3,8 @@
 - the vector env against the ParallelEnv on episodes that reach the target and on episodes that truncate;
 - the cache keys (guidance path, structure plan) against what the cached computation reads, for every
   field of FormationConfig (enumerated, so a new field cannot be forgotten);
-- pinned values of the horizon and constraint weights (shared by the UAV-MPC kernel and its numpy reference).
+- pinned values of the horizon and constraint weights (shared by the UAV-MPC kernel and its numpy reference);
+- the numpy polygon geometry the guidance and the scenario's validation share, against shapely.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import shapely
 from _compare import step_alongside
 
 import formation_env
@@ -21,6 +23,7 @@ from baselines.uav_mpc import UAVMPC, UAVMPCSettings, UAVProblem, constraint_wei
 from formation_env import guidance, structure_mpc
 from formation_env.config import FormationConfig
 from formation_env.costs import J_c, J_constraint, horizon_weights
+from formation_env.primitives import polygon_closest, polygon_contains, polygon_distance
 from formation_env.scenarios import make_scenario
 
 # --------------------------------------------------------------------------
@@ -206,3 +209,29 @@ def test_dmpc_separation_penalty_is_pinned_by_hand() -> None:
     mpc = UAVMPC(cfg, st)
     mpc.use_kernel = False
     assert float(mpc.terms(p, U)["J_sep"][0, 0]) == pytest.approx(want, rel=1e-12)
+
+
+# --------------------------------------------------------------------------
+# The planners' numpy polygon geometry against shapely
+# --------------------------------------------------------------------------
+
+def test_numpy_polygon_geometry_agrees_with_shapely() -> None:
+    """primitives.polygon_distance, polygon_closest and polygon_contains (the guidance's clearance grid,
+    its bottleneck axes, the start/target check) against shapely, on random convex polygons; the
+    boundary counts as outside for polygon_contains and as distance 0."""
+    rng = np.random.default_rng(3)
+    for _ in range(25):
+        hull = shapely.MultiPoint(rng.normal(size=(30, 2)) * rng.uniform(20.0, 300.0, 2)).convex_hull
+        poly = np.asarray(shapely.geometry.polygon.orient(hull, 1.0).exterior.coords)[:-1]
+        shape = shapely.Polygon(poly)
+        pts = rng.uniform(poly.min(0) - 200.0, poly.max(0) + 200.0, (300, 2))
+        d = polygon_distance(pts[:, 0], pts[:, 1], poly)
+        np.testing.assert_allclose(d, shapely.distance(shape, shapely.points(pts)), rtol=0, atol=1e-9)
+        assert np.all((d == 0) == shapely.covers(shape, shapely.points(pts)))
+        for p, di in zip(pts, d, strict=True):
+            q = polygon_closest(p, poly)
+            assert shape.exterior.distance(shapely.Point(q)) < 1e-9
+            assert np.hypot(*(q - p)) == pytest.approx(shape.exterior.distance(shapely.Point(p)), abs=1e-9)
+            assert polygon_contains(p, poly) == (di == 0 and shape.exterior.distance(shapely.Point(p)) > 0)
+        assert not any(polygon_contains(v, poly) for v in poly)  # vertices: on the boundary
+        assert polygon_distance(poly[:, 0], poly[:, 1], poly).tolist() == [0.0] * len(poly)

@@ -92,7 +92,7 @@ class RandomFamily:
     name = "random"
     max_cycles = family_max_cycles()
     #: Drawn layouts are stored in the plan cache under this version (the generator's code).
-    version = source_version("layouts", "guidance", "scenario", "geometry")
+    version = source_version("layouts", "guidance", "scenario", "geometry", "primitives")
 
     def draw(self, seed: int, cfg: FormationConfig) -> Scenario:
         return random_layout(seed, cfg=cfg)
@@ -243,7 +243,7 @@ class DrawnFamily:
     config (:func:`formation_env.guidance.check_passable`), so every level is one the structure flies."""
 
     max_cycles = DRAWN_MAX_CYCLES
-    version = source_version("drawn", "guidance", "scenario", "geometry")
+    version = source_version("drawn", "guidance", "scenario", "geometry", "primitives")
 
     def __init__(self, name: str, members: Sequence[str]) -> None:
         unknown = sorted(set(members) - set(DRAWN_FAMILIES))

@@ -79,7 +79,8 @@ class StructurePlan:
 # Keys
 # --------------------------------------------------------------------------
 
-_SOURCES = ("structure_mpc", "optim", "guidance", "structure_kernel", "dynamics", "costs", "geometry", "config")
+_SOURCES = ("structure_mpc", "optim", "guidance", "structure_kernel", "dynamics", "costs", "geometry", "config",
+            "primitives")
 
 
 def _code_version() -> str:

@@ -8,16 +8,15 @@ import math
 
 import numpy as np
 import pytest
+from _compare import step_alongside
 
 import formation_env
 from baselines.uav_mpc import UAVMPC, MPCPolicy, UAVMPCSettings, UAVProblem, dmpc_terms
 from formation_env import comm
 from formation_env.comm import AGE_HORIZON, CommState, comm_enabled, comm_reference, loss_uniform, max_age
 from formation_env.config import FormationConfig
-from formation_env.formation_v0 import INFO_KEYS
 from formation_env.observation import decode_observation, observation_offsets, observation_size
 from formation_env.scenarios import make_scenario
-from formation_env.vector import FormationVectorEnv
 
 # --------------------------------------------------------------------------- config
 
@@ -223,30 +222,8 @@ def test_communication_changes_no_layout_and_is_deterministic_under_seed() -> No
 
 def test_vector_env_equals_parallel_env_with_communication() -> None:
     scen = make_scenario("paper_gathering").with_(max_cycles=8, num_uavs=4)
-    kw = {"comm_delay": 1, "comm_loss": 0.3, "comm_range": 150.0}
-    B, seed = 3, 7
-    v = FormationVectorEnv(B, scenario=scen, **kw)
-    envs = [formation_env.parallel_env(scen, **kw) for _ in range(B)]
-    obs, _ = v.reset(seed=seed)
-    for k, e in enumerate(envs):
-        o, _ = e.reset(seed=seed + k)
-        assert np.array_equal(obs[k], np.stack([o[a] for a in e.possible_agents]))
-    rng = np.random.default_rng(1)
-    for t in range(20):  # over two episodes of each sub-env
-        act = rng.uniform(-1.5, 1.5, v.action_space.shape).astype(np.float32)
-        obs, rew, term, trunc, infos = v.step(act)
-        for k, e in enumerate(envs):
-            agents = e.possible_agents
-            if e.agents:
-                o, r, te, tr, i = e.step({a: act[k, j] for j, a in enumerate(agents)})
-                assert rew[k].tolist() == [r[a] for a in agents], (t, k)
-                assert (bool(term[k]), bool(trunc[k])) == (all(te.values()), all(tr.values())), (t, k)
-                for key in INFO_KEYS:
-                    assert np.array_equal(infos[key][k], [i[a][key] for a in agents]), (t, k, key)
-            else:
-                o, _ = e.reset()
-            assert np.array_equal(obs[k], np.stack([o[a] for a in agents])), (t, k)
-
+    ends = step_alongside(scen, 3, seed=7, steps=20, comm_delay=1, comm_loss=0.3, comm_range=150.0)
+    assert {e.env for e in ends} == {0, 1, 2} and all(e.kind == "truncated" for e in ends)  # two episodes each
 
 def test_safety_cost_and_reward_keep_the_true_positions() -> None:
     base = formation_env.parallel_env(num_uavs=4, max_cycles=10)

@@ -64,7 +64,7 @@ MUTANTS: tuple[Mutant, ...] = (
            "        truncated = stepped & (t >= self._limit)\n"
            "        terminated = stepped & ~truncated & (t >= self._reach)\n", VEC),
     Mutant("guidance: path cache key loses l1", "formation_env/guidance.py",
-           "key = (scenario.structure_key()[:3], cfg.l1, cfg.a0)", "key = (scenario.structure_key()[:3], cfg.a0)",
+           "key = (scenario.structure_key(), cfg.l1, cfg.a0,", "key = (scenario.structure_key(), cfg.a0,",
            GUIDE),
     Mutant("uav_mpc: constraint weight (H+1-k) -> (H-k)", "baselines/uav_mpc.py",
            "((H + 1 - np.arange(1, H + 1)) / H) ** 2", "((H - np.arange(1, H + 1)) / H) ** 2", MPC),
@@ -75,10 +75,10 @@ MUTANTS: tuple[Mutant, ...] = (
            "self._limit[b] = min(int(self._env.max_cycles), plan.T)",
            "self._limit[b] = min(int(self._env.max_cycles), plan.T) + 1", VEC),
     # --- guidance
-    Mutant("guidance: clearance radius 0.8 l1", "formation_env/guidance.py",
-           "    r_min = cfg.l1\n    grid", "    r_min = 0.8 * cfg.l1\n    grid", GUIDE),
+    Mutant("guidance: clearance radius 0.8 of the pass width's half", "formation_env/guidance.py",
+           "    r_min = pass_width(cfg) / 2\n    grid", "    r_min = 0.8 * pass_width(cfg) / 2\n    grid", GUIDE),
     Mutant("guidance: path cache key loses a0", "formation_env/guidance.py",
-           "key = (scenario.structure_key()[:3], cfg.l1, cfg.a0)", "key = (scenario.structure_key()[:3], cfg.l1)",
+           "cfg.l1, cfg.a0, cfg.b0, cfg.dt,", "cfg.l1, cfg.b0, cfg.dt,",
            GUIDE),
     # --- cost terms (the numpy oracle)
     Mutant("costs: horizon weight (HP-k) -> (HP+1-k)", "formation_env/costs.py",
@@ -118,7 +118,7 @@ MUTANTS: tuple[Mutant, ...] = (
            "far2 = (d1 + d2) * (d1 + d2) * (1.0 + 1e-12)", "far2 = d2 * d2", SIM),
     Mutant("simulator: neighbour velocity not relative", "formation_env/simulator.py",
            "dvx, dvy = vel[oj, 0] - vel[i, 0], vel[oj, 1] - vel[i, 1]", "dvx, dvy = vel[oj, 0], vel[oj, 1]", SIM),
-    Mutant("simulator: nearest-first insertion skips the first slot", "formation_env/simulator.py",
+    Mutant("primitives: nearest-first insertion skips the first slot", "formation_env/primitives.py",
            "while pos > 0 and d < dist[order[pos - 1]]:", "while pos > 1 and d < dist[order[pos - 1]]:", SIM),
     Mutant("simulator: a reset also charges the terms", "formation_env/simulator.py",
            "stepping = mode[b] == 1", "stepping = mode[b] >= 1", SIM_ENV),
@@ -137,7 +137,8 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant("uav_mpc: messages not shifted", "baselines/uav_mpc.py",
            "shifted = self.plans[:, 1:]", "shifted = self.plans[:, :-1]", MPC),
     Mutant("uav_mpc: separation limit d1 instead of d1 + margin", "baselines/uav_mpc.py",
-           "sep += constraint_penalty(d, d_safe, tw)", "sep += constraint_penalty(d, d1, tw)", MPC),
+           "else:\n                sep += constraint_penalty(d, d_safe, tw)",
+           "else:\n                sep += constraint_penalty(d, d1, tw)", MPC),
 )
 
 

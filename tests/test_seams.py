@@ -235,3 +235,20 @@ def test_numpy_polygon_geometry_agrees_with_shapely() -> None:
             assert polygon_contains(p, poly) == (di == 0 and shape.exterior.distance(shapely.Point(p)) > 0)
         assert not any(polygon_contains(v, poly) for v in poly)  # vertices: on the boundary
         assert polygon_distance(poly[:, 0], poly[:, 1], poly).tolist() == [0.0] * len(poly)
+
+
+def test_every_planted_mutant_still_finds_its_place_in_the_code() -> None:
+    """scripts/mutation.py patches text that must occur exactly once; code that moves must take its
+    mutants along, or the campaign silently stops covering it."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("mutation", root / "scripts" / "mutation.py")
+    mutation = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("mutation", mutation)  # its dataclasses look their module up
+    spec.loader.exec_module(mutation)
+    assert len(mutation.MUTANTS) >= 20
+    counts = {m.name: (root / m.path).read_text().count(m.old) for m in mutation.MUTANTS}
+    assert all(n == 1 for n in counts.values()), {k: n for k, n in counts.items() if n != 1}

@@ -122,6 +122,32 @@ class TrainingTimer(Callback):
                            "cost": cost})
 
 
+class PolicySnapshots(Callback):
+    """Saves the policy every ``every`` frames (at the first train end at or past each multiple) into
+    ``folder/frames_<frames>/`` with :func:`save_policy`: each folder is a ``benchmarl:`` policy of its own
+    (learning curves).  ``saved`` lists ``{"frames", "path"}`` of each snapshot."""
+
+    def __init__(self, folder: Path, every: int, env_kwargs: dict[str, Any], algorithm: str) -> None:
+        super().__init__()
+        if every < 1:
+            raise ValueError(f"snapshot interval must be >= 1 frame, got {every}")
+        self.folder, self.every, self.env_kwargs, self.algorithm = Path(folder), every, env_kwargs, algorithm
+        self.saved: list[dict[str, Any]] = []
+        self._next = every
+
+    def on_train_end(self, training_td: Any, group: str) -> None:
+        exp = self.experiment
+        frames = int(exp.total_frames)
+        if frames < self._next:
+            return
+        self._next = (frames // self.every + 1) * self.every
+        out = self.folder / f"frames_{frames}"
+        out.mkdir(parents=True, exist_ok=True)
+        save_policy(exp.policy, out, self.env_kwargs, self.algorithm, len(exp.group_map[GROUP]),
+                    int(exp.observation_spec[GROUP, "observation"].shape[-1]))
+        self.saved.append({"frames": frames, "path": str(out)})
+
+
 def episode_means(rollouts: list[Any]) -> tuple[float, float]:
     """Mean over rollouts (one per evaluation sub-env) and UAVs of the first episode's reward and cost sums."""
     import torch

@@ -11,6 +11,10 @@ BenchMARL's own folder (csv logs, its json, config.pkl), ``policy.pt`` and
 ``benchmarl_settings.json`` (for ``scripts/evaluate.py --policy benchmarl:DIR``),
 ``summary.json`` (frames, wall s, frames/s, collection and training time, the final
 evaluation's return and cost, every setting) and ``learning_curve.png``.
+``--checkpoint-every F`` also snapshots the policy every F frames (whole batches) into
+``DIR/checkpoints/frames_<frames>/`` (``policy.pt`` + ``benchmarl_settings.json``: each is a
+``benchmarl:`` policy of its own).  ``--random-pool K`` trains on the ``random`` family's
+training levels 0..K-1 (``num_levels=K``).
 
 Evaluation (BenchMARL's, deterministic actions): ``--eval-episodes`` sub-envs fly one
 episode each; the return is the mean over UAVs and episodes of the episode's reward sum,
@@ -65,6 +69,10 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--eval-episodes", type=int, default=8, help="evaluation sub-envs (one episode each)")
     p.add_argument("--eval-every", type=int, default=None,
                    help="frames between evaluations (default: half the run, so 3 evaluations; whole batches)")
+    p.add_argument("--checkpoint-every", type=int, default=0, metavar="FRAMES",
+                   help="frames between policy snapshots in DIR/checkpoints/ (0: none; rounded up to whole batches)")
+    p.add_argument("--random-pool", type=int, default=None, metavar="K",
+                   help="family scenario: train on its levels 0..K-1 (num_levels=K; default: the env's 16)")
     p.add_argument("--net-arch", default=DEFAULTS["net_arch"], help="hidden layer sizes of policy and critic")
     p.add_argument("--lr", type=float, default=3e-4)
     args = p.parse_args(argv)
@@ -74,6 +82,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         p.error("--frames-per-batch must be a multiple of --num-envs")
     if args.reward_scale <= 0 or args.eval_episodes < 1:
         p.error("--reward-scale must be > 0 and --eval-episodes >= 1")
+    if args.checkpoint_every < 0 or (args.random_pool is not None and args.random_pool < 1):
+        p.error("--checkpoint-every must be >= 0 and --random-pool >= 1")
     return args
 
 
@@ -98,7 +108,7 @@ def experiment_config(args: argparse.Namespace, out: Path) -> Any:
     return cfg
 
 
-def build(args: argparse.Namespace, out: Path, env_kwargs: dict[str, Any], timer: Any) -> Any:
+def build(args: argparse.Namespace, out: Path, env_kwargs: dict[str, Any], callbacks: list[Any]) -> Any:
     import benchmarl.algorithms as algorithms
     from benchmarl.experiment import Experiment
     from benchmarl.models.mlp import MlpConfig
@@ -110,7 +120,7 @@ def build(args: argparse.Namespace, out: Path, env_kwargs: dict[str, Any], timer
     algorithm = getattr(algorithms, ALGORITHMS[args.algorithm]).get_from_yaml()
     return Experiment(task=FormationTask("formation", env_kwargs), algorithm_config=algorithm, model_config=model,
                       critic_model_config=model, seed=args.seed, config=experiment_config(args, out),
-                      callbacks=[timer])
+                      callbacks=callbacks)
 
 
 def plot_curve(curve: list[dict[str, float]], path: Path, title: str) -> None:
@@ -135,16 +145,21 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from baselines.benchmarl_policy import TrainingTimer, save_policy
+    from baselines.benchmarl_policy import PolicySnapshots, TrainingTimer, save_policy
 
     env_kwargs: dict[str, Any] = {"scenario": args.scenario, "reward_scale": args.reward_scale}
     if args.max_cycles is not None:
         env_kwargs["max_cycles"] = args.max_cycles
+    if args.random_pool is not None:
+        env_kwargs["num_levels"] = args.random_pool
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     timer = TrainingTimer(args.reward_scale)
+    callbacks: list[Any] = [timer]
+    if args.checkpoint_every:
+        callbacks.append(PolicySnapshots(out / "checkpoints", args.checkpoint_every, env_kwargs, args.algorithm))
     t_build = time.perf_counter()
-    experiment = build(args, out, env_kwargs, timer)
+    experiment = build(args, out, env_kwargs, callbacks)
     startup_s = time.perf_counter() - T_START
     build_s = time.perf_counter() - t_build
     experiment.run()
@@ -157,7 +172,8 @@ def main(argv: list[str] | None = None) -> int:
     steady = frames - args.frames_per_batch
     summary = {
         "algorithm": args.algorithm, "scenario": args.scenario, "env": env_kwargs, "seed": args.seed,
-        "frames": frames, "wall_s": wall_s, "frames_per_s": frames / wall_s,
+        "frames": frames, "agent_steps": frames * len(experiment.group_map["uav"]),
+        "wall_s": wall_s, "frames_per_s": frames / wall_s,
         "startup_s": startup_s, "experiment_build_s": build_s,
         "collection_s": s["collection"], "training_s": s["training"], "evaluation_s": s["evaluation"],
         "collection_frames_per_s": frames / s["collection"],
@@ -167,7 +183,9 @@ def main(argv: list[str] | None = None) -> int:
         "curve": timer.curve,
         "settings": {k: getattr(args, k) for k in ("num_envs", "frames_per_batch", "minibatch_size",
                                                    "minibatch_iters", "off_policy_steps", "off_policy_batch",
-                                                   "memory_size", "eval_episodes", "net_arch", "lr")},
+                                                   "memory_size", "eval_episodes", "net_arch", "lr",
+                                                   "checkpoint_every", "random_pool")},
+        "checkpoints": [c["frames"] for c in callbacks[-1].saved] if args.checkpoint_every else [],
         "torch_threads": torch.get_num_threads(), "benchmarl_folder": str(experiment.folder_name),
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2))

@@ -205,12 +205,14 @@ def train(settings: TrainSettings | None = None, out: str | Path = "runs/ppo", *
     if save:
         (out / SETTINGS_FILE).write_text(settings_json)
     model = make_model(s, stack.vec)
+    if s.init_model is not None:
+        load_policy_weights(model, s.init_model)
     model.set_logger(configure(str(out), list(s.log_formats) if s.log_formats is not None
                                else available_log_formats()))
     cbs, time_cb, eval_cb = _callbacks(s, stack, out, save, settings_json, callbacks)
     t0 = time.perf_counter()
     try:
-        imitation = _imitate(s, model, eval_cb, out if save else None)
+        imitation = _imitate(s, model, eval_cb, out if save else None, settings_json)
         t0 = time.perf_counter()
         model.learn(total_timesteps=s.timesteps, callback=CallbackList(cbs),
                     progress_bar=s.progress_bar and progress_bar_available())
@@ -226,19 +228,43 @@ def train(settings: TrainSettings | None = None, out: str | Path = "runs/ppo", *
     return result
 
 
+def load_policy_weights(model: Any, path: str | Path) -> None:
+    """Copy the policy weights of the SB3 model zip ``path`` into ``model`` (ValueError if they differ in shape)."""
+    from stable_baselines3 import PPO
+
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"init_model: no model zip at {path}")
+    source = PPO.load(path, device="cpu").policy.state_dict()
+    own = model.policy.state_dict()
+    bad = sorted(k for k in own if k not in source or source[k].shape != own[k].shape)
+    if bad or set(source) - set(own):
+        raise ValueError(f"init_model {path}: its policy differs from this one's (net_arch, activation, encoder) "
+                         f"in {', '.join(bad or sorted(set(source) - set(own)))}")
+    model.policy.load_state_dict(source)
+
+
 def _imitate(s: TrainSettings, model: Any, eval_cb: FormationEvalCallback,
-             out: Path | None) -> dict[str, Any] | None:
+             out: Path | None, settings_json: str) -> dict[str, Any] | None:
     """Run the imitation phase into ``model.policy`` (and write ``out/imitation.json``); each
-    round is evaluated by ``eval_cb`` and logged as a row at timestep 0."""
+    round is evaluated by ``eval_cb``, logged as a row at timestep 0 and, with ``out``, saved as
+    ``out/checkpoints/imitation_round<r>.zip``."""
     if s.imitation is None:
         return None
     from ..imitation import imitate
 
     eval_cb.init_callback(model)
+    rounds = 0
+    if out is not None:
+        (out / "checkpoints").mkdir(exist_ok=True)
+        (out / "checkpoints" / SETTINGS_FILE).write_text(settings_json)
 
     def evaluate() -> dict[str, Any]:
+        nonlocal rounds
         row = eval_cb.evaluate()
         model.logger.dump(0)
+        if out is not None:
+            model.save(out / "checkpoints" / f"imitation_round{rounds}.zip")
+        rounds += 1
         return row
 
     log = print if s.verbose else (lambda _: None)

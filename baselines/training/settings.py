@@ -83,7 +83,11 @@ class TrainSettings:
     to a teacher (behaviour cloning + DAgger) before PPO starts; then
     ``timesteps`` may be 0 (imitation only).  The first ``actor_warmup``
     agent-steps of PPO update the critic only, so that the imitated actor is
-    not moved by advantages from an untrained value function.
+    not moved by advantages from an untrained value function.  ``init_model``
+    loads a saved model's policy weights (actor, critic and ``log_std``) before
+    training: PPO fine-tuning of an earlier imitation run.  With ``imitation``,
+    the model after each round is also saved as
+    ``checkpoints/imitation_round<r>.zip``.
     """
 
     scenario: Any = setting("random", "scenario name (random, paper_passage, ...) or JSON path")  # noqa: RUF009 (a field)
@@ -110,6 +114,8 @@ class TrainSettings:
     verbose: int = 1
     imitation: ImitationSettings | None = None
     actor_warmup: int = setting(0, "PPO agent-steps that train the critic only")
+    init_model: str | None = setting(None, "start from this SB3 model zip's policy weights (e.g. an imitation "
+                                     "run's model.zip; same --net-arch/--activation/--encoder)")
 
     def __post_init__(self) -> None:
         _require(self.backend in BACKENDS, f"backend must be one of {BACKENDS}, got {self.backend!r}")

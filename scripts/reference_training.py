@@ -69,13 +69,14 @@ def _batches(frames: int) -> int:
     return -(-frames // BATCH_FRAMES) * BATCH_FRAMES
 
 
-PPO_SCRATCH_STEPS = _rollouts(3_600_000)
-FINETUNE_STEPS = _rollouts(2_000_000)
-FINETUNE_WARMUP = 4 * ROLLOUT
+PPO_SCRATCH_STEPS = _rollouts(2_000_000)
+FINETUNE_STEPS = 9 * ROLLOUT
+FINETUNE_WARMUP = 2 * ROLLOUT
 #: Imitation: behaviour cloning on IMITATION_SAMPLES teacher-flown agent-steps, then DAGGER_ROUNDS rounds
-#: of DAGGER_SAMPLES (the shipped recipe: 1.2 M, 2 x 0.8 M, 27.6 min; this is a fraction of it).
-IMITATION_SAMPLES, DAGGER_ROUNDS, DAGGER_SAMPLES = 200_000, 3, 100_000
-MARL_FRAMES = _batches(230_000)
+#: of DAGGER_SAMPLES, IMITATION_EPOCHS fit epochs each (the shipped recipe: 1.2 M + 2 x 0.8 M, 8 epochs, 27.6
+#: min; this one flies 300 k agent-steps to fit the 2-core budget).
+IMITATION_SAMPLES, DAGGER_ROUNDS, DAGGER_SAMPLES, IMITATION_EPOCHS = 150_000, 3, 50_000, 6
+MARL_FRAMES = 20 * BATCH_FRAMES
 
 ROWS = {r.name: r for r in (
     Row("ppo_scratch", "sb3", PPO_SCRATCH_STEPS,
@@ -83,8 +84,8 @@ ROWS = {r.name: r for r in (
     Row("imitation", "imitation", IMITATION_SAMPLES + DAGGER_ROUNDS * DAGGER_SAMPLES,
         ("--imitate", "mpc", "--team-sizes", "6,8,12,14,20", "--timesteps", "0",
          "--dagger-rounds", str(DAGGER_ROUNDS), "--imitation-samples", str(IMITATION_SAMPLES),
-         "--dagger-samples", str(DAGGER_SAMPLES), "--imitation-epochs", "8", *IMITATION_NET, "--n-envs", "4",
-         "--checkpoint-every", "0"), 4000,
+         "--dagger-samples", str(DAGGER_SAMPLES), "--imitation-epochs", str(IMITATION_EPOCHS),
+         *IMITATION_NET, "--n-envs", "4", "--checkpoint-every", "0"), 4000,
         ("--imitate", "mpc", "--team-sizes", "6,8", "--timesteps", "0", "--dagger-rounds", "1",
          "--imitation-samples", "2000", "--dagger-samples", "2000", "--imitation-epochs", "1", *IMITATION_NET,
          "--n-envs", "4", "--checkpoint-every", "0")),

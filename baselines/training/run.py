@@ -168,8 +168,12 @@ def _callbacks(s: TrainSettings, stack: _Stack, out: Path, save: bool, settings_
     from stable_baselines3.common.callbacks import CheckpointCallback
 
     n_sb3 = stack.vec.num_envs
-    eval_env = FormationEnv(s.scenario if s.eval_scenario is None else s.eval_scenario,
-                            **env_kwargs_with(s.env_kwargs, s.eval_max_cycles))
+    eval_kwargs = env_kwargs_with(s.env_kwargs, s.eval_max_cycles)
+    if s.eval_scenario is not None and s.eval_scenario != s.scenario:
+        # The training levels are the training scenario's: with a fixed scenario such as paper_passage
+        # the env would make a pool of it (and plan every level of it at the first reset).
+        eval_kwargs.pop("random_pool", None)
+    eval_env = FormationEnv(s.scenario if s.eval_scenario is None else s.eval_scenario, **eval_kwargs)
     eval_cb = FormationEvalCallback(eval_env, stack.scaling, max(s.eval_every // n_sb3, 1) if s.eval_every else 0,
                                     s.eval_seed, out if save else None)
     time_cb = EnvTimeCallback(stack.env_time)

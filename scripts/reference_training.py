@@ -69,14 +69,15 @@ def _batches(frames: int) -> int:
     return -(-frames // BATCH_FRAMES) * BATCH_FRAMES
 
 
-PPO_SCRATCH_STEPS = _rollouts(2_000_000)
-FINETUNE_STEPS = 9 * ROLLOUT
+PPO_SCRATCH_STEPS = _rollouts(1_500_000)
+FINETUNE_STEPS = 7 * ROLLOUT
 FINETUNE_WARMUP = 2 * ROLLOUT
 #: Imitation: behaviour cloning on IMITATION_SAMPLES teacher-flown agent-steps, then DAGGER_ROUNDS rounds
 #: of DAGGER_SAMPLES, IMITATION_EPOCHS fit epochs each (the shipped recipe: 1.2 M + 2 x 0.8 M, 8 epochs, 27.6
-#: min; this one flies 300 k agent-steps to fit the 2-core budget).
-IMITATION_SAMPLES, DAGGER_ROUNDS, DAGGER_SAMPLES, IMITATION_EPOCHS = 150_000, 3, 50_000, 6
-MARL_FRAMES = 20 * BATCH_FRAMES
+#: min; this one flies 105 k agent-steps to fit the 2-core budget: the MPC teacher ran at about 500
+#: agent-steps/s on the loaded machine).
+IMITATION_SAMPLES, DAGGER_ROUNDS, DAGGER_SAMPLES, IMITATION_EPOCHS = 60_000, 3, 15_000, 8
+MARL_FRAMES = 16 * BATCH_FRAMES
 
 ROWS = {r.name: r for r in (
     Row("ppo_scratch", "sb3", PPO_SCRATCH_STEPS,

@@ -16,6 +16,14 @@ test split (levels from 1,000,000) is never trained on.  ``ppo_finetune`` starts
 same seed's ``imitation`` run, so that one must exist.  ``--smoke`` runs a tiny version of
 each row (seconds of training, into ``runs/ref_smoke/``) to catch errors.  The BenchMARL
 rows run under ``--clients-python`` (the virtualenv with torchrl and benchmarl).
+
+Budgets (fixed, per run) and the wall time they took on the shared 2-core machine at load
+average 8 to 10 (one core, one run at a time, 2026-12-17): ``ppo_scratch`` 1,507,328
+agent-steps (46 rollouts), 231-254 s; ``imitation`` 60 k teacher-flown agent-steps + 3 DAgger
+rounds of 15 k (whole episodes: 123-129 k flown), 524-612 s; ``ppo_finetune`` 229,376
+agent-steps (7 rollouts, the first 2 train the critic only), 213-236 s; ``mappo`` / ``ippo``
+98,304 frames (786,432 agent-steps), 122-301 s.  Planning the 200 levels once took 884 s
+(``--workers 1``).
 """
 
 from __future__ import annotations

@@ -221,6 +221,9 @@ class FormationEnv(ParallelEnv, EzPickle):
                 raise ValueError(f"num_levels / start_level / split select a family's levels; {scenario!r} is a "
                                  "fixed scenario")
             random_pool = levels(num_levels, start_level, split)
+        elif random_pool is not None and isinstance(scenario, str) and scenario in NAMED_SCENARIOS:
+            # A pool's levels are drawn by a family: the named layout would silently give way to random ones.
+            raise ValueError(f"random_pool selects a family's levels; {scenario!r} is a fixed scenario")
         if random_pool is not None:  # the seeds each reset draws a layout from (any number, checked by Scenario)
             iterable = hasattr(random_pool, "__iter__") and not isinstance(random_pool, (str, bytes, range))
             extra["random_pool"] = tuple(random_pool) if iterable else random_pool

@@ -62,7 +62,7 @@ def _imports(module: str) -> set[str]:
 
 
 def test_the_value_type_and_guidance_import_no_registry_and_the_import_graph_has_no_cycle() -> None:
-    assert _imports("scenario") <= {"config", "geometry"}
+    assert _imports("scenario") <= {"config", "geometry", "primitives"}  # primitives: formulas, no registry
     assert "scenarios" not in _imports("guidance") and "layouts" not in _imports("guidance")
     assert "structure_mpc" not in _imports("simulator")  # StructurePlan comes from the data module
     graph = {p.stem: _imports(p.stem) for p in PKG.glob("*.py")}

@@ -453,4 +453,6 @@ def test_cli_keeps_every_flag_of_the_readme_command():
     shipped = json.loads((root / "baselines" / "models" / "ppo_formation" / SETTINGS_FILE).read_text())["training"]
     for d in (got, shipped):
         d.pop("log_formats")
+    defaults = TrainSettings().to_dict()  # a setting added after the model was trained: its default
+    shipped = {**{k: defaults[k] for k in got.keys() - shipped.keys()}, **shipped}
     assert got == shipped

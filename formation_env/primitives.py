@@ -266,6 +266,25 @@ def nearest_first(dist, n: int, k: int, order) -> int:
     return kept
 
 
+@_inline
+def nearest_insert(dist, j: int, k: int, order, kept: int) -> int:
+    """One step of :func:`nearest_first`: offer ``dist[j]`` to the ``kept`` indices in ``order`` (ascending,
+    at most ``k``); returns the new count.  Offering ``j = 0 .. n-1`` in turn gives exactly what
+    ``nearest_first(dist, n, k, order)`` gives, and an index never offered is as one that is not kept
+    (a caller that proves an index cannot be kept skips it: the simulator's obstacle culling)."""
+    if k <= 0:
+        return 0
+    d = dist[j]
+    if kept == k and not d < dist[order[k - 1]]:
+        return kept  # full, and not nearer than the last kept (ties keep the lower index)
+    pos = kept if kept < k else k - 1
+    while pos > 0 and d < dist[order[pos - 1]]:
+        order[pos] = order[pos - 1]
+        pos -= 1
+    order[pos] = j
+    return kept + 1 if kept < k else kept
+
+
 # --------------------------------------------------------------------------
 # Convex polygons in numpy, vectorised over points (the planners and the validation)
 # --------------------------------------------------------------------------

@@ -14,6 +14,7 @@ terms (the oracle; the J_d terms themselves come from
 from __future__ import annotations
 
 import functools
+import math
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -50,7 +51,9 @@ from .primitives import (
     j_u_step,
     mahalanobis,
     nearest_first,
-    uav_step,
+    nearest_insert,
+    uav_move,
+    wrap_angle,
 )
 
 FloatArray = NDArray[np.float64]
@@ -130,7 +133,11 @@ def step_cost_terms(
 # The structure comes from per-row tables (one row per plan step, several plans stacked):
 # ``struct`` (R, 7) the state, ``feats`` (R, K, 8) per observed block ``x_c, y_c, cos theta,
 # sin theta, a / L, b / L, cos alpha_c, sin alpha_c``.  Obstacles: ``verts`` (P, V, 2) with
-# ``nverts`` (P,) true vertex counts; env b owns polygons ``poly_idx[b, 0] .. + poly_idx[b, 1]``.
+# ``nverts`` (P,) true vertex counts and ``circ`` (P, 3) a bounding circle each (centre, radius, see
+# :func:`bounding_circles`); env b owns polygons ``poly_idx[b, 0] .. + poly_idx[b, 1]``.  ``trig`` (B, N, 3)
+# caches each UAV's heading with its cosine and sine from the last run, so that eq. (13) does not
+# recompute them (used only where the heading is still the cached one: a state set from outside is
+# recomputed).
 # Angles relative to the agent use cos(x - a) = cos x cos a + sin x sin a (and the sine
 # likewise), so no trig call per block: equal to the reference up to rounding.
 
@@ -186,14 +193,21 @@ def kernel_params(cfg: FormationConfig) -> FloatArray:
 
 
 @nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def _advance(x, u, p, ua):
-    """Clip the actions of one env (N, 2) into ``ua`` and advance its UAVs ``x`` (N, 4) by eq. (13)."""
+def _advance(x, u, p, ua, trig):
+    """Clip the actions of one env (N, 2) into ``ua`` and advance its UAVs ``x`` (N, 4) by eq. (13)
+    (:func:`formation_env.primitives.uav_step`, with the heading's cosine and sine from ``trig`` (N, 3)
+    where its heading is the one cached there: the same values, two trig calls fewer per UAV)."""
     for i in range(x.shape[0]):
         u1 = clip(u[i, 0], -p[_P_U1], p[_P_U1])
         u2 = clip(u[i, 1], -p[_P_U2], p[_P_U2])
         ua[i, 0], ua[i, 1] = u1, u2
-        x[i, 0], x[i, 1], x[i, 2], x[i, 3] = uav_step(x[i, 0], x[i, 1], x[i, 2], x[i, 3], u1, u2, p[_P_DT],
-                                                      p[_P_VMIN], p[_P_VMAX])
+        alpha = x[i, 3]
+        if trig[i, 0] == alpha:
+            c, s = trig[i, 1], trig[i, 2]
+        else:
+            c, s = math.cos(alpha), math.sin(alpha)
+        x[i, 0], x[i, 1], x[i, 2] = uav_move(x[i, 0], x[i, 1], x[i, 2], c, s, u1, p[_P_DT], p[_P_VMIN], p[_P_VMAX])
+        x[i, 3] = wrap_angle(alpha + p[_P_DT] * u2)
 
 
 @nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
@@ -208,11 +222,40 @@ def _closest_points(px, py, verts, nverts, first, count, dist, qx, qy):
 
 
 @nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_idx, p, layout,
-                obs, out, flags):
+def _nearest_obstacles(px, py, verts, nverts, circ, first, count, k, dist, qx, qy, order):
+    """What :func:`_closest_points` then ``nearest_first(dist, count, k, order)`` give (the same kept
+    obstacles in the same order, the same closest points and whether ``(px, py)`` is inside any), with
+    the exact closest point only for the obstacles that can matter: once ``k`` are kept, an obstacle
+    whose bounding circle is farther than the k-th kept distance can neither be kept (its distance is
+    at least the circle's, and a tie keeps the lower index, already kept) nor contain the point.
+    Returns ``(inside any, kept)``."""
+    inside_any = False
+    kept = 0
+    for m in range(count):
+        j = first + m
+        if kept == k:
+            dx, dy = px - circ[j, 0], py - circ[j, 1]
+            dc2, R = dx * dx + dy * dy, circ[j, 2]
+            if dc2 > R * R:  # outside the circle, hence outside the obstacle
+                if k == 0:
+                    continue
+                lb = math.sqrt(dc2) - R  # a lower bound of its distance [m]
+                if lb * lb > dist[order[k - 1]]:
+                    continue
+        inside, dist[m], qx[m], qy[m] = closest_point_convex(px, py, verts, j, nverts[j])
+        inside_any = inside_any or inside
+        kept = nearest_insert(dist, m, k, order, kept)
+    return inside_any, kept
+
+
+@nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ, poly_idx, p, layout,
+                obs, out, flags, trig, cull):
     """The batched step (see the comment above); fills ``obs`` (B, N, D), ``out`` (len(OUT_COLUMNS), B, N)
     and ``flags`` (len(FLAG_COLUMNS), B, N) of the envs whose mode is not 0.  ``layout``:
-    :func:`formation_env.observation.layout_array` (start, count, size of each observation block)."""
+    :func:`formation_env.observation.layout_array` (start, count, size of each observation block).
+    ``cull``: skip the obstacles that cannot be observed (:func:`_nearest_obstacles`); False computes
+    every closest point (the same results: the tests compare the two)."""
     n_env, N = states.shape[0], states.shape[1]
     K = feats.shape[1]
     if layout[5] != _Z_S or layout[8] != _Z_O or layout[11] != _Z_W:
@@ -238,12 +281,14 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
         x = states[b]
         stepping = mode[b] == 1
         if stepping:
-            _advance(x, actions[b], p, ua)
+            _advance(x, actions[b], p, ua, trig[b])
         r = rows[b]
         sx, sy, salpha, sa, sb = struct[r, 0], struct[r, 1], struct[r, 3], struct[r, 5], struct[r, 6]
         ct, st = feats[r, 0, 2], feats[r, 0, 3]
         for i in range(N):
-            cs[i, 0], cs[i, 1] = np.cos(x[i, 3]), np.sin(x[i, 3])
+            alpha = x[i, 3]
+            cs[i, 0], cs[i, 1] = np.cos(alpha), np.sin(alpha)
+            trig[b, i, 0], trig[b, i, 1], trig[b, i, 2] = alpha, cs[i, 0], cs[i, 1]
             vel[i, 0], vel[i, 1] = x[i, 2] * cs[i, 0], x[i, 2] * cs[i, 1]
         # Each pair once: squared distance (exactly symmetric) and its blend f(d, d1, d2).
         for i in range(N):
@@ -295,8 +340,12 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, poly_
                     for z in range(z_nb):
                         ob[q + z] = 0.0
             n_poly = poly_idx[b, 1]
-            in_obs = _closest_points(px, py, verts, nverts, poly_idx[b, 0], n_poly, odist, oqx, oqy)
-            kept = nearest_first(odist, n_poly, n_ob, order)
+            if cull:
+                in_obs, kept = _nearest_obstacles(px, py, verts, nverts, circ, poly_idx[b, 0], n_poly, n_ob,
+                                                  odist, oqx, oqy, order)
+            else:
+                in_obs = _closest_points(px, py, verts, nverts, poly_idx[b, 0], n_poly, odist, oqx, oqy)
+                kept = nearest_first(odist, n_poly, n_ob, order)
             for j in range(n_ob):
                 q = o_ob + z_ob * j
                 if j < kept:
@@ -340,6 +389,19 @@ def structure_blocks(plan: StructurePlan, t: int, horizon: int) -> FloatArray:
     return np.concatenate([plan.states[t][None], pred], 0)
 
 
+def bounding_circles(polys: Sequence[FloatArray]) -> FloatArray:
+    """``(P, 3)``: per convex polygon ``(V, 2)`` a circle ``(x, y, r)`` [m] that holds it with a margin: centred
+    on the mean of its vertices, its radius the farthest vertex's distance times ``1 + 1e-9`` plus 1 um (so
+    that a point the kernel finds outside it, after its own rounding, is outside the polygon, and the
+    circle's distance is below the polygon's as the kernel computes it)."""
+    out = np.zeros((len(polys), 3))
+    for m, q in enumerate(polys):
+        c = q.mean(0)
+        out[m, :2] = c
+        out[m, 2] = np.sqrt(((q - c) ** 2).sum(1).max()) * (1.0 + 1e-9) + 1e-6
+    return out
+
+
 def block_features(blocks: FloatArray, cfg: FormationConfig) -> FloatArray:
     """``(..., K, 8)`` per block ``x_c, y_c, cos theta, sin theta, a / L, b / L, cos alpha_c, sin alpha_c``
     (the semi-axes already clipped to their observation bounds: they are the same for every agent)."""
@@ -367,6 +429,7 @@ class PlanTable:
         self.feats = np.zeros((0, self.K, 8))
         self.verts = np.zeros((0, 3, 2))
         self.nverts = np.zeros(0, np.int64)
+        self.circ = np.zeros((0, 3))  # bounding_circles of the polygons
         self._entries: dict[tuple, _Entry] = {}
 
     def __len__(self) -> int:
@@ -390,6 +453,7 @@ class PlanTable:
             vmax = max(self.verts.shape[1], *(len(q) for q in polys))
             self.verts = np.concatenate([_pad(self.verts, vmax), np.stack([_pad(q[None], vmax)[0] for q in polys])])
             self.nverts = np.concatenate([self.nverts, [len(q) for q in polys]]).astype(np.int64)
+            self.circ = np.concatenate([self.circ, bounding_circles(polys)])
         self._entries[key] = e
         return e
 
@@ -402,7 +466,7 @@ class PlanTable:
         r = np.concatenate(rows) if rows else np.zeros(0, np.int64)
         q = np.concatenate(polys) if polys else np.zeros(0, np.int64)
         self.struct, self.feats = self.struct[r], self.feats[r]
-        self.verts, self.nverts = self.verts[q], self.nverts[q]
+        self.verts, self.nverts, self.circ = self.verts[q], self.nverts[q], self.circ[q]
         self._entries, first, first_poly = {}, 0, 0
         for k, e in kept:
             self._entries[k] = _Entry(e.plan, first, first_poly, e.num_polys)
@@ -463,6 +527,8 @@ class Simulator:
         self.table = PlanTable(cfg)
         self._keys: list[tuple | None] = [None] * B
         self._no_actions = np.zeros((B, N, 2), dtype)
+        self._trig = np.full((B, N, 3), np.nan)  # step_kernel's heading cache (nan: nothing cached)
+        self.cull = True  #: skip unobservable obstacles in the step (False: every closest point; same results)
         self._pool: dict[tuple, list[NDArray]] = {}
         self.comm = None  #: the message buffers (formation_env.comm.CommState) when communication is limited
         if comm_enabled(cfg):
@@ -542,7 +608,7 @@ class Simulator:
             self.obs, self.out, self.flags = (self._fresh(a, idle) for a in (self.obs, self.out, self.flags))
         tab = self.table
         step_kernel(self.states, self._no_actions if actions is None else actions, self.mode, self.rows,
-                    tab.struct, tab.feats, tab.verts, tab.nverts, self.poly_idx, self.params, self.layout,
-                    self.obs, self.out, self.flags)
+                    tab.struct, tab.feats, tab.verts, tab.nverts, tab.circ, self.poly_idx, self.params, self.layout,
+                    self.obs, self.out, self.flags, self._trig, self.cull)
         if self.comm is not None:  # the neighbour slots from the messages heard (docs/model.md §Communication)
             self.comm.run(self.states, self.mode, self.t, self.obs)

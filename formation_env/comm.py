@@ -181,11 +181,13 @@ def _rank_order(dist, m, order):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs):
+def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
     """One communication step of the envs whose mode is not 0 (2: a new episode, inboxes emptied,
     then the pre-flight exchange): send at step ``t[b]``, deliver what was sent ``comm_delay`` steps
     ago, and rewrite the neighbour slots and the age block of ``obs`` (B, N, D) from the inboxes.
-    ``lim``: the position and the velocity bounds of the observation."""
+    ``lim``: the position and the velocity bounds of the observation.  ``trig`` (B, N, 3): headings with
+    their cosine and sine (the simulator's step computed them; used where the heading matches, the same
+    values without the trig calls; NaN: none)."""
     R1, N = sent.shape[1] - 1, states.shape[1]  # the ring length is a power of 2
     rng2 = p[_P_RANGE] * p[_P_RANGE]
     loss, delay, H = p[_P_LOSS], int(p[_P_DELAY]), int(p[_P_H])
@@ -203,7 +205,11 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs):
         tb, x, ring, ht = t[b], states[b], sent[b], heard_t[b]
         now = ring[tb & R1]
         for j in range(N):
-            c, sn = np.cos(x[j, 3]), np.sin(x[j, 3])
+            alpha = x[j, 3]
+            if trig[b, j, 0] == alpha:
+                c, sn = trig[b, j, 1], trig[b, j, 2]
+            else:
+                c, sn = np.cos(alpha), np.sin(alpha)
             cs[j], sns[j] = c, sn
             now[j, 0], now[j, 1], now[j, 2], now[j, 3] = x[j, 0], x[j, 1], x[j, 2] * c, x[j, 2] * sn
         if mode[b] == 2:  # the pre-flight exchange: the starting states, known to all in range, lossless
@@ -218,12 +224,10 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs):
                     if _in_range(due, i, j, rng2):
                         if loss == 0.0:
                             ht[i, j] = ht[j, i] = s
-                        else:  # both directions' draws together
+                        else:  # both directions' draws together (selects: a lost message is random)
                             u_ij, u_ji = loss_uniform(key[b], s, j, i), loss_uniform(key[b], s, i, j)
-                            if u_ij >= loss:
-                                ht[i, j] = s
-                            if u_ji >= loss:
-                                ht[j, i] = s
+                            ht[i, j] = s if u_ij >= loss else ht[i, j]
+                            ht[j, i] = s if u_ji >= loss else ht[j, i]
         for i in range(N):
             px, py, vx, vy, c, sn = x[i, 0], x[i, 1], now[i, 2], now[i, 3], cs[i], sns[i]
             m = 0
@@ -248,8 +252,10 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs):
                 ob[o + 4] = 1.0
                 if k < n_a:
                     ob[o_a + k] = (tb - ht[i, j]) * inv_H
-            ob[o_nb + z_nb * kept:o_nb + z_nb * n_nb] = 0.0  # the empty slots
-            ob[o_a + min(kept, n_a):o_a + n_a] = 0.0
+            for o in range(o_nb + z_nb * kept, o_nb + z_nb * n_nb):  # the empty slots (loops: no slice views)
+                ob[o] = 0.0
+            for o in range(o_a + min(kept, n_a), o_a + n_a):
+                ob[o] = 0.0
 
 
 def layout_indices(cfg: FormationConfig) -> NDArray[np.int64]:
@@ -274,14 +280,16 @@ class CommState:
         self.params = np.array([f(cfg) for f in COMM_PARAMS.values()], np.float64)
         self.layout = layout_indices(cfg)
         self.limits = np.array([POSITION_LIMIT, VELOCITY_LIMIT])
+        self._no_trig = np.full((B, N, 3), np.nan)
 
     def load(self, b: int, rng: np.random.Generator | None) -> None:
         """A new episode in env ``b``: its loss key from a child stream of ``rng`` (0 without one)."""
         self.key[b] = 0 if rng is None else rng.spawn(1)[0].integers(2**63, dtype=np.uint64)
 
-    def run(self, states: NDArray, mode: NDArray, t: NDArray, obs: NDArray) -> None:
-        """:func:`comm_kernel` on the simulator's arrays (after its step)."""
-        comm_kernel(states, mode, t, self.key, self.sent, self.heard_t, self.params, self.layout, self.limits, obs)
+    def run(self, states: NDArray, mode: NDArray, t: NDArray, obs: NDArray, trig: NDArray | None = None) -> None:
+        """:func:`comm_kernel` on the simulator's arrays (after its step; ``trig``: its heading cache)."""
+        comm_kernel(states, mode, t, self.key, self.sent, self.heard_t, self.params, self.layout, self.limits, obs,
+                    self._no_trig if trig is None else trig)
 
     def step_layout(self, layout: NDArray[np.int64]) -> NDArray[np.int64]:
         """The simulator kernel's layout with no neighbour slots: :func:`comm_kernel` writes them."""

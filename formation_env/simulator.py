@@ -611,4 +611,4 @@ class Simulator:
                     tab.struct, tab.feats, tab.verts, tab.nverts, tab.circ, self.poly_idx, self.params, self.layout,
                     self.obs, self.out, self.flags, self._trig, self.cull)
         if self.comm is not None:  # the neighbour slots from the messages heard (docs/model.md §Communication)
-            self.comm.run(self.states, self.mode, self.t, self.obs)
+            self.comm.run(self.states, self.mode, self.t, self.obs, self._trig)

@@ -125,3 +125,24 @@ def test_cost_summands() -> None:
                float(J_ab(traj, CFG.a0, CFG.b0, 1.0)), float(J_abmin(traj, CFG.l1, CFG.l2, 1.0)))
         got = prim.structure_step_terms(x, y, a, b, gx, gy, CFG.area0, CFG.a0, CFG.b0, CFG.l1, CFG.l2)
         np.testing.assert_allclose(got, ref, rtol=1e-14, atol=1e-14)
+
+
+def test_nearest_first_and_nearest_insert() -> None:
+    """nearest_first keeps what a stable argsort keeps; offering the indices one by one to nearest_insert
+    gives the same, and skipping indices that are not kept changes nothing."""
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        n, k = int(rng.integers(0, 12)), int(rng.integers(0, 6))
+        dist = rng.integers(0, 5, n).astype(float)  # many ties
+        want = np.argsort(dist, kind="stable")[:k]
+        order = np.zeros(max(k, 1), np.int64)
+        kept = prim.nearest_first(dist, n, k, order)
+        assert kept == len(want) and np.array_equal(order[:kept], want)
+        order2 = np.zeros(max(k, 1), np.int64)
+        kept2 = 0
+        skip = rng.random(n) < 0.5
+        for j in range(n):
+            if skip[j] and j not in want:
+                continue
+            kept2 = prim.nearest_insert(dist, j, k, order2, kept2)
+        assert kept2 == kept and np.array_equal(order2[:kept2], want)

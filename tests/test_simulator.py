@@ -233,3 +233,70 @@ def test_fresh_outputs_never_overwrite_arrays_still_held() -> None:
         ids.add(id(sim.obs))
     assert all(np.array_equal(a, copy) for a, copy in held + views)
     assert len(ids) <= 3  # after the first steps, unreferenced arrays are reused
+
+
+def _crowded_layout(rng: np.random.Generator) -> tuple[list[np.ndarray], np.ndarray]:
+    """14 obstacles around the origin (a mirrored pair and a duplicate: exactly equal distances) and 10 UAVs
+    among them: at the origin (the ties), on a vertex, inside, between neighbouring obstacles, far away."""
+    polys = _random_polygons(rng, 11)
+    polys = [p * 0.6 for p in polys]  # crowd them within about 150 m of the origin
+    polys += [polys[0].copy(), -polys[1], as_convex_polygon(np.array([[-30.0, -30], [30, -30], [30, 30], [-30, 30]]))]
+    centres = np.array([p.mean(0) for p in polys])
+    x = np.column_stack([rng.uniform(-150, 150, (10, 2)), rng.uniform(2, 6, 10), rng.uniform(-4, 4, 10)])
+    x[0, :2] = 0.0  # inside the square, equidistant from obstacle 1 and its mirror image
+    x[1, :2] = [0.0, 35.0]  # just outside the square
+    x[2, :2] = polys[2][0]  # on a vertex
+    x[3, :2] = centres[3]  # inside
+    x[4, :2] = 0.5 * (centres[4] + centres[5])  # between two
+    x[5, :2] = 0.5 * (centres[0] + centres[6])
+    x[6, :2] = 1e4  # far from all: the circles' bound is loose
+    return polys, x
+
+
+@pytest.mark.parametrize("slots", [0, 1, 4, 6, 16])
+def test_obstacle_culling_changes_nothing(slots: int) -> None:
+    """The step with culled obstacles (Simulator.cull, the default) equals the one that computes every
+    closest point, bit for bit, and the numpy reference, on crowded layouts with ties."""
+    cfg = FormationConfig(obstacle_slots=slots, neighbours=4)
+    rng = np.random.default_rng(40 + slots)
+    B, T, n = 4, 8, 10
+    plan = FakePlan(rng, T, cfg.HP_uav)
+    layouts = [_crowded_layout(rng) for _ in range(B)]
+    sims = {cull: Simulator(cfg, n, B) for cull in (True, False)}
+    for cull, sim in sims.items():
+        sim.cull = cull
+        for b, (polys, x) in enumerate(layouts):
+            sim.load(b, plan, polys, x)
+        sim.run()
+        sim.mode[:] = 1
+    assert sims[True].table.verts.shape[0] == 14 * B
+    for t in range(1, T + 1):
+        u = rng.uniform(-3, 3, (B, n, 2))
+        x0 = sims[True].states.copy()
+        for sim in sims.values():
+            sim.run(u)
+        culled, full = sims[True], sims[False]
+        assert np.array_equal(culled.states, full.states)
+        assert np.array_equal(culled.obs, full.obs) and np.array_equal(culled.flags, full.flags)
+        assert np.array_equal(culled.out, full.out)
+        for b in range(B):
+            _check(culled, b, _reference(x0[b], u[b], plan, t, layouts[b][0], cfg))
+    assert culled.flags[1].any()  # some UAV sits in an obstacle
+
+
+def test_heading_cache_follows_states_set_from_outside() -> None:
+    """The step caches each heading's cosine and sine; a state changed between steps is recomputed."""
+    cfg = FormationConfig()
+    rng = np.random.default_rng(8)
+    plan, polys = FakePlan(rng, 6, cfg.HP_uav), _random_polygons(rng, 3)
+    x = _random_uavs(rng, 5, polys)
+    sim = Simulator(cfg, 5, 1)
+    sim.load(0, plan, polys, x)
+    sim.run()
+    sim.mode[0] = 1
+    for t in range(1, 7):
+        sim.states[0, :, 3] += rng.uniform(-1, 1, 5) * (t % 2)  # every other step: headings moved
+        x0 = sim.states[0].copy()
+        u = rng.uniform(-1, 1, (1, 5, 2))
+        sim.run(u)
+        _check(sim, 0, _reference(x0, u[0], plan, t, polys, cfg))

@@ -246,27 +246,6 @@ def structure_step_terms(x: float, y: float, a: float, b: float, gx: float, gy: 
 
 
 @_inline
-def nearest_first(dist, n: int, k: int, order) -> int:
-    """Indices of the ``min(k, n)`` smallest of ``dist[:n]`` into ``order``, ascending, ties by index
-    (what a stable argsort keeps); returns their count (the neighbour and obstacle slots' order)."""
-    kept = 0
-    if k <= 0:
-        return 0
-    for j in range(n):
-        d = dist[j]
-        if kept == k and not d < dist[order[k - 1]]:
-            continue  # full, and not nearer than the last kept (ties keep the lower index)
-        pos = kept if kept < k else k - 1
-        while pos > 0 and d < dist[order[pos - 1]]:
-            order[pos] = order[pos - 1]
-            pos -= 1
-        order[pos] = j
-        if kept < k:
-            kept += 1
-    return kept
-
-
-@_inline
 def nearest_insert(dist, j: int, k: int, order, kept: int) -> int:
     """One step of :func:`nearest_first`: offer ``dist[j]`` to the ``kept`` indices in ``order`` (ascending,
     at most ``k``); returns the new count.  Offering ``j = 0 .. n-1`` in turn gives exactly what
@@ -283,6 +262,18 @@ def nearest_insert(dist, j: int, k: int, order, kept: int) -> int:
         pos -= 1
     order[pos] = j
     return kept + 1 if kept < k else kept
+
+
+@_inline
+def nearest_first(dist, n: int, k: int, order) -> int:
+    """Indices of the ``min(k, n)`` smallest of ``dist[:n]`` into ``order``, ascending, ties by index
+    (what a stable argsort keeps); returns their count (the neighbour and obstacle slots' order)."""
+    kept = 0
+    if k <= 0:
+        return 0
+    for j in range(n):
+        kept = nearest_insert(dist, j, k, order, kept)
+    return kept
 
 
 # --------------------------------------------------------------------------

@@ -28,9 +28,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from sidebyside import compare, rate  # noqa: E402
+from sidebyside import compare, rate  # scripts/ is on sys.path: the script's own folder
 
 N_UAVS = 8
 ROOT = Path(__file__).resolve().parents[1]

@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from .config import FormationConfig
 from .primitives import (
+    blend,
     clip,
     disc_segment,
     edge_cross,
@@ -73,28 +74,33 @@ def kernel_params(cfg: FormationConfig) -> FloatArray:
 
 @numba.njit(cache=True)
 def _rollout(s0, U, HP, p, traj):  # pragma: no cover - compiled
+    for i in range(U.shape[0]):
+        _rollout_one(s0, U, i, HP, p, traj)
+
+
+@numba.njit(cache=True)
+def _rollout_one(s0, U, i, HP, p, traj):  # pragma: no cover - compiled
+    """The prediction ``traj[i]`` of candidate ``U[i]``."""
     dt, vmin, vmax, amin = p[_P_DT], p[_P_VMIN], p[_P_VMAX], p[_P_AMIN]
-    S, HC = U.shape[0], U.shape[1]
-    hc = min(HC, HP)
-    for i in range(S):
-        x, y, v, al, th, a, b = s0[0], s0[1], s0[2], s0[3], s0[4], s0[5], s0[6]
-        for k in range(hc):
-            x, y, v, al, th, a, b = structure_step(x, y, v, al, th, a, b, U[i, k, 0], U[i, k, 1], U[i, k, 2],
-                                                   U[i, k, 3], U[i, k, 4], dt, vmin, vmax, amin)
-            traj[i, k, 0], traj[i, k, 1], traj[i, k, 2], traj[i, k, 3] = x, y, v, al
-            traj[i, k, 4], traj[i, k, 5], traj[i, k, 6] = th, a, b
-        # Held tail in closed form, as structure_rollout_blocked computes it.
-        u = U[i, hc - 1]
-        cx, cy, v_prev, al_prev = 0.0, 0.0, v, al
-        for k in range(hc, HP):
-            j = (k - hc + 1) * dt
-            cx += v_prev * math.cos(al_prev)
-            cy += v_prev * math.sin(al_prev)
-            v_prev = clip(v + j * u[0], vmin, vmax)
-            al_prev = al + j * u[1]
-            traj[i, k, 0], traj[i, k, 1] = x + dt * cx, y + dt * cy
-            traj[i, k, 2], traj[i, k, 3], traj[i, k, 4] = v_prev, al_prev, th + j * u[2]
-            traj[i, k, 5], traj[i, k, 6] = max(a + j * u[3], amin), max(b + j * u[4], amin)
+    hc = min(U.shape[1], HP)
+    x, y, v, al, th, a, b = s0[0], s0[1], s0[2], s0[3], s0[4], s0[5], s0[6]
+    for k in range(hc):
+        x, y, v, al, th, a, b = structure_step(x, y, v, al, th, a, b, U[i, k, 0], U[i, k, 1], U[i, k, 2],
+                                               U[i, k, 3], U[i, k, 4], dt, vmin, vmax, amin)
+        traj[i, k, 0], traj[i, k, 1], traj[i, k, 2], traj[i, k, 3] = x, y, v, al
+        traj[i, k, 4], traj[i, k, 5], traj[i, k, 6] = th, a, b
+    # Held tail in closed form, as structure_rollout_blocked computes it.
+    u = U[i, hc - 1]
+    cx, cy, v_prev, al_prev = 0.0, 0.0, v, al
+    for k in range(hc, HP):
+        j = (k - hc + 1) * dt
+        cx += v_prev * math.cos(al_prev)
+        cy += v_prev * math.sin(al_prev)
+        v_prev = clip(v + j * u[0], vmin, vmax)
+        al_prev = al + j * u[1]
+        traj[i, k, 0], traj[i, k, 1] = x + dt * cx, y + dt * cy
+        traj[i, k, 2], traj[i, k, 3], traj[i, k, 4] = v_prev, al_prev, th + j * u[2]
+        traj[i, k, 5], traj[i, k, 6] = max(a + j * u[3], amin), max(b + j * u[4], amin)
 
 
 @numba.njit(cache=True)
@@ -299,32 +305,197 @@ def _keep(S, J, traj, terms, bU, bJ, btraj, bterms, first):  # pragma: no cover 
     return False
 
 
+# Branch and bound.  Every summand of J_z is >= 0 and a rounded sum of non-negative numbers
+# never decreases, so J_target + J_v + J_ab + J_abmin + (w_c times J_c's sum so far), in the
+# order _costs adds them, is a lower bound of a candidate's J in floating point too.  A
+# candidate whose bound cannot win stops early (J = inf, its terms unfinished); the others are
+# computed by the same operations as _costs, so every solve returns bit for bit what it would.
+_FULL, _ARGMIN, _ELITE = 0, 1, 2  # batch modes: every J exact; only the argmin exact; the n_elite best exact
+
+
 @numba.njit(cache=True)
-def solve_structure(s0, warm, prims, noise, st, active, u_max, HP, p, obstacles, goal):  # pragma: no cover
+def _bounded_cheap(s0, U, i, HP, p, goal, traj, terms, thr, strict):  # pragma: no cover - compiled
+    """Prediction ``traj[i]`` and terms 0..3 of candidate ``i``, by the operations of
+    _rollout_one and _terms, in the order that prunes soonest: speed, heading and shape first
+    (no trigonometry), then J_v and J_ab (the terms that differ most between candidates), then
+    the positions with J_target, then J_abmin.  Returns their sum as _costs adds it, or inf as
+    soon as a bound is beaten (``traj[i]`` and ``terms[i]`` are then unfinished)."""
+    dt, vmin, vmax, amin = p[_P_DT], p[_P_VMIN], p[_P_VMAX], p[_P_AMIN]
+    area0, a0, b0, l1, l2 = p[_P_AREA0], p[_P_A0], p[_P_B0], p[_P_L1], p[_P_L2]
+    wt, wv, wab, wmin = p[_P_WT], p[_P_WV], p[_P_WAB], p[_P_WMIN]
+    hc = min(U.shape[1], HP)
+    v, al, th, a, b = s0[2], s0[3], s0[4], s0[5], s0[6]
+    for k in range(hc):
+        v, al, th = clip(v + dt * U[i, k, 0], vmin, vmax), al + dt * U[i, k, 1], th + dt * U[i, k, 2]
+        a, b = max(a + dt * U[i, k, 3], amin), max(b + dt * U[i, k, 4], amin)
+        traj[i, k, 2], traj[i, k, 3], traj[i, k, 4], traj[i, k, 5], traj[i, k, 6] = v, al, th, a, b
+    u = U[i, hc - 1]
+    for k in range(hc, HP):  # the held tail
+        j = (k - hc + 1) * dt
+        traj[i, k, 2], traj[i, k, 3], traj[i, k, 4] = clip(v + j * u[0], vmin, vmax), al + j * u[1], th + j * u[2]
+        traj[i, k, 5], traj[i, k, 6] = max(a + j * u[3], amin), max(b + j * u[4], amin)
+    jv, jab = 0.0, 0.0
+    for k in range(HP):
+        a, b = traj[i, k, 5], traj[i, k, 6]
+        jv += abs(math.pi * a * b - area0)
+        jab += abs(a - a0) / a0 + abs(b - b0) / b0
+    t1, t2 = wv * jv, wab * jab
+    if _beaten(t1 + t2, thr, strict):
+        return math.inf
+    x, y, v, al, jt = s0[0], s0[1], s0[2], s0[3], 0.0
+    for k in range(hc):
+        x, y = x + dt * v * math.cos(al), y + dt * v * math.sin(al)
+        v, al = traj[i, k, 2], traj[i, k, 3]
+        traj[i, k, 0], traj[i, k, 1] = x, y
+        dx, dy = x - goal[k, 0], y - goal[k, 1]
+        jt += math.sqrt(dx * dx + dy * dy)
+        if _beaten((wt * jt + t1) + t2, thr, strict):
+            return math.inf
+    cx, cy = 0.0, 0.0
+    for k in range(hc, HP):
+        cx += v * math.cos(al)
+        cy += v * math.sin(al)
+        v, al = traj[i, k, 2], traj[i, k, 3]
+        traj[i, k, 0], traj[i, k, 1] = x + dt * cx, y + dt * cy
+        dx, dy = traj[i, k, 0] - goal[k, 0], traj[i, k, 1] - goal[k, 1]
+        jt += math.sqrt(dx * dx + dy * dy)
+        if _beaten((wt * jt + t1) + t2, thr, strict):
+            return math.inf
+    t0 = wt * jt
+    s3, jmin = (t0 + t1) + t2, 0.0
+    for k in range(HP):
+        jmin += blend(traj[i, k, 5], l1, l2) + blend(traj[i, k, 6], l1, l2)
+        if _beaten(s3 + wmin * jmin, thr, strict):
+            return math.inf
+    terms[i, 0], terms[i, 1], terms[i, 2], terms[i, 3] = t0, t1, t2, wmin * jmin
+    return s3 + terms[i, 3]
+
+
+@numba.njit(cache=True)
+def _beaten(lb, thr, strict):  # pragma: no cover - compiled
+    """Whether a candidate with lower bound ``lb`` can no longer matter: for an argmin (``strict``
+    False) a tie loses too (the first index of the minimum wins, the incumbent needs ``<``)."""
+    return lb > thr if strict else lb >= thr and thr < math.inf
+
+
+@numba.njit(cache=True)
+def _jc_one(traj, i, obstacles, box, orient, uv, ev, p, s4, thr, strict):  # pragma: no cover - compiled
+    """J_c's unweighted sum of candidate ``i`` (as _terms), or -1 once ``s4 + w_c J_c`` is beaten."""
+    HP, L = traj.shape[1], obstacles.shape[0]
+    wc = p[_P_WC]
+    jc = 0.0
+    th_prev, c, s = np.nan, 1.0, 0.0
+    for k in range(HP):
+        hw = (HP - (k + 1)) / HP
+        if hw > 0 and L > 0:
+            x, y, th, a, b = traj[i, k, 0], traj[i, k, 1], traj[i, k, 4], traj[i, k, 5], traj[i, k, 6]
+            if th != th_prev:
+                c, s, th_prev = math.cos(th), math.sin(th), th
+            hx, hy = ellipse_half_extents(a, b, c, s)
+            ov = 0.0
+            for m in range(L):
+                if x + hx > box[m, 0] and x - hx < box[m, 1] and y + hy > box[m, 2] and y - hy < box[m, 3]:
+                    ov += _area(x, y, a, b, c, s, obstacles, m, orient, uv, ev)
+            jc += hw * ov
+            if ov > 0 and _beaten(s4 + wc * jc, thr, strict):
+                return -1.0
+    return jc
+
+
+@numba.njit(cache=True)
+def _batch(s0, S, HP, p, obstacles, box, orient, goal, traj, terms, J, uv, ev, mode, thr, n_elite,
+           kept):  # pragma: no cover - compiled
+    """J ``(n,)`` of candidates ``S``: exact where it may matter to the caller's ``mode``, inf
+    elsewhere.  ``_ARGMIN``: the batch's argmin and whether it beats ``thr`` (the incumbent's J,
+    or inf) are those of the exact J.  ``_ELITE``: the ``n_elite`` smallest are exact and every
+    inf is larger than them.  ``kept`` is scratch (n_elite,)."""
+    n = S.shape[0]
+    strict = mode == _ELITE
+    nk = 0
+    wc = p[_P_WC]
+    for i in range(n):
+        s4 = _bounded_cheap(s0, S, i, HP, p, goal, traj, terms, thr, strict)
+        jc = -1.0 if s4 == math.inf else _jc_one(traj, i, obstacles, box, orient, uv, ev, p, s4, thr, strict)
+        if jc < 0:
+            J[i] = math.inf
+            continue
+        terms[i, 4] = wc * jc
+        J[i] = s4 + terms[i, 4]
+        if mode == _ARGMIN:
+            if J[i] < thr:
+                thr = J[i]
+        elif mode == _ELITE:  # thr: the n_elite-th smallest exact J so far
+            q = min(nk, n_elite - 1)
+            if nk < n_elite or J[i] < kept[q]:
+                while q > 0 and J[i] < kept[q - 1]:
+                    kept[q] = kept[q - 1]
+                    q -= 1
+                kept[q] = J[i]
+                nk = min(nk + 1, n_elite)
+                if nk == n_elite:
+                    thr = kept[n_elite - 1]
+
+
+@numba.njit(cache=True)
+def _elite_order(J, n_elite):  # pragma: no cover - compiled
+    """``np.argsort(J)[:n_elite]``, and whether it is the only order a sort can give (the
+    ``n_elite + 1`` smallest strictly increasing), hence also the exact J's order."""
+    order = np.argsort(J)
+    for r in range(min(n_elite, J.shape[0] - 1)):
+        if not J[order[r]] < J[order[r + 1]]:
+            return order[:n_elite], False
+    return order[:n_elite], n_elite < J.shape[0]
+
+
+@numba.njit(cache=True)
+def _evaluate(s0, S, HP, p, obstacles, box, orient, goal, traj, terms, J, uv, ev, mode, thr, n_elite, kept,
+              prune):  # pragma: no cover - compiled
+    if prune and mode != _FULL:
+        _batch(s0, S, HP, p, obstacles, box, orient, goal, traj, terms, J, uv, ev, mode, thr, n_elite, kept)
+    else:
+        _costs(s0, S, HP, p, obstacles, goal, traj, terms, J)
+
+
+@numba.njit(cache=True)
+def solve_structure(s0, warm, prims, noise, st, active, u_max, HP, p, obstacles, goal,
+                    prune=True):  # pragma: no cover
     """:meth:`formation_env.optim.SamplingOptimizer.solve` for one structure problem with
     :func:`evaluate_candidates` as the cost, in one compiled call.
 
     ``noise`` ``(n_iters, n_samples, HC, 5)`` are the optimizer's standard normal draws
     (the same stream), ``st`` = (n_elite, std0, std_decay, n_polish, polish_step,
-    keep_best_in_samples).  Returns the best inputs, its cost, prediction and terms."""
+    keep_best_in_samples).  Returns the best inputs, its cost, prediction and terms.
+    ``prune``: skip the rest of candidates that cannot matter (branch and bound, the same
+    result bit for bit); False evaluates every candidate in full (the reference)."""
     HC, m = warm.shape
     n_elite, std0, decay, n_polish, step = int(st[0]), st[1], st[2], int(st[3]), st[4]
+    n_iters, n_samples = noise.shape[0], noise.shape[1]
+    na = active.shape[0]
+    n = na * HC
     bU, bJ = np.empty((HC, m)), np.empty(1)
     btraj, bterms = np.empty((HP, 7)), np.empty(5)
+    # scratch of every batch, allocated once
+    rows = max(2 + prims.shape[0], n_samples, 2 * n)
+    traj, terms, J = np.empty((rows, HP, 7)), np.empty((rows, 5)), np.empty(rows)
+    box, orient = _boxes(obstacles)
+    V = obstacles.shape[1]
+    uv, ev = np.empty((V, 2)), np.empty((2 * V, 3))
+    kept = np.empty(max(n_elite, 1))
     # 1. warm start, zero, primitives
     S = np.zeros((2 + prims.shape[0], HC, m))
     S[0] = warm
     S[2:] = prims
-    traj, terms, J = np.empty((S.shape[0], HP, 7)), np.empty((S.shape[0], 5)), np.empty(S.shape[0])
-    _costs(s0, S, HP, p, obstacles, goal, traj, terms, J)
-    _keep(S, J, traj, terms, bU, bJ, btraj, bterms, True)
+    nb = S.shape[0]
+    _evaluate(s0, S, HP, p, obstacles, box, orient, goal, traj[:nb], terms[:nb], J[:nb], uv, ev, _ARGMIN,
+              math.inf, n_elite, kept, prune)
+    _keep(S, J[:nb], traj[:nb], terms[:nb], bU, bJ, btraj, bterms, True)
     # 2. cross-entropy
-    n_iters, n_samples = noise.shape[0], noise.shape[1]
     mean, std = bU.copy(), np.zeros((HC, m))
     for q in active:
         std[:, q] = std0 * u_max[q]
     S = np.empty((n_samples, HC, m))
-    traj, terms, J = np.empty((n_samples, HP, 7)), np.empty((n_samples, 5)), np.empty(n_samples)
+    Jc, trajc, termsc = J[:n_samples], traj[:n_samples], terms[:n_samples]
+    ce_mode = _ELITE if 0 < n_elite < n_samples else _FULL
     for it in range(n_iters):
         for i in range(n_samples):
             for k in range(HC):
@@ -332,9 +503,13 @@ def solve_structure(s0, warm, prims, noise, st, active, u_max, HP, p, obstacles,
                     S[i, k, q] = clip(mean[k, q] + noise[it, i, k, q] * std[k, q], -u_max[q], u_max[q])
         if st[5] > 0:
             S[0] = bU
-        _costs(s0, S, HP, p, obstacles, goal, traj, terms, J)
-        order = np.argsort(J)[:n_elite]
-        _keep(S, J, traj, terms, bU, bJ, btraj, bterms, False)
+        _evaluate(s0, S, HP, p, obstacles, box, orient, goal, trajc, termsc, Jc, uv, ev, ce_mode, math.inf,
+                  n_elite, kept, prune)
+        order, unique = _elite_order(Jc, n_elite)
+        if prune and ce_mode != _FULL and not unique:  # a tie: only the exact J give the reference's order
+            _costs(s0, S, HP, p, obstacles, goal, trajc, termsc, Jc)
+            order = np.argsort(Jc)[:n_elite]
+        _keep(S, Jc, trajc, termsc, bU, bJ, btraj, bterms, False)
         for k in range(HC):
             for q in range(m):
                 acc = 0.0
@@ -347,10 +522,8 @@ def solve_structure(s0, warm, prims, noise, st, active, u_max, HP, p, obstacles,
                 mean[k, q] = 0.5 * (mu + bU[k, q])
                 std[k, q] = (0.5 * math.sqrt(var / n_elite) + 0.5 * std[k, q]) * decay
     # 3. compass polish
-    na = active.shape[0]
-    n = na * HC
     S = np.empty((2 * n, HC, m))
-    traj, terms, J = np.empty((2 * n, HP, 7)), np.empty((2 * n, 5)), np.empty(2 * n)
+    Jp, trajp, termsp = J[:2 * n], traj[:2 * n], terms[:2 * n]
     for _ in range(n_polish):
         for i in range(n):
             k, q = i // na, active[i % na]
@@ -359,7 +532,8 @@ def solve_structure(s0, warm, prims, noise, st, active, u_max, HP, p, obstacles,
             d = step * u_max[q]
             S[i, k, q] = clip(bU[k, q] + d, -u_max[q], u_max[q])
             S[n + i, k, q] = clip(bU[k, q] + -d, -u_max[q], u_max[q])
-        _costs(s0, S, HP, p, obstacles, goal, traj, terms, J)
-        if not _keep(S, J, traj, terms, bU, bJ, btraj, bterms, False):
+        _evaluate(s0, S, HP, p, obstacles, box, orient, goal, trajp, termsp, Jp, uv, ev, _ARGMIN, bJ[0],
+                  n_elite, kept, prune)
+        if not _keep(S, Jp, trajp, termsp, bU, bJ, btraj, bterms, False):
             step *= 0.5
     return bU, bJ[0], btraj, bterms

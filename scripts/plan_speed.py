@@ -1,0 +1,171 @@
+"""Structure planning speed, this checkout against an older one, side by side in one run.
+
+Each side plans every layout in its own subprocess (``PYTHONPATH`` = that checkout), without
+the plan cache, timed in CPU seconds (``time.process_time``) after one short warm-up plan that
+loads the compiled kernel.  Prints, per set (paper_passage, paper_gathering, three_gates and
+the random layouts of seeds 1000..1029, as scripts/calibrate_structure.py draws them), the
+median ratio old/new of the per-layout times, and whether the plans are identical (states,
+inputs and costs arrays equal)::
+
+    git -C /work/main archive fa0347c | tar -x -C /tmp/main-export   # the old side
+    python scripts/plan_speed.py --old /tmp/main-export [--seeds 1000:1030] [--rounds 1]
+
+``--settings n_samples=32,n_iters=2,n_polish=2`` plans the new side with other optimizer
+settings (the plans then differ by design) and also prints their optimality gap against the
+high-effort solve of ``scripts/benchmark.py`` (its ``bench_structure`` method, on every
+``--gap-stride``-th state of each named layout's plan); ``--gap`` prints it for the defaults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+NAMED = {"paper_passage": "paper_passage", "paper_gathering": "paper_gathering",
+         "three_gates": str(ROOT / "scripts" / "scenarios" / "three_gates.json")}
+
+
+def _parse_settings(text: str) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in filter(None, text.split(",")):
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"--settings entries must be name=value, got {item!r}")
+        out[key.strip()] = float(value) if "." in value else int(value)
+    return out
+
+
+def _layouts(seeds: range) -> list[tuple[str, str, Any]]:
+    """(set, name, scenario) of every layout, built in the calling checkout."""
+    from formation_env.layouts import random_layout
+    from formation_env.scenarios import make_scenario
+
+    rows: list[tuple[str, str, Any]] = [(k, k, make_scenario(v)) for k, v in NAMED.items()]
+    rows += [("random", f"random{s}", random_layout(s)) for s in seeds]
+    return rows
+
+
+def worker(seeds: range, settings: dict[str, Any], out_dir: Path) -> None:
+    """Plan every layout once; write each plan's arrays to ``out_dir`` and the CPU times as JSON."""
+    from formation_env import FormationConfig
+    from formation_env.structure_mpc import StructureMPCSettings, plan_structure
+
+    cfg, st = FormationConfig(), StructureMPCSettings(**settings)
+    rows = _layouts(seeds)
+    plan_structure(rows[0][2].with_(max_cycles=2), cfg, st, use_cache=False)  # load / compile the kernel
+    times = {}
+    for _, name, scen in rows:
+        t0 = time.process_time()
+        plan = plan_structure(scen, cfg, st, use_cache=False)
+        times[name] = time.process_time() - t0
+        np.savez(out_dir / f"{name}.npz", states=plan.states, inputs=plan.inputs, costs=plan.costs)
+    print(json.dumps(times))
+
+
+def _run_side(checkout: Path, seeds: range, settings: str, out_dir: Path) -> dict[str, float]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, "PYTHONPATH": str(checkout), "OMP_NUM_THREADS": "1",
+           "FORMATION_ENV_PLAN_CACHE": str(out_dir / "cache")}
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--seeds", f"{seeds.start}:{seeds.stop}",
+           "--settings", settings, "--out", str(out_dir)]
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        raise RuntimeError(f"worker on {checkout} failed:\n{res.stderr[-3000:]}")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def _identical(a: Path, b: Path) -> bool:
+    with np.load(a) as x, np.load(b) as y:
+        return all(np.array_equal(x[k], y[k]) for k in ("states", "inputs", "costs"))
+
+
+def gap_table(settings: dict[str, Any], stride: int) -> dict[str, dict[str, float]]:
+    """Optimality gap of ``settings`` against the high-effort solve, per named layout, as
+    ``scripts/benchmark.py``'s bench_structure measures it (same warm start for both)."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from benchmark import HIGH_EFFORT_STRUCTURE, _gap_stats
+
+    from formation_env import FormationConfig
+    from formation_env.structure_mpc import StructureMPC, StructureMPCSettings, plan_structure
+
+    cfg, out = FormationConfig(), {}
+    for name, scen in ((n, s) for _, n, s in _layouts(range(0)) if n in NAMED):
+        plan = plan_structure(scen, cfg, use_cache=False)
+        fast = StructureMPC(cfg, scen.packed_obstacles, scen.target, StructureMPCSettings(**settings))
+        ref = StructureMPC(cfg, scen.packed_obstacles, scen.target, HIGH_EFFORT_STRUCTURE)
+        fc, rc, nt = [], [], []
+        for t in range(0, plan.T, stride):
+            warm = plan.inputs[t - 1] if t else np.zeros(5)
+            for m in (fast, ref):
+                m.U_prev = np.tile(warm, (cfg.HC_ell, 1))
+            a, b = fast.solve(plan.states[t]), ref.solve(plan.states[t])
+            fc.append(a.cost)
+            rc.append(b.cost)
+            nt.append(b.cost - b.terms["J_target"])
+        out[name] = _gap_stats(fc, rc, nt)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--old", default="/tmp/main-export", help="the older checkout (an export of main)")
+    p.add_argument("--seeds", default="1000:1030", help="random layouts' seeds, start:stop")
+    p.add_argument("--rounds", type=int, default=1, help="old/new pairs of runs (the median time per layout)")
+    p.add_argument("--settings", default="", help="optimizer settings of the new side, name=value,...")
+    p.add_argument("--gap-stride", type=int, default=10, help="every n-th state for the gap (with --settings)")
+    p.add_argument("--gap", action="store_true", help="also print the gap of the new side's settings")
+    p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--out", default=None, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    start, _, stop = args.seeds.partition(":")
+    seeds = range(int(start), int(stop))
+    settings = _parse_settings(args.settings)
+    if args.worker:
+        worker(seeds, settings, Path(args.out))
+        return 0
+    old = Path(args.old)
+    if not (old / "formation_env").is_dir():
+        raise SystemExit(f"{old} holds no formation_env: git -C /work/main archive fa0347c | tar -x -C {old}")
+    with tempfile.TemporaryDirectory() as tmp:
+        t_old: dict[str, list[float]] = {}
+        t_new: dict[str, list[float]] = {}
+        for r in range(args.rounds):  # alternating, so that load hits both sides alike
+            for side, path, times, st in (("old", old, t_old, ""), ("new", ROOT, t_new, args.settings)):
+                for k, v in _run_side(path, seeds, st, Path(tmp) / f"{side}{r}").items():
+                    times.setdefault(k, []).append(v)
+        names = {n: s for s, n in _set_names(seeds)}
+        same = {n: all(_identical(Path(tmp) / f"old{r}" / f"{n}.npz", Path(tmp) / f"new{r}" / f"{n}.npz")
+                       for r in range(args.rounds)) for n in names}
+    print("| set | layouts | old s/plan (median) | new s/plan (median) | median ratio old/new | plans identical |")
+    print("|---|---|---|---|---|---|")
+    for s in dict.fromkeys(names.values()):
+        ns = [n for n, k in names.items() if k == s]
+        o = np.array([np.median(t_old[n]) for n in ns])
+        w = np.array([np.median(t_new[n]) for n in ns])
+        print(f"| {s} | {len(ns)} | {np.median(o):.3f} | {np.median(w):.3f} | {np.median(o / w):.2f} | "
+              f"{sum(same[n] for n in ns)}/{len(ns)} |")
+    if settings or args.gap:
+        print(f"\noptimality gap of {settings} against the high-effort solve (every {args.gap_stride}th state):")
+        for name, g in gap_table(settings, args.gap_stride).items():
+            print(f"  {name}: median {100 * g['median_gap']:.3f} %, p95 {100 * g['p95_gap']:.2f} %, "
+                  f"max {100 * g['max_gap']:.2f} %, "
+                  f"median rel. to non-target {100 * g['median_gap_excl_target']:.2f} %")
+    return 0
+
+
+def _set_names(seeds: range) -> list[tuple[str, str]]:
+    return [(k, k) for k in NAMED] + [("random", f"random{s}") for s in seeds]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -63,3 +63,53 @@ def test_kernel_area_equals_the_exact_reference_on_every_kind_of_overlap() -> No
         assert got == pytest.approx(ref, rel=1e-9, abs=1e-9 * a * b)
         kinds.add(0 if ref == 0 else 2 if abs(ref - np.pi * a * b) < 1e-9 * a * b else 1)
     assert kinds == {0, 1, 2}
+
+
+def _solve_args(mpc: StructureMPC, s0: np.ndarray, warm: np.ndarray, seed: int) -> tuple:
+    """The arguments StructureMPC._solve_compiled passes to the compiled solve."""
+    st, cfg = mpc.settings, mpc.cfg
+    noise = np.random.default_rng(seed).standard_normal((st.n_iters, st.n_samples, cfg.HC_ell, 5))
+    flags = np.array([st.n_elite, st.std0, st.std_decay, st.n_polish, st.polish_step, st.keep_best_in_samples], float)
+    return (s0, warm, mpc.optimizer.primitives, noise, flags, mpc.active, mpc.u_max, cfg.HP_ell, mpc._params,
+            mpc.obstacles, mpc.goal)
+
+
+@pytest.mark.parametrize("n_elite", [8, 1, 48])
+def test_pruned_solve_returns_exactly_the_unpruned_solve(n_elite: int) -> None:
+    """Branch and bound changes no bit: the same inputs, cost, prediction and terms as the
+    solve that evaluates every candidate in full, from states far from, near and touching
+    the obstacles (J_c > 0 at the optimum), with warm starts good and bad."""
+    from formation_env.optim import SamplingSettings
+    from formation_env.structure_kernel import solve_structure
+
+    cfg = FormationConfig()
+    scen = Scenario(start=(200, 0), target=(2000, 300), obstacles=OBSTACLES)
+    mpc = StructureMPC(cfg, scen.packed_obstacles, scen.target, SamplingSettings(n_elite=n_elite))
+    rng = np.random.default_rng(3)
+    touching = 0
+    for i in range(24):
+        centre = [(200, 0), (-600, -900), (330, -60), (900, 100), (160, 110)][i % 5]  # far, near, in
+        s0 = np.array([centre[0] + rng.uniform(-80, 80), centre[1] + rng.uniform(-80, 80), rng.uniform(2, 8),
+                       rng.uniform(-3, 3), 0.0, rng.uniform(40, 200), rng.uniform(40, 200)])
+        mpc.goal = np.tile(s0[:2] + rng.uniform(-300, 300, 2), (cfg.HP_ell, 1))
+        warm = np.zeros((cfg.HC_ell, 5)) if i % 3 == 0 else rng.uniform(-1, 1, (cfg.HC_ell, 5)) * mpc.u_max
+        args = _solve_args(mpc, s0, warm, i)
+        pruned, full = solve_structure(*args), solve_structure(*args, prune=False)
+        for a, b in zip(pruned, full, strict=True):
+            np.testing.assert_array_equal(a, b)
+        touching += full[3][4] > 0
+    assert touching > 0  # J_c of the optimum is exercised, not only the cheap terms
+
+
+def test_default_plan_is_the_unpruned_plan(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A closed-loop plan (paper passage, shortened) with the pruned solve equals the reference's."""
+    import formation_env.structure_mpc as sm
+    from formation_env.scenarios import make_scenario
+    from formation_env.structure_kernel import solve_structure
+
+    scen, cfg = make_scenario("paper_passage").with_(max_cycles=120), FormationConfig()
+    a = plan_structure(scen, cfg, use_cache=False)
+    monkeypatch.setattr(sm, "solve_structure", lambda *args: solve_structure(*args, prune=False))
+    b = plan_structure(scen, cfg, use_cache=False)
+    for k in ("states", "inputs", "costs", "predictions"):
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k))

@@ -1,11 +1,11 @@
 """Structure planning speed, this checkout against an older one, side by side in one run.
 
-Each side plans every layout in its own subprocess (``PYTHONPATH`` = that checkout), without
-the plan cache, timed in CPU seconds (``time.process_time``) after one short warm-up plan that
-loads the compiled kernel.  Prints, per set (paper_passage, paper_gathering, three_gates and
-the random layouts of seeds 1000..1029, as scripts/calibrate_structure.py draws them), the
-median ratio old/new of the per-layout times, and whether the plans are identical (states,
-inputs and costs arrays equal)::
+Each side plans in its own subprocess (``PYTHONPATH`` = that checkout), without the plan
+cache, timed in CPU seconds (``time.process_time``) after one short warm-up plan that loads
+the compiled kernel; the two sides alternate layout by layout, so that load hits both alike.
+Prints, per set (paper_passage, paper_gathering, three_gates and the random layouts of seeds
+1000..1029, as scripts/calibrate_structure.py draws them), the median ratio old/new of the
+per-layout times, and whether the plans are identical (states, inputs and costs arrays equal)::
 
     git -C /work/main archive fa0347c | tar -x -C /tmp/main-export   # the old side
     python scripts/plan_speed.py --old /tmp/main-export [--seeds 1000:1030] [--rounds 1]
@@ -56,32 +56,53 @@ def _layouts(seeds: range) -> list[tuple[str, str, Any]]:
 
 
 def worker(seeds: range, settings: dict[str, Any], out_dir: Path) -> None:
-    """Plan every layout once; write each plan's arrays to ``out_dir`` and the CPU times as JSON."""
+    """Plan the layouts named on stdin, one a line; per layout write its arrays to ``out_dir``
+    and a JSON line (name, CPU seconds) to stdout.  ``ready`` once the kernel is loaded."""
     from formation_env import FormationConfig
     from formation_env.structure_mpc import StructureMPCSettings, plan_structure
 
     cfg, st = FormationConfig(), StructureMPCSettings(**settings)
-    rows = _layouts(seeds)
-    plan_structure(rows[0][2].with_(max_cycles=2), cfg, st, use_cache=False)  # load / compile the kernel
-    times = {}
-    for _, name, scen in rows:
+    rows = {name: scen for _, name, scen in _layouts(seeds)}
+    plan_structure(rows["paper_passage"].with_(max_cycles=2), cfg, st, use_cache=False)  # load / compile
+    print("ready", flush=True)
+    for line in sys.stdin:
+        name = line.strip()
         t0 = time.process_time()
-        plan = plan_structure(scen, cfg, st, use_cache=False)
-        times[name] = time.process_time() - t0
+        plan = plan_structure(rows[name], cfg, st, use_cache=False)
+        dt = time.process_time() - t0
         np.savez(out_dir / f"{name}.npz", states=plan.states, inputs=plan.inputs, costs=plan.costs)
-    print(json.dumps(times))
+        print(json.dumps([name, dt]), flush=True)
 
 
-def _run_side(checkout: Path, seeds: range, settings: str, out_dir: Path) -> dict[str, float]:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    env = {**os.environ, "PYTHONPATH": str(checkout), "OMP_NUM_THREADS": "1",
-           "FORMATION_ENV_PLAN_CACHE": str(out_dir / "cache")}
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--seeds", f"{seeds.start}:{seeds.stop}",
-           "--settings", settings, "--out", str(out_dir)]
-    res = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
-    if res.returncode != 0:
-        raise RuntimeError(f"worker on {checkout} failed:\n{res.stderr[-3000:]}")
-    return json.loads(res.stdout.strip().splitlines()[-1])
+class _Side:
+    """One checkout's worker process."""
+
+    def __init__(self, checkout: Path, seeds: range, settings: str, out_dir: Path) -> None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        env = {**os.environ, "PYTHONPATH": str(checkout), "OMP_NUM_THREADS": "1",
+               "FORMATION_ENV_PLAN_CACHE": str(out_dir / "cache"), "PYTHONWARNINGS": "ignore"}
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--seeds", f"{seeds.start}:{seeds.stop}",
+               "--settings", settings, "--out", str(out_dir)]
+        self.proc = subprocess.Popen(cmd, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        self._read()
+
+    def _read(self) -> str:
+        assert self.proc.stdout is not None
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"worker exited with {self.proc.wait()}")
+        return line
+
+    def plan(self, name: str) -> float:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(name + "\n")
+        self.proc.stdin.flush()
+        return float(json.loads(self._read())[1])
+
+    def close(self) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.close()
+        self.proc.wait()
 
 
 def _identical(a: Path, b: Path) -> bool:
@@ -136,16 +157,20 @@ def main(argv: list[str] | None = None) -> int:
     old = Path(args.old)
     if not (old / "formation_env").is_dir():
         raise SystemExit(f"{old} holds no formation_env: git -C /work/main archive fa0347c | tar -x -C {old}")
+    names = {n: s for s, n in _set_names(seeds)}
+    t_old: dict[str, list[float]] = {n: [] for n in names}
+    t_new: dict[str, list[float]] = {n: [] for n in names}
     with tempfile.TemporaryDirectory() as tmp:
-        t_old: dict[str, list[float]] = {}
-        t_new: dict[str, list[float]] = {}
-        for r in range(args.rounds):  # alternating, so that load hits both sides alike
-            for side, path, times, st in (("old", old, t_old, ""), ("new", ROOT, t_new, args.settings)):
-                for k, v in _run_side(path, seeds, st, Path(tmp) / f"{side}{r}").items():
-                    times.setdefault(k, []).append(v)
-        names = {n: s for s, n in _set_names(seeds)}
-        same = {n: all(_identical(Path(tmp) / f"old{r}" / f"{n}.npz", Path(tmp) / f"new{r}" / f"{n}.npz")
-                       for r in range(args.rounds)) for n in names}
+        old_side = _Side(old, seeds, "", Path(tmp) / "old")
+        new_side = _Side(ROOT, seeds, args.settings, Path(tmp) / "new")
+        for r in range(args.rounds):
+            for i, n in enumerate(names):  # alternating per layout, the first side too, so load hits both alike
+                first, second = ((old_side, t_old), (new_side, t_new))[:: 1 if (i + r) % 2 == 0 else -1]
+                first[1][n].append(first[0].plan(n))
+                second[1][n].append(second[0].plan(n))
+        old_side.close()
+        new_side.close()
+        same = {n: _identical(Path(tmp) / "old" / f"{n}.npz", Path(tmp) / "new" / f"{n}.npz") for n in names}
     print("| set | layouts | old s/plan (median) | new s/plan (median) | median ratio old/new | plans identical |")
     print("|---|---|---|---|---|---|")
     for s in dict.fromkeys(names.values()):

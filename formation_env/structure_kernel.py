@@ -314,15 +314,45 @@ _FULL, _ARGMIN, _ELITE = 0, 1, 2  # batch modes: every J exact; only the argmin 
 
 
 @numba.njit(cache=True)
-def _bounded_cheap(s0, U, i, HP, p, goal, traj, terms, thr, strict):  # pragma: no cover - compiled
+def _same_input(U, i, bU, q):  # pragma: no cover - compiled
+    """Whether input ``q`` of candidate ``i`` equals the incumbent's at every control step."""
+    for k in range(U.shape[1]):
+        if U[i, k, q] != bU[k, q]:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _reference(s0, btraj, p, ref):  # pragma: no cover - compiled
+    """Per predicted step of the incumbent: the cos and sin of the heading that moves it (as
+    _rollout_one takes them) and blend(a), blend(b) (as _terms takes them), into ``ref`` (HP, 4)."""
+    l1, l2 = p[_P_L1], p[_P_L2]
+    for k in range(btraj.shape[0]):
+        al = s0[3] if k == 0 else btraj[k - 1, 3]
+        ref[k, 0], ref[k, 1] = math.cos(al), math.sin(al)
+        ref[k, 2], ref[k, 3] = blend(btraj[k, 5], l1, l2), blend(btraj[k, 6], l1, l2)
+
+
+@numba.njit(cache=True)
+def _bounded_cheap(s0, U, i, HP, p, goal, traj, terms, thr, strict, bU, btraj, bterms, ref,
+                   has_ref):  # pragma: no cover - compiled
     """Prediction ``traj[i]`` and terms 0..3 of candidate ``i``, by the operations of
     _rollout_one and _terms, in the order that prunes soonest: speed, heading and shape first
-    (no trigonometry), then J_v and J_ab (the terms that differ most between candidates), then
-    the positions with J_target, then J_abmin.  Returns their sum as _costs adds it, or inf as
-    soon as a bound is beaten (``traj[i]`` and ``terms[i]`` are then unfinished)."""
+    (no trigonometry), then J_v and J_ab (they differ most between candidates), then the
+    positions with J_target (large: the bound needs it), then J_abmin.  Returns their sum as
+    _costs adds it, or inf as soon as a bound is beaten (``traj[i]`` and ``terms[i]`` are then
+    unfinished).
+
+    With ``has_ref``, what depends only on inputs equal to the incumbent's ``bU`` is taken from
+    it (``btraj``, ``bterms``, ``ref`` of _reference): equal arguments, equal values, so no bit
+    changes.  A compass move changes one input; sample 0 of the cross-entropy is ``bU``."""
     dt, vmin, vmax, amin = p[_P_DT], p[_P_VMIN], p[_P_VMAX], p[_P_AMIN]
     area0, a0, b0, l1, l2 = p[_P_AREA0], p[_P_A0], p[_P_B0], p[_P_L1], p[_P_L2]
     wt, wv, wab, wmin = p[_P_WT], p[_P_WV], p[_P_WAB], p[_P_WMIN]
+    same_xy = has_ref and _same_input(U, i, bU, 0) and _same_input(U, i, bU, 1)
+    same_al = has_ref and (same_xy or _same_input(U, i, bU, 1))
+    same_a = has_ref and _same_input(U, i, bU, 3)
+    same_b = has_ref and _same_input(U, i, bU, 4)
     hc = min(U.shape[1], HP)
     v, al, th, a, b = s0[2], s0[3], s0[4], s0[5], s0[6]
     for k in range(hc):
@@ -334,41 +364,60 @@ def _bounded_cheap(s0, U, i, HP, p, goal, traj, terms, thr, strict):  # pragma: 
         j = (k - hc + 1) * dt
         traj[i, k, 2], traj[i, k, 3], traj[i, k, 4] = clip(v + j * u[0], vmin, vmax), al + j * u[1], th + j * u[2]
         traj[i, k, 5], traj[i, k, 6] = max(a + j * u[3], amin), max(b + j * u[4], amin)
-    jv, jab = 0.0, 0.0
-    for k in range(HP):
-        a, b = traj[i, k, 5], traj[i, k, 6]
-        jv += abs(math.pi * a * b - area0)
-        jab += abs(a - a0) / a0 + abs(b - b0) / b0
-    t1, t2 = wv * jv, wab * jab
-    if _beaten(t1 + t2, thr, strict):
+    if same_a and same_b:
+        t1, t2 = bterms[1], bterms[2]
+    else:
+        jv, jab = 0.0, 0.0
+        for k in range(HP):
+            a, b = traj[i, k, 5], traj[i, k, 6]
+            jv += abs(math.pi * a * b - area0)
+            jab += abs(a - a0) / a0 + abs(b - b0) / b0
+        t1, t2 = wv * jv, wab * jab
+    if _beaten(t1 + t2, thr, strict):  # (0 + t1) + t2 <= (t0 + t1) + t2
         return math.inf
-    x, y, v, al, jt = s0[0], s0[1], s0[2], s0[3], 0.0
-    for k in range(hc):
-        x, y = x + dt * v * math.cos(al), y + dt * v * math.sin(al)
-        v, al = traj[i, k, 2], traj[i, k, 3]
-        traj[i, k, 0], traj[i, k, 1] = x, y
-        dx, dy = x - goal[k, 0], y - goal[k, 1]
-        jt += math.sqrt(dx * dx + dy * dy)
-        if _beaten((wt * jt + t1) + t2, thr, strict):
+    if same_xy:
+        for k in range(HP):
+            traj[i, k, 0], traj[i, k, 1] = btraj[k, 0], btraj[k, 1]
+        t0 = bterms[0]
+        if _beaten((t0 + t1) + t2, thr, strict):
             return math.inf
-    cx, cy = 0.0, 0.0
-    for k in range(hc, HP):
-        cx += v * math.cos(al)
-        cy += v * math.sin(al)
-        v, al = traj[i, k, 2], traj[i, k, 3]
-        traj[i, k, 0], traj[i, k, 1] = x + dt * cx, y + dt * cy
-        dx, dy = traj[i, k, 0] - goal[k, 0], traj[i, k, 1] - goal[k, 1]
-        jt += math.sqrt(dx * dx + dy * dy)
-        if _beaten((wt * jt + t1) + t2, thr, strict):
-            return math.inf
-    t0 = wt * jt
-    s3, jmin = (t0 + t1) + t2, 0.0
-    for k in range(HP):
-        jmin += blend(traj[i, k, 5], l1, l2) + blend(traj[i, k, 6], l1, l2)
-        if _beaten(s3 + wmin * jmin, thr, strict):
-            return math.inf
-    terms[i, 0], terms[i, 1], terms[i, 2], terms[i, 3] = t0, t1, t2, wmin * jmin
-    return s3 + terms[i, 3]
+    else:
+        x, y, v, al, jt = s0[0], s0[1], s0[2], s0[3], 0.0
+        for k in range(hc):
+            c, sn = (ref[k, 0], ref[k, 1]) if same_al else (math.cos(al), math.sin(al))
+            x, y = x + dt * v * c, y + dt * v * sn
+            v, al = traj[i, k, 2], traj[i, k, 3]
+            traj[i, k, 0], traj[i, k, 1] = x, y
+            dx, dy = x - goal[k, 0], y - goal[k, 1]
+            jt += math.sqrt(dx * dx + dy * dy)
+            if _beaten((wt * jt + t1) + t2, thr, strict):
+                return math.inf
+        cx, cy = 0.0, 0.0
+        for k in range(hc, HP):  # the held tail's closed form
+            c, sn = (ref[k, 0], ref[k, 1]) if same_al else (math.cos(al), math.sin(al))
+            cx += v * c
+            cy += v * sn
+            v, al = traj[i, k, 2], traj[i, k, 3]
+            traj[i, k, 0], traj[i, k, 1] = x + dt * cx, y + dt * cy
+            dx, dy = traj[i, k, 0] - goal[k, 0], traj[i, k, 1] - goal[k, 1]
+            jt += math.sqrt(dx * dx + dy * dy)
+            if _beaten((wt * jt + t1) + t2, thr, strict):
+                return math.inf
+        t0 = wt * jt
+    s3 = (t0 + t1) + t2
+    if same_a and same_b:
+        t3 = bterms[3]
+    else:
+        jmin = 0.0
+        for k in range(HP):
+            fa = ref[k, 2] if same_a else blend(traj[i, k, 5], l1, l2)
+            fb = ref[k, 3] if same_b else blend(traj[i, k, 6], l1, l2)
+            jmin += fa + fb
+            if _beaten(s3 + wmin * jmin, thr, strict):
+                return math.inf
+        t3 = wmin * jmin
+    terms[i, 0], terms[i, 1], terms[i, 2], terms[i, 3] = t0, t1, t2, t3
+    return s3 + t3
 
 
 @numba.njit(cache=True)
@@ -404,7 +453,7 @@ def _jc_one(traj, i, obstacles, box, orient, uv, ev, p, s4, thr, strict):  # pra
 
 @numba.njit(cache=True)
 def _batch(s0, S, HP, p, obstacles, box, orient, goal, traj, terms, J, uv, ev, mode, thr, n_elite,
-           kept):  # pragma: no cover - compiled
+           kept, bU, btraj, bterms, ref, has_ref):  # pragma: no cover - compiled
     """J ``(n,)`` of candidates ``S``: exact where it may matter to the caller's ``mode``, inf
     elsewhere.  ``_ARGMIN``: the batch's argmin and whether it beats ``thr`` (the incumbent's J,
     or inf) are those of the exact J.  ``_ELITE``: the ``n_elite`` smallest are exact and every
@@ -414,7 +463,7 @@ def _batch(s0, S, HP, p, obstacles, box, orient, goal, traj, terms, J, uv, ev, m
     nk = 0
     wc = p[_P_WC]
     for i in range(n):
-        s4 = _bounded_cheap(s0, S, i, HP, p, goal, traj, terms, thr, strict)
+        s4 = _bounded_cheap(s0, S, i, HP, p, goal, traj, terms, thr, strict, bU, btraj, bterms, ref, has_ref)
         jc = -1.0 if s4 == math.inf else _jc_one(traj, i, obstacles, box, orient, uv, ev, p, s4, thr, strict)
         if jc < 0:
             J[i] = math.inf
@@ -449,9 +498,10 @@ def _elite_order(J, n_elite):  # pragma: no cover - compiled
 
 @numba.njit(cache=True)
 def _evaluate(s0, S, HP, p, obstacles, box, orient, goal, traj, terms, J, uv, ev, mode, thr, n_elite, kept,
-              prune):  # pragma: no cover - compiled
+              prune, bU, btraj, bterms, ref, has_ref):  # pragma: no cover - compiled
     if prune and mode != _FULL:
-        _batch(s0, S, HP, p, obstacles, box, orient, goal, traj, terms, J, uv, ev, mode, thr, n_elite, kept)
+        _batch(s0, S, HP, p, obstacles, box, orient, goal, traj, terms, J, uv, ev, mode, thr, n_elite, kept,
+               bU, btraj, bterms, ref, has_ref)
     else:
         _costs(s0, S, HP, p, obstacles, goal, traj, terms, J)
 
@@ -481,14 +531,18 @@ def solve_structure(s0, warm, prims, noise, st, active, u_max, HP, p, obstacles,
     V = obstacles.shape[1]
     uv, ev = np.empty((V, 2)), np.empty((2 * V, 3))
     kept = np.empty(max(n_elite, 1))
+    ref = np.empty((HP, 4))  # the incumbent's per-step values (_reference)
     # 1. warm start, zero, primitives
     S = np.zeros((2 + prims.shape[0], HC, m))
     S[0] = warm
     S[2:] = prims
     nb = S.shape[0]
     _evaluate(s0, S, HP, p, obstacles, box, orient, goal, traj[:nb], terms[:nb], J[:nb], uv, ev, _ARGMIN,
-              math.inf, n_elite, kept, prune)
+              math.inf, n_elite, kept, prune,
+              bU, btraj, bterms, ref, False)
     _keep(S, J[:nb], traj[:nb], terms[:nb], bU, bJ, btraj, bterms, True)
+    if prune:
+        _reference(s0, btraj, p, ref)
     # 2. cross-entropy
     mean, std = bU.copy(), np.zeros((HC, m))
     for q in active:
@@ -504,12 +558,13 @@ def solve_structure(s0, warm, prims, noise, st, active, u_max, HP, p, obstacles,
         if st[5] > 0:
             S[0] = bU
         _evaluate(s0, S, HP, p, obstacles, box, orient, goal, trajc, termsc, Jc, uv, ev, ce_mode, math.inf,
-                  n_elite, kept, prune)
+                  n_elite, kept, prune, bU, btraj, bterms, ref, True)
         order, unique = _elite_order(Jc, n_elite)
         if prune and ce_mode != _FULL and not unique:  # a tie: only the exact J give the reference's order
             _costs(s0, S, HP, p, obstacles, goal, trajc, termsc, Jc)
             order = np.argsort(Jc)[:n_elite]
-        _keep(S, Jc, trajc, termsc, bU, bJ, btraj, bterms, False)
+        if _keep(S, Jc, trajc, termsc, bU, bJ, btraj, bterms, False) and prune:
+            _reference(s0, btraj, p, ref)
         for k in range(HC):
             for q in range(m):
                 acc = 0.0
@@ -533,7 +588,9 @@ def solve_structure(s0, warm, prims, noise, st, active, u_max, HP, p, obstacles,
             S[i, k, q] = clip(bU[k, q] + d, -u_max[q], u_max[q])
             S[n + i, k, q] = clip(bU[k, q] + -d, -u_max[q], u_max[q])
         _evaluate(s0, S, HP, p, obstacles, box, orient, goal, trajp, termsp, Jp, uv, ev, _ARGMIN, bJ[0],
-                  n_elite, kept, prune)
+                  n_elite, kept, prune, bU, btraj, bterms, ref, True)
         if not _keep(S, Jp, trajp, termsp, bU, bJ, btraj, bterms, False):
             step *= 0.5
+        elif prune:
+            _reference(s0, btraj, p, ref)
     return bU, bJ[0], btraj, bterms

@@ -9,6 +9,10 @@ Those numpy functions stay the reference: ``tests/test_structure_kernel.py``
 checks equality to 1e-9 relative.  The arithmetic follows them operation by
 operation; only the libm (cos, sin, atan2) and the summation order differ.
 
+:func:`solve_structure` prunes by branch and bound (a candidate stops once a lower bound of
+its J shows it cannot matter) and reuses the parts of candidates with equal inputs; its plans
+are bit for bit those of the unpruned solve (``prune=False``, tested).
+
 With ``NUMBA_DISABLE_JIT=1`` the kernel still runs, as slow Python;
 :func:`kernel_available` tells the structure MPC to use numpy then.
 """

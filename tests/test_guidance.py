@@ -193,3 +193,19 @@ def test_structure_passes_a_shifted_gap(dy: float) -> None:
                               "three_gates"])
 def test_structure_passes_gates(scen: Scenario) -> None:
     _check_closed_loop(scen)
+
+
+# Offset gates close together (drawn S-bends, seeds 114 and 120 of the tuning range, angle 0): on
+# fa0347c the path ran down the channel between the gates, the ellipse stretched along it and slid
+# away (target never reached, area off by 79 % and 41 %); now one straight chord joins the gates.
+@pytest.mark.parametrize("spacing, offsets, width", [(364.4, (-37.1, 70.5), 240.5), (303.5, (33.3, -70.0), 250.2)],
+                         ids=["two_gates", "one_neck_in_the_channel"])
+def test_structure_flies_offset_gates_on_a_straight_chord(spacing: float, offsets: tuple[float, float],
+                                                          width: float) -> None:
+    from formation_env.drawn import s_bend
+
+    scen = s_bend(spacing, offsets, width=width)
+    P = reference_path(scen, CFG)
+    turns = np.abs(np.diff(np.unwrap(np.arctan2(*np.diff(P, axis=0)[:, ::-1].T))))
+    assert turns.sum() < np.radians(120.0)  # no detour down the channel (fa0347c: about 150 deg in turns)
+    _check_closed_loop(scen)

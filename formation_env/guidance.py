@@ -519,7 +519,7 @@ def _with_lead_ins(pts: FloatArray, obstacles: tuple[FloatArray, ...], cfg: Form
         d_out = _lead(pts[x], d, room[k + 1], obstacles, cfg.l1)
         lead_in, lead_out = pts[e] - d_in * d, pts[x] + d_out * d
         prev_i = min(prev_i, e)  # the previous lead-out may project past this neck's entry
-        if k and _gate_chord(pts, necks[k - 1], (e, x), room[k], obstacles, cfg, h):
+        if k and _gate_chord(pts, necks[k - 1], (e, x), axes[k - 1], room[k], obstacles, cfg, h):
             out += [pts[e]]  # offset gates close together: one straight leg between their centres
         else:
             j = prev_i + int(np.argmin(np.hypot(*(pts[prev_i : e + 1] - lead_in).T)))
@@ -539,6 +539,7 @@ def _with_lead_ins(pts: FloatArray, obstacles: tuple[FloatArray, ...], cfg: Form
 
 CHORD_ANGLE = math.radians(20.0)  #: a neck's axis this far off the best chord through it: an S-bend's neck [rad]
 CHORD_MARGIN = 15.0  #: the chord keeps at least l1 plus this much clearance [m]
+CHORD_GAP = 410.0  #: two necks are joined by a chord only when at most this far apart along the first's axis [m]
 CHORD_NECK = 10  #: only necks of at most this many grid points (a corridor keeps its bends)
 _CHORD_TURNS = np.radians(np.arange(-45.0, 46.0, 3.0))  # chord directions tried, to the route's [rad]
 _CHORD_SHIFTS = np.arange(-45.0, 46.0, 7.5)  # chord offsets tried, across the route [m]
@@ -574,7 +575,7 @@ def _chord(pts: FloatArray, e: int, x: int, d: FloatArray, obstacles: tuple[Floa
     return u[j].copy(), mid + _CHORD_SHIFTS[i] * n
 
 
-def _gate_chord(pts: FloatArray, prev: tuple[int, int], neck: tuple[int, int], room: float,
+def _gate_chord(pts: FloatArray, prev: tuple[int, int], neck: tuple[int, int], axis: FloatArray, room: float,
                 obstacles: tuple[FloatArray, ...], cfg: FormationConfig, h: float) -> bool:
     """Whether two consecutive short necks whose shared leads were shortened (gates offset
     sideways, closer than two leads) are joined by the straight chord between them: when it
@@ -584,6 +585,8 @@ def _gate_chord(pts: FloatArray, prev: tuple[int, int], neck: tuple[int, int], r
     1.9 %; docs/model.md §Guidance)."""
     if room >= LEAD or prev[1] - prev[0] > CHORD_NECK or neck[1] - neck[0] > CHORD_NECK:
         return False
+    if float((pts[neck[0]] - pts[prev[1]]) @ axis) > CHORD_GAP:
+        return False  # gates farther apart along the route: leads and a leg between them (random family)
     return _segment_ok(pts[prev[1]], pts[neck[0]], cfg.l1 + CHORD_MARGIN, obstacles, h)
 
 

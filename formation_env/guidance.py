@@ -503,14 +503,6 @@ def _with_lead_ins(pts: FloatArray, obstacles: tuple[FloatArray, ...], cfg: Form
     clear = _clearance_at(pts, obstacles)
     necks = _bottlenecks(clear, cfg.a0, max(1, int(LEAD / h)))
     axes = [_axis(pts, e, x, obstacles, h) for e, x in necks]
-    for k, (e, x) in enumerate(necks):
-        found = _chord(pts, e, x, axes[k], obstacles, cfg, h)
-        if found is not None:  # an S-bend's neck: through it on the straight chord (docs/model.md §Guidance)
-            axes[k], anchor = found
-            pts = pts.copy()
-            pts[e : x + 1] = anchor
-            clear = clear.copy()
-            clear[e : x + 1] = _clearance_at(anchor[None], obstacles)[0]
     room = _lead_room(pts, necks, axes)
     out, prev_pt, prev_i = [], pts[0], 0
     for k, (e, x) in enumerate(necks):
@@ -537,44 +529,9 @@ def _with_lead_ins(pts: FloatArray, obstacles: tuple[FloatArray, ...], cfg: Form
     return P[keep]
 
 
-CHORD_ANGLE = math.radians(20.0)  #: a neck's axis this far off the best chord through it: an S-bend's neck [rad]
 CHORD_MARGIN = 15.0  #: the chord keeps at least l1 plus this much clearance [m]
 CHORD_GAP = 410.0  #: two necks are joined by a chord only when at most this far apart along the first's axis [m]
 CHORD_NECK = 10  #: only necks of at most this many grid points (a corridor keeps its bends)
-_CHORD_TURNS = np.radians(np.arange(-45.0, 46.0, 3.0))  # chord directions tried, to the route's [rad]
-_CHORD_SHIFTS = np.arange(-45.0, 46.0, 7.5)  # chord offsets tried, across the route [m]
-
-
-def _chord(pts: FloatArray, e: int, x: int, d: FloatArray, obstacles: tuple[FloatArray, ...],
-           cfg: FormationConfig, h: float) -> tuple[FloatArray, FloatArray] | None:
-    """``(direction, point)`` of the straight chord ``2 LEAD`` m long through a short neck that keeps
-    the most clearance, when the neck's own axis ``d`` is more than ``CHORD_ANGLE`` off it and it
-    keeps ``l1 + CHORD_MARGIN``; else None.
-
-    Between two gates offset sideways the narrowest place may be the channel between them: its
-    axis (across the two corners) runs steeply across the route, and the path went down the
-    channel's middle; the non-rotating ellipse then turned across the route, stretched ``a``
-    along the channel and slid along it (a drawn S-bend of offsets +33/-70 m, 303 m apart, was
-    never reached; on the chord: reached, area within 9.7 %)."""
-    if x - e > CHORD_NECK:
-        return None
-    w = max(2, int(LEAD / h))
-    along = pts[min(x + w, len(pts) - 1)] - pts[max(e - w, 0)]
-    along = along / max(np.hypot(*along), 1e-12)
-    mid = 0.5 * (pts[e] + pts[x])
-    phi = math.atan2(along[1], along[0]) + _CHORD_TURNS
-    u = np.stack([np.cos(phi), np.sin(phi)], -1)  # (A, 2)
-    n = np.array([-along[1], along[0]])
-    t = np.linspace(-LEAD, LEAD, int(2 * LEAD / (0.5 * h)) + 1)
-    c = mid + _CHORD_SHIFTS[:, None, None, None] * n + t[None, None, :, None] * u[None, :, None, :]  # (S, A, T, 2)
-    score = _clearance_at(c.reshape(-1, 2), obstacles).reshape(c.shape[:3]).min(-1)  # (S, A)
-    score = np.minimum(score, cfg.a0) - 1e-3 * (np.abs(_CHORD_SHIFTS)[:, None] + np.abs(np.degrees(_CHORD_TURNS)))
-    i, j = np.unravel_index(int(np.argmax(score)), score.shape)
-    if score[i, j] < cfg.l1 + CHORD_MARGIN or float(u[j] @ d) > math.cos(CHORD_ANGLE):
-        return None
-    return u[j].copy(), mid + _CHORD_SHIFTS[i] * n
-
-
 def _gate_chord(pts: FloatArray, prev: tuple[int, int], neck: tuple[int, int], axis: FloatArray, room: float,
                 obstacles: tuple[FloatArray, ...], cfg: FormationConfig, h: float) -> bool:
     """Whether two consecutive short necks whose shared leads were shortened (gates offset

@@ -531,6 +531,7 @@ def _with_lead_ins(pts: FloatArray, obstacles: tuple[FloatArray, ...], cfg: Form
 
 CHORD_MARGIN = 15.0  #: the chord keeps at least l1 plus this much clearance [m]
 CHORD_GAP = 410.0  #: two necks are joined by a chord only when at most this far apart along the first's axis [m]
+CHORD_ACROSS = 40.0  #: ... and at least this far apart across it (offset gates, not a slot's two ends) [m]
 CHORD_NECK = 10  #: only necks of at most this many grid points (a corridor keeps its bends)
 def _gate_chord(pts: FloatArray, prev: tuple[int, int], neck: tuple[int, int], axis: FloatArray, room: float,
                 obstacles: tuple[FloatArray, ...], cfg: FormationConfig, h: float) -> bool:
@@ -542,8 +543,9 @@ def _gate_chord(pts: FloatArray, prev: tuple[int, int], neck: tuple[int, int], a
     1.9 %; docs/model.md §Guidance)."""
     if room >= LEAD or prev[1] - prev[0] > CHORD_NECK or neck[1] - neck[0] > CHORD_NECK:
         return False
-    if float((pts[neck[0]] - pts[prev[1]]) @ axis) > CHORD_GAP:
-        return False  # gates farther apart along the route: leads and a leg between them (random family)
+    along, across = _split_along(pts[neck[0]] - pts[prev[1]], axis)
+    if along > CHORD_GAP or across < CHORD_ACROSS:
+        return False  # gates far apart (the random family's) or in line (a slot's two ends): leads
     return _segment_ok(pts[prev[1]], pts[neck[0]], cfg.l1 + CHORD_MARGIN, obstacles, h)
 
 

@@ -511,12 +511,9 @@ def _with_lead_ins(pts: FloatArray, obstacles: tuple[FloatArray, ...], cfg: Form
         d_out = _lead(pts[x], d, room[k + 1], obstacles, cfg.l1)
         lead_in, lead_out = pts[e] - d_in * d, pts[x] + d_out * d
         prev_i = min(prev_i, e)  # the previous lead-out may project past this neck's entry
-        if k and _gate_chord(pts, necks[k - 1], (e, x), axes[k - 1], room[k], obstacles, cfg, h):
-            out += [pts[e]]  # offset gates close together: one straight leg between their centres
-        else:
-            j = prev_i + int(np.argmin(np.hypot(*(pts[prev_i : e + 1] - lead_in).T)))
-            out += _piece(prev_pt, pts[prev_i + 1 : j], lead_in, clear[prev_i + 1 : j], obstacles, cfg.a0, h)[:-1]
-            out += [lead_in, pts[e]]
+        j = prev_i + int(np.argmin(np.hypot(*(pts[prev_i : e + 1] - lead_in).T)))
+        out += _piece(prev_pt, pts[prev_i + 1 : j], lead_in, clear[prev_i + 1 : j], obstacles, cfg.a0, h)[:-1]
+        out += [lead_in, pts[e]]
         if x > e:  # a long neck (a bent corridor) keeps its bends: string-pulled unless straight is clear
             straight = _segment_ok(pts[e], pts[x], min(clear[e : x + 1].min() - 1.0, cfg.a0), obstacles, h)
             out += [pts[x]] if straight else _piece(pts[e], pts[e + 1 : x], pts[x], clear[e + 1 : x], obstacles,
@@ -527,26 +524,6 @@ def _with_lead_ins(pts: FloatArray, obstacles: tuple[FloatArray, ...], cfg: Form
     P = np.array(out)
     keep = np.concatenate([[True], np.hypot(*np.diff(P, axis=0).T) > 1e-6])
     return P[keep]
-
-
-CHORD_MARGIN = 15.0  #: the chord keeps at least l1 plus this much clearance [m]
-CHORD_GAP = 410.0  #: two necks are joined by a chord only when at most this far apart along the first's axis [m]
-CHORD_ACROSS = 40.0  #: ... and at least this far apart across it (offset gates, not a slot's two ends) [m]
-CHORD_NECK = 10  #: only necks of at most this many grid points (a corridor keeps its bends)
-def _gate_chord(pts: FloatArray, prev: tuple[int, int], neck: tuple[int, int], axis: FloatArray, room: float,
-                obstacles: tuple[FloatArray, ...], cfg: FormationConfig, h: float) -> bool:
-    """Whether two consecutive short necks whose shared leads were shortened (gates offset
-    sideways, closer than two leads) are joined by the straight chord between them: when it
-    keeps ``l1 + CHORD_MARGIN`` clearance.  With leads along each gate's axis and a steep leg
-    between them the ellipse met the second gate mid-turn, stretched along the channel and
-    slid along it (offsets -37/+71 m, 364 m apart: never reached; on the chord: area within
-    1.9 %; docs/model.md §Guidance)."""
-    if room >= LEAD or prev[1] - prev[0] > CHORD_NECK or neck[1] - neck[0] > CHORD_NECK:
-        return False
-    along, across = _split_along(pts[neck[0]] - pts[prev[1]], axis)
-    if along > CHORD_GAP or across < CHORD_ACROSS:
-        return False  # gates far apart (the random family's) or in line (a slot's two ends): leads
-    return _segment_ok(pts[prev[1]], pts[neck[0]], cfg.l1 + CHORD_MARGIN, obstacles, h)
 
 
 def _lead_room(pts: FloatArray, necks: list[tuple[int, int]], axes: list[FloatArray]) -> list[float]:

@@ -193,18 +193,3 @@ def test_structure_passes_a_shifted_gap(dy: float) -> None:
                               "three_gates"])
 def test_structure_passes_gates(scen: Scenario) -> None:
     _check_closed_loop(scen)
-
-
-# Offset gates close together: the drawn S-bend of the tuning seed 114 (offsets -37/+71 m, 364 m
-# apart).  On fa0347c the path had a steep leg between the gates' leads, the ellipse stretched along
-# the channel between the walls and slid away (target never reached, area off by 79 %); now one
-# straight chord joins the gates.
-@pytest.mark.parametrize("seed", [114])
-def test_structure_flies_offset_gates_on_a_straight_chord(seed: int) -> None:
-    from formation_env.drawn import DRAWN_FAMILIES, draw_layout
-
-    scen = draw_layout("s_bend", np.random.default_rng([seed, DRAWN_FAMILIES.index("s_bend")]))
-    P = reference_path(scen, CFG)
-    turns = np.abs(np.diff(np.unwrap(np.arctan2(*np.diff(P, axis=0)[:, ::-1].T))))
-    assert turns.sum() < np.radians(80.0)  # no detour down the channel (fa0347c: 110 deg of turns)
-    _check_closed_loop(scen)

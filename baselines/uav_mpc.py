@@ -134,29 +134,20 @@ class UAVMPCSettings:
     #: with one weight for both, the crowded, infeasible searches of the gathering phase traded a predicted
     #: collision for a few margin violations; 0.1 and 1.0 gave 8 and 7 violations on paper_passage, 16 UAVs,
     #: delay 2, seed 1, 0.02 none).
-    age_margin_weight: float = 0.02
-    #: [m per step of age per predicted step] the age margin grows along the horizon: against a plan of age
-    #: a, predicted step k asks for ``a * (age_margin + age_margin_growth * (k - 1))`` (a stale plan predicts
-    #: its sender's next steps well and the later ones ever worse, docs/model.md §Communication); 0: constant.
-    age_margin_growth: float = 0.0
-    #: With a delay the others hold the plan made ``comm_delay + 1`` steps ago: a new plan's first this many
-    #: positions also stay within ``consistency`` of that plan (the sender commits to what it broadcast, so a
-    #: stale plan still predicts its next steps; docs/model.md §Communication).  0: off; no effect without delay.
-    commit_steps: int = 0
-    #: With communication limits, only the receiver with the higher index keeps the age margin against a
-    #: plan (a right of way between the pair: the lower index flies on, the higher gives way; ours).
-    age_margin_priority: bool = False
+    age_margin_weight: float = 0.1
+    #: The age margin as a right of way (ours): against a stale plan only the receiver with the higher index
+    #: keeps the age margin, the lower flies on with the separation alone.  With both giving way to the other's
+    #: stale plan, each dodged where the other had been heading 3 replans before (delay 2) and the pair kept
+    #: closing; 16 UAVs, delay 2, 6 episodes: 16 violations without, 0 with it (docs/model.md §Communication).
+    age_margin_priority: bool = True
 
     def __post_init__(self) -> None:
         bad = [k for k in ("neighbour_margin", "separation_margin", "obstacle_margin", "consistency",
                            "consistency_steps", "w_hard", "blocked_distance", "refine_col",
-                           "refine_again_col", "age_margin", "age_margin_weight", "age_margin_growth",
-                           "commit_steps")
+                           "refine_again_col", "age_margin", "age_margin_weight")
                if not getattr(self, k) >= 0]
         if self.max_neighbours < 1:
             bad.append("max_neighbours")
-        if self.age_margin_growth > 0 and not self.age_margin > 0:
-            bad.append("age_margin_growth (needs age_margin > 0)")
         if bad:
             raise ValueError(f"invalid UAVMPCSettings value(s) for: {', '.join(bad)}")
 
@@ -191,18 +182,14 @@ class UAVProblem:
     obstacle_points: FloatArray | None = None
     own_plan: FloatArray | None = None  #: (B, HP, 2) own last plan at t+1..t+HP, or None
     blocked: NDArray | None = None  #: (B,) bool: outside the ellipse next to an obstacle, or None
-    #: (B, M) or, per predicted step, (B, HP, M) [m] extra separation per other (message age), or None
-    others_margin: FloatArray | None = None
-    #: (B, HP, 2) own plan at t+1..t+HP as the others hold it (made comm_delay + 1 steps ago), or None
-    held_plan: FloatArray | None = None
+    others_margin: FloatArray | None = None  #: (B, M) [m] extra separation per other (message age), or None
 
     def take(self, idx: NDArray) -> UAVProblem:
         """The sub-batch of problems ``idx``."""
         def sub(a: FloatArray | None) -> FloatArray | None:
             return None if a is None else a[idx]
         return UAVProblem(self.x0[idx], self.structure[idx], self.others[idx], self.predicted,
-                          sub(self.obstacle_points), sub(self.own_plan), sub(self.blocked), sub(self.others_margin),
-                          sub(self.held_plan))
+                          sub(self.obstacle_points), sub(self.own_plan), sub(self.blocked), sub(self.others_margin))
 
 
 #: The kernels' parameter vectors, declared by name with their values (for a config, the settings and a
@@ -228,8 +215,6 @@ DMPC_PARAMS: dict[str, Callable[[FormationConfig, UAVMPCSettings, Any], float]] 
     "has_plan": lambda c, st, p: float(p is not None and p.own_plan is not None),
     "consistency": lambda c, st, p: st.consistency,  # [m]
     "consistency_steps": lambda c, st, p: st.consistency_steps,
-    "commit_steps": lambda c, st, p: float(st.commit_steps if p is not None and p.held_plan is not None
-                                           and p.own_plan is not None else 0),
 }
 #: The fused kernel's terms, in its output order.
 DMPC_TERMS = ("J_t", "J_col", "J_n1", "J_n2", "J_u", "J_sep", "J_obs", "J_cons")
@@ -239,7 +224,7 @@ _R_MARGIN, _R_WHARD, _R_WAGE = _R["obstacle_margin"], _R["w_hard"], _R["age_marg
 _Q = {k: i for i, k in enumerate(DMPC_PARAMS)}
 _Q_DT, _Q_VMIN, _Q_VMAX, _Q_WT, _Q_WN1 = _Q["dt"], _Q["v_min"], _Q["v_max"], _Q["w_t"], _Q["w_n1"]
 _Q_WN2, _Q_L3, _Q_L4, _Q_HAS_PLAN = _Q["w_n2/HP"], _Q["l3"], _Q["l4"], _Q["has_plan"]
-_Q_CONS, _Q_CONS_STEPS, _Q_COMMIT = _Q["consistency"], _Q["consistency_steps"], _Q["commit_steps"]
+_Q_CONS, _Q_CONS_STEPS = _Q["consistency"], _Q["consistency_steps"]
 _T = {k: i for i, k in enumerate(DMPC_TERMS)}
 _T_JT, _T_JCOL, _T_JN1, _T_JN2, _T_JU = _T["J_t"], _T["J_col"], _T["J_n1"], _T["J_n2"], _T["J_u"]
 _T_JSEP, _T_JOBS, _T_JCONS = _T["J_sep"], _T["J_obs"], _T["J_cons"]
@@ -256,7 +241,7 @@ def _pair_obstacle_kernel(px: FloatArray, py: FloatArray, ox: FloatArray, oy: Fl
                           nx: FloatArray, ny: FloatArray, r: FloatArray, tw: FloatArray, prm: FloatArray,
                           out: FloatArray) -> None:  # pragma: no cover
     """J_col, J_sep, J_obs ``out`` (3, B, S) for predicted positions ``px, py`` (B, S, H),
-    the others' (B, H, M) with their extra separation margins ``om`` (B, H, M), the obstacle
+    the others' (B, H, M) with their extra separation margins ``om`` (B, M), the obstacle
     half-planes ``nx, ny, r`` (B, L) (normal, distance of the closest point), the constraints' time weights ``tw`` (H,);
     ``prm``: :data:`PAIR_PARAMS`.
     Equal to the numpy terms of :mod:`formation_env.costs` (only pairs within range are visited)."""
@@ -266,7 +251,7 @@ def _pair_obstacle_kernel(px: FloatArray, py: FloatArray, ox: FloatArray, oy: Fl
             sep = 0.0
             obs = 0.0
             for k in range(px.shape[2]):
-                c1, c2, c3 = _pair_obstacle_step(px[b, s, k], py[b, s, k], ox[b, k], oy[b, k], om[b, k], nx[b], ny[b],
+                c1, c2, c3 = _pair_obstacle_step(px[b, s, k], py[b, s, k], ox[b, k], oy[b, k], om[b], nx[b], ny[b],
                                                  r[b], tw[k], prm)
                 col += c1
                 sep += c2
@@ -307,20 +292,18 @@ def _pair_obstacle_step(x: float, y: float, ox: FloatArray, oy: FloatArray, om: 
 
 @numba.njit(cache=True)
 def _dmpc_kernel(x0: FloatArray, U: FloatArray, st: FloatArray, ox: FloatArray, oy: FloatArray, om: FloatArray,
-                 nx: FloatArray, ny: FloatArray, r: FloatArray, plan: FloatArray, held: FloatArray, blocked: NDArray,
-                 vref: FloatArray, tw_t: FloatArray, tw_c: FloatArray, prm: FloatArray, q: FloatArray,
+                 nx: FloatArray, ny: FloatArray, r: FloatArray, plan: FloatArray, blocked: NDArray, vref: FloatArray,
+                 tw_t: FloatArray, tw_c: FloatArray, prm: FloatArray, q: FloatArray,
                  out: FloatArray) -> None:  # pragma: no cover
     """Every dmpc term ``out`` (8, B, S) = J_t, J_col, J_n1, J_n2, J_u, J_sep, J_obs, J_cons of
     candidates ``U`` (B, S, HC, 2) from ``x0`` (B, 4), in one pass: the rollout of
     :func:`_rollout_kernel` and the terms of :func:`pair_obstacle_terms`, ``uav_cost_terms``
     and :func:`consistency_term`.  ``st`` (B, H, 7) structure; ``plan`` (B, H, 2) own last
-    plan (``has_plan = 0``: none); ``held`` (B, H, 2) own plan as the others hold it (its first
-    ``commit_steps`` positions bound like the last plan's); ``vref`` (B, H) J_n1's reference speed; ``prm``:
+    plan (``has_plan = 0``: none); ``vref`` (B, H) J_n1's reference speed; ``prm``:
     :data:`PAIR_PARAMS`; ``q``: :data:`DMPC_PARAMS`."""
     dt, v_min, v_max, w_t, w_n1 = q[_Q_DT], q[_Q_VMIN], q[_Q_VMAX], q[_Q_WT], q[_Q_WN1]
     w_n2, l3, l4 = q[_Q_WN2], q[_Q_L3], q[_Q_L4]
     delta, kc = q[_Q_CONS], int(q[_Q_CONS_STEPS]) if q[_Q_HAS_PLAN] > 0 else 0
-    kh = int(q[_Q_COMMIT])
     hc, H = U.shape[2], st.shape[1]
     cth, sth = np.empty(H), np.empty(H)  # the structure's rotation, per step (shared by all candidates)
     cd, sd = np.empty(hc), np.empty(hc)  # each input's heading increment as a rotation
@@ -343,15 +326,12 @@ def _dmpc_kernel(x0: FloatArray, U: FloatArray, st: FloatArray, ox: FloatArray, 
                 jn1 += j_n1_step(v, vref[b, k])
                 if not (blocked[b] and dm > 1.0):
                     jn2 += j_n2_step(dm, a - st[b, k, ALPHA_C], l3, l4)
-                c1, c2, c3 = _pair_obstacle_step(x, y, ox[b, k], oy[b, k], om[b, k], nx[b], ny[b], r[b], tw_c[k], prm)
+                c1, c2, c3 = _pair_obstacle_step(x, y, ox[b, k], oy[b, k], om[b], nx[b], ny[b], r[b], tw_c[k], prm)
                 col += c1
                 sep += c2
                 obs += c3
                 if k < kc:  # as consistency_term: clearance 2 delta - deviation >= delta
                     dev = math.hypot(x - plan[b, k, 0], y - plan[b, k, 1])
-                    cons += constraint_penalty(2.0 * delta - dev, delta, tw_c[k])
-                if k < kh:  # the same against the plan the others hold (with a delay)
-                    dev = math.hypot(x - held[b, k, 0], y - held[b, k, 1])
                     cons += constraint_penalty(2.0 * delta - dev, delta, tw_c[k])
             ju = 0.0
             for i in range(hc):
@@ -407,10 +387,10 @@ def pair_obstacle_terms(traj: FloatArray, others: FloatArray, points: FloatArray
     """The dmpc's J_col (predicted pairs), J_sep and J_obs ``(B, S)`` for predicted
     states ``traj`` (B, S, H, 4), the others' predicted positions (B, H, M, 2) and
     the obstacles' closest points (B, L, 2) or None.  ``use_kernel=False``: the
-    numpy reference, the :mod:`formation_env.costs` functions themselves.  ``margins`` (B, M) or
-    (B, H, M): extra separation per other (:attr:`UAVProblem.others_margin`)."""
+    numpy reference, the :mod:`formation_env.costs` functions themselves.  ``margins`` (B, M): extra
+    separation per other (:attr:`UAVProblem.others_margin`)."""
     st = settings
-    om = step_margins(margins, len(traj), traj.shape[-2], others.shape[-2])
+    om = np.zeros((len(traj), others.shape[-2])) if margins is None else np.asarray(margins, float)
     d_safe = cfg.d1 + st.separation_margin
     if points is None:
         points = np.full((len(traj), 0, 2), np.inf)
@@ -420,7 +400,7 @@ def pair_obstacle_terms(traj: FloatArray, others: FloatArray, points: FloatArray
         clear = halfplane_clearance(traj, points[:, None])
         return {"J_col": J_col(d_ij, cfg.uav_weights.w_col, cfg.d1, cfg.d2),
                 "J_sep": J_constraint(d_ij, d_safe, st.w_hard, tw)
-                + J_constraint(np.where(om[:, None] > 0, d_ij - om[:, None], np.inf), d_safe,
+                + J_constraint(np.where(om[:, None, None, :] > 0, d_ij - om[:, None, None, :], np.inf), d_safe,
                                st.age_margin_weight * st.w_hard, tw),
                 "J_obs": J_constraint(clear, st.obstacle_margin, st.w_hard, tw)}
     out = np.empty((3,) + traj.shape[:2])
@@ -428,20 +408,6 @@ def pair_obstacle_terms(traj: FloatArray, others: FloatArray, points: FloatArray
                           np.ascontiguousarray(others[..., 0]), np.ascontiguousarray(others[..., 1]), om,
                           *_halfplanes(points), tw, _pair_params(cfg, st), out)
     return {"J_col": out[0], "J_sep": out[1], "J_obs": out[2]}
-
-
-def step_margins(margins: FloatArray | None, B: int, H: int, M: int) -> FloatArray:
-    """Extra separation margins per predicted step ``(B, H, M)`` from ``(B, M)`` (the same at every
-    step), ``(B, H, M)`` or None (zeros)."""
-    if margins is None:
-        return np.zeros((B, H, M))
-    om = np.asarray(margins, float)
-    if om.ndim == 2:
-        om = np.repeat(om[:, None], H, axis=1)
-    if om.shape != (B, H, M):
-        raise ValueError(f"others_margin must have shape (B, M) = {(B, M)} or (B, HP, M) = {(B, H, M)}, "
-                         f"got {om.shape}")
-    return np.ascontiguousarray(om)
 
 
 def _halfplanes(points: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -463,14 +429,13 @@ def dmpc_kernel_args(p: UAVProblem, cfg: FormationConfig, settings: UAVMPCSettin
     B, H = len(p.x0), cfg.HP_uav
     points = np.full((B, 0, 2), np.inf) if p.obstacle_points is None else p.obstacle_points
     plan = np.zeros((B, H, 2)) if p.own_plan is None else np.ascontiguousarray(p.own_plan, dtype=float)
-    held = np.zeros((B, H, 2)) if p.held_plan is None else np.ascontiguousarray(p.held_plan, dtype=float)
     blocked = np.zeros(B, bool) if p.blocked is None else np.asarray(p.blocked, bool)
     st = settings
     q = _params(DMPC_PARAMS, cfg, st, p)
-    om = step_margins(p.others_margin, B, H, p.others.shape[-2])
+    om = np.zeros((B, p.others.shape[-2])) if p.others_margin is None else np.asarray(p.others_margin, float)
     return (np.ascontiguousarray(p.x0, dtype=float), np.ascontiguousarray(p.structure, dtype=float),
             np.ascontiguousarray(p.others[..., 0]), np.ascontiguousarray(p.others[..., 1]), om, *_halfplanes(points),
-            plan, held, blocked, np.ascontiguousarray(speed_reference(p.structure, cfg, st)), horizon_weights(H),
+            plan, blocked, np.ascontiguousarray(speed_reference(p.structure, cfg, st)), horizon_weights(H),
             constraint_weights(H), _pair_params(cfg, st), q)
 
 
@@ -494,12 +459,11 @@ def speed_reference(structure: FloatArray, cfg: FormationConfig, settings: UAVMP
     return np.clip(structure[..., VC], cfg.v_min, cfg.v_max)
 
 
-def consistency_term(traj: FloatArray, own_plan: FloatArray, settings: UAVMPCSettings,
-                     steps: int | None = None) -> FloatArray:
+def consistency_term(traj: FloatArray, own_plan: FloatArray, settings: UAVMPCSettings) -> FloatArray:
     """Hard constraint ``|p(t+k) - p_plan(t+k)| <= consistency`` for k <= consistency_steps
     ``(B, S)``: each agent stays near the plan the others received, so their margin
     ``separation_margin >= consistency`` covers its deviation (docs/model.md §Distributed UAV MPC)."""
-    k, delta = settings.consistency_steps if steps is None else steps, settings.consistency
+    k, delta = settings.consistency_steps, settings.consistency
     dev = np.hypot(traj[..., :k, 0] - own_plan[:, None, :k, 0], traj[..., :k, 1] - own_plan[:, None, :k, 1])
     tw = constraint_weights(traj.shape[-2])[:k]
     return J_constraint(2.0 * delta - dev[..., None], delta, settings.w_hard, tw)  # clearance 2d - dev >= d
@@ -545,8 +509,6 @@ class UAVMPC:
                                          margins=p.others_margin))
         if p.own_plan is not None:
             terms["J_cons"] = consistency_term(traj, p.own_plan, st)
-            if p.held_plan is not None and st.commit_steps > 0:
-                terms["J_cons"] = terms["J_cons"] + consistency_term(traj, p.held_plan, st, st.commit_steps)
         return terms
 
     def cost(self, p: UAVProblem, U: FloatArray) -> FloatArray:
@@ -667,27 +629,28 @@ class PlanChannel:
         return from_structure_frame(self.plans[:, 1:], block0)
 
 
-def _selected_senders(msg: PlanMessages, dec: dict[str, FloatArray], ages: NDArray, own_plan: FloatArray | None,
-                      radius: float, cap: int, age_margin: float) -> NDArray:
-    """The sender indices ``(N, M)`` of :meth:`PlanMessages.receive`'s selection (its order)."""
+def receive_with_senders(msg: PlanMessages, dec: dict[str, FloatArray], ages: NDArray[np.int64],
+                         own_plan: FloatArray | None, radius: float, cap: int,
+                         age_margin: float) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
+    """:meth:`formation_env.comm.PlanMessages.receive` (the selected senders' positions ``(N, HP, M, 2)``
+    in each receiver's frame, ``inf``: none, and their age margins ``(N, M)`` [m]) plus the selected
+    senders' indices ``(N, M)``, which the right of way needs (tested equal to ``receive``)."""
     S = structure_pose(dec["structure"][:, 0])
-    pred, ages = msg.predictions(ages)
+    pred, ages = msg.predictions(ages)  # structure frame now
     N, HP = msg.N, msg.cfg.HP_uav
     own = np.zeros((N, HP, 2)) if own_plan is None else own_plan
-    own_s = np.stack([from_parent(S[i], own[i]) for i in range(N)])
+    own_s = np.stack([from_parent(S[i], own[i]) for i in range(N)])  # (N, HP, 2)
     d = np.hypot(pred[..., 0] - own_s[:, None, :, 0], pred[..., 1] - own_s[:, None, :, 1]).min(-1)
     d = np.where(np.isnan(d), np.inf, d)
-    near = d < radius + age_margin * np.maximum(ages, 0)
+    margin = age_margin * np.maximum(ages, 0)
+    near = d < radius + margin
     m = int(min(max(near.sum(1).max(initial=0), 1), cap, max(N - 1, 1)))
-    return np.argsort(np.where(near, d, np.inf), axis=1, kind="stable")[:, :m]
-
-
-def grown_margins(margin: FloatArray, settings: UAVMPCSettings, H: int) -> FloatArray:
-    """Age margins ``(B, M)`` = ``age_margin * a`` grown along the horizon ``(B, H, M)``:
-    ``a * (age_margin + age_margin_growth * (k - 1))`` at predicted step k."""
-    ages = margin / settings.age_margin
-    k = np.arange(H, dtype=float)[None, :, None]
-    return margin[:, None] + settings.age_margin_growth * ages[:, None] * k
+    idx = np.argsort(np.where(near, d, np.inf), axis=1, kind="stable")[:, :m]
+    keep = np.take_along_axis(near, idx, 1)
+    sel = np.take_along_axis(pred, idx[:, :, None, None], 1)  # (N, M, HP, 2), structure frame
+    sel = np.stack([to_parent(S[i], sel[i]) for i in range(N)])
+    others = np.where(keep[:, :, None, None], sel, np.inf).transpose(0, 2, 1, 3)
+    return others, np.where(keep, np.take_along_axis(margin, idx, 1), 0.0).astype(float), idx
 
 
 def constant_velocity_plans(others: FloatArray, others_vel: FloatArray, v: FloatArray, HP: int,
@@ -767,45 +730,24 @@ class MPCPolicy:
         own_plan = self.channel.own_plans(dec["structure"][:, 0])
         if self._reads_messages(len(dec["v"])) and self.messages.t > 0:  # plans as received, aged, extrapolated
             # (docs/model.md §Communication; at the first step no plan is sent yet: the slots' pre-flight states)
-            plans, margin = self.messages.receive(dec, self.inbox(), own_plan, cfg.d1 + cfg.d2 + st.neighbour_margin,
-                                                  st.max_neighbours, st.age_margin)
-            if st.age_margin_priority:
-                idx = _selected_senders(self.messages, dec, self.inbox(), own_plan,
-                                        cfg.d1 + cfg.d2 + st.neighbour_margin, st.max_neighbours, st.age_margin)
-                margin = np.where(idx < np.arange(len(idx))[:, None], margin, 0.0)
+            plans, margin, senders = receive_with_senders(self.messages, dec, self.inbox(), own_plan,
+                                                          cfg.d1 + cfg.d2 + st.neighbour_margin, st.max_neighbours,
+                                                          st.age_margin)
+            if st.age_margin_priority:  # the right of way: give way (keep the margin) to lower indices only
+                margin = np.where(senders < np.arange(len(senders))[:, None], margin, 0.0)
         elif comm_enabled(cfg):  # no inbox: the heard states flown straight on, margins by age
             plans = constant_velocity_plans(others, dec["others_vel"], dec["v"], cfg.HP_uav, cfg.dt)
             margin = st.age_margin * dec["others_age"]
         else:
             plans = self.channel.receive(dec["structure"][:, 0], cfg.d1 + cfg.d2 + st.neighbour_margin,
                                          st.max_neighbours)
-        if margin is not None and st.age_margin_growth > 0:
-            margin = grown_margins(margin, st, cfg.HP_uav)
         if plans is None:
             plans = constant_velocity_plans(others, dec["others_vel"], dec["v"], cfg.HP_uav, cfg.dt)
         points = None
         if "obstacle_points" in dec:
             points = np.where(dec["obstacle_mask"][..., None], dec["obstacle_points"], np.inf)
-        held = self.held_plans(dec) if own_plan is not None else None
         return UAVProblem(dec["own"], structure, plans, predicted=True, obstacle_points=points, own_plan=own_plan,
-                          blocked=self.blocked(dec["own"], dec["structure"][:, 0], points), others_margin=margin,
-                          held_plan=held)
-
-    def held_plans(self, dec: dict[str, FloatArray]) -> FloatArray | None:
-        """Each agent's own positions at t+1..t+HP ``(N, HP, 2)`` (own frame) in the plan the others hold now,
-        the one made ``comm_delay + 1`` steps ago (past its end: its last position), or None (no delay, no
-        ``commit_steps``, no messages, or that plan not made yet)."""
-        d, msg = self.cfg.comm_delay, self.messages
-        if d == 0 or self.settings.commit_steps == 0 or not self._reads_messages(len(dec["v"])):
-            return None
-        s = msg.t - d  # the send step of the message the others hold: it carries the plan made at s - 1
-        if s < 1 or msg.plan_t[s % msg.R] != s:
-            return None
-        H = self.cfg.HP_uav
-        P = msg.plans[s % msg.R][:, np.minimum(np.arange(d + 1, d + 1 + H), H)]  # (N, HP, 2) anchor frame
-        S = structure_pose(dec["structure"][:, 0])
-        q = from_parent(msg.pose, P)  # the structure frame now
-        return np.stack([to_parent(S[i], q[i]) for i in range(len(q))])
+                          blocked=self.blocked(dec["own"], dec["structure"][:, 0], points), others_margin=margin)
 
     def _reads_messages(self, n: int) -> bool:
         """Whether the plans come from the env's messages: communication limited, an inbox, and the whole

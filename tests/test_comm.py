@@ -362,3 +362,55 @@ def test_age_margin_is_a_softer_tier_than_the_separation() -> None:
             soft = st.age_margin_weight * st.w_hard * tw[0] * (1 + (d_safe + 10.0 - d) / d_safe)
             hard = st.w_hard * tw[0] * (1 + (d_safe - d) / d_safe) if base else 0.0
             np.testing.assert_allclose(got["J_sep"][0, 0], soft + hard, rtol=1e-12)
+
+
+def _delayed_policy_after(steps: int, **settings: object) -> tuple[MPCPolicy, dict, dict]:
+    """A dmpc on 6 UAVs with delay 2, flown ``steps`` steps: (policy, decoded observation now, observations)."""
+    env = formation_env.parallel_env(num_uavs=6, comm_delay=2, max_cycles=steps + 2)
+    pol = MPCPolicy(env.cfg, 6, settings=UAVMPCSettings(**settings), inbox=comm.inbox_reader(env))
+    obs, _ = env.reset(seed=3)
+    pol.reset(3)
+    for _ in range(steps):
+        obs, *_ = env.step(pol.act(obs))
+    dec = decode_observation(np.stack([obs[a] for a in env.possible_agents]), env.cfg, 6)
+    return pol, dec, obs
+
+
+def test_receive_with_senders_equals_the_messages_receive() -> None:
+    """The dmpc's reading of the messages with the senders' indices is PlanMessages.receive, and the
+    indices name the senders whose predictions it returns."""
+    from baselines.uav_mpc import receive_with_senders
+
+    pol, dec, _ = _delayed_policy_after(6)
+    st, cfg = pol.settings, pol.cfg
+    own_plan = pol.channel.own_plans(dec["structure"][:, 0])
+    args = (dec, pol.inbox(), own_plan, cfg.d1 + cfg.d2 + st.neighbour_margin, 2, st.age_margin)
+    want, want_margin = pol.messages.receive(*args)
+    got, got_margin, senders = receive_with_senders(pol.messages, *args)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(got_margin, want_margin)
+    assert senders.shape == got_margin.shape == (6, 2)
+    ages = pol.inbox()
+    kept = np.isfinite(got[:, 0, :, 0])  # (N, M): a sender within range (the others: inf, margin 0)
+    assert kept.any()
+    np.testing.assert_array_equal(got_margin, np.where(kept, st.age_margin * ages[np.arange(6)[:, None], senders], 0))
+    assert not np.any(kept & (senders == np.arange(6)[:, None]))  # nobody reads itself
+
+
+def test_right_of_way_keeps_the_age_margin_only_against_lower_indices() -> None:
+    """With age_margin_priority a receiver keeps a stale plan's age margin only when the sender's index is
+    lower (it gives way); without it, against every stale plan (docs/model.md §Communication)."""
+    from baselines.uav_mpc import receive_with_senders
+
+    for priority in (True, False):
+        pol, dec, _ = _delayed_policy_after(6, age_margin_priority=priority)
+        st, cfg = pol.settings, pol.cfg
+        own_plan = pol.channel.own_plans(dec["structure"][:, 0])
+        _, margin, senders = receive_with_senders(pol.messages, dec, pol.inbox(), own_plan,
+                                                  cfg.d1 + cfg.d2 + st.neighbour_margin, st.max_neighbours,
+                                                  st.age_margin)
+        got = pol.problem(dec).others_margin
+        assert np.any(margin > 0)  # delay 2: the messages are stale
+        lower = senders < np.arange(6)[:, None]
+        np.testing.assert_array_equal(got, np.where(lower, margin, 0.0) if priority else margin)
+        assert not priority or (lower.any() and (~lower).any())

@@ -129,22 +129,26 @@ class UAVMPCSettings:
     #: plan, each time within ``consistency`` of the last (2.5 m gave violations at N = 16 with delay 1).
     age_margin: float = 5.0
     #: A plan's age margin is a soft tier above the separation constraint: a step closer than
-    #: ``d1 + separation_margin + margin`` costs this fraction of ``w_hard`` (about J_col's scale at 0.02),
+    #: ``d1 + separation_margin + margin`` costs this fraction of ``w_hard`` (a few times J_col's scale at 0.1),
     #: one closer than ``d1 + separation_margin`` the full ``w_hard`` as well (docs/model.md §Communication:
     #: with one weight for both, the crowded, infeasible searches of the gathering phase traded a predicted
-    #: collision for a few margin violations; 0.1 and 1.0 gave 8 and 7 violations on paper_passage, 16 UAVs,
-    #: delay 2, seed 1, 0.02 none).
+    #: collision for a few margin violations).  Without the right of way below 0.1 and 1.0 gave 8 and 7
+    #: violations on paper_passage, 16 UAVs, delay 2, seed 1, 0.02 none; with it 0.02 gave 3 on 6 episodes
+    #: at 16 UAVs, delay 2 (age_margin_lead 0), 0.1 none.
     age_margin_weight: float = 0.1
-    #: The age margin as a right of way (ours): against a stale plan only the receiver with the higher index
-    #: keeps the age margin, the lower flies on with the separation alone.  With both giving way to the other's
-    #: stale plan, each dodged where the other had been heading 3 replans before (delay 2) and the pair kept
-    #: closing; 16 UAVs, delay 2, 6 episodes: 16 violations without, 0 with it (docs/model.md §Communication).
+    #: The age margin as a right of way (ours): of a pair, only the receiver with the higher index keeps the
+    #: full age margin against the other's stale plan, the lower index ``age_margin_lead`` of it.  With both
+    #: giving way alike, each dodged the other's plan of 3 replans before (delay 2) and pairs kept closing
+    #: (16 UAVs, delay 2, 6 episodes: 16 violations; with the right of way 0; docs/model.md §Communication).
     age_margin_priority: bool = True
+    #: ... the fraction of the age margin the lower index keeps (0: only the separation; 0 gave 1 violation,
+    #: min 5.6 m, at delay 1, three_gates, 16 UAVs, seed 0, where 0.5 gave none).
+    age_margin_lead: float = 0.5
 
     def __post_init__(self) -> None:
         bad = [k for k in ("neighbour_margin", "separation_margin", "obstacle_margin", "consistency",
                            "consistency_steps", "w_hard", "blocked_distance", "refine_col",
-                           "refine_again_col", "age_margin", "age_margin_weight")
+                           "refine_again_col", "age_margin", "age_margin_weight", "age_margin_lead")
                if not getattr(self, k) >= 0]
         if self.max_neighbours < 1:
             bad.append("max_neighbours")
@@ -734,7 +738,7 @@ class MPCPolicy:
                                                           cfg.d1 + cfg.d2 + st.neighbour_margin, st.max_neighbours,
                                                           st.age_margin)
             if st.age_margin_priority:  # the right of way: give way (keep the margin) to lower indices only
-                margin = np.where(senders < np.arange(len(senders))[:, None], margin, 0.0)
+                margin = np.where(senders < np.arange(len(senders))[:, None], margin, st.age_margin_lead * margin)
         elif comm_enabled(cfg):  # no inbox: the heard states flown straight on, margins by age
             plans = constant_velocity_plans(others, dec["others_vel"], dec["v"], cfg.HP_uav, cfg.dt)
             margin = st.age_margin * dec["others_age"]

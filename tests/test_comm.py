@@ -398,8 +398,9 @@ def test_receive_with_senders_equals_the_messages_receive() -> None:
 
 
 def test_right_of_way_keeps_the_age_margin_only_against_lower_indices() -> None:
-    """With age_margin_priority a receiver keeps a stale plan's age margin only when the sender's index is
-    lower (it gives way); without it, against every stale plan (docs/model.md §Communication)."""
+    """With age_margin_priority a receiver keeps a stale plan's full age margin only when the sender's index
+    is lower (it gives way), against a higher index age_margin_lead of it; without it, the full margin against
+    every stale plan (docs/model.md §Communication)."""
     from baselines.uav_mpc import receive_with_senders
 
     for priority in (True, False):
@@ -412,5 +413,6 @@ def test_right_of_way_keeps_the_age_margin_only_against_lower_indices() -> None:
         got = pol.problem(dec).others_margin
         assert np.any(margin > 0)  # delay 2: the messages are stale
         lower = senders < np.arange(6)[:, None]
-        np.testing.assert_array_equal(got, np.where(lower, margin, 0.0) if priority else margin)
+        np.testing.assert_array_equal(got, np.where(lower, margin, st.age_margin_lead * margin) if priority else margin)
+        assert 0 < st.age_margin_lead < 1
         assert not priority or (lower.any() and (~lower).any())

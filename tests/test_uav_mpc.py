@@ -352,3 +352,23 @@ def test_agent_ahead_of_a_slow_long_ellipse_does_not_run_ahead() -> None:
         mpc.reset(0)
         speed[track] = rollout(p.x0, mpc.solve(p)[:, None], H, cfg)[0, 0, :, 2].mean()
     assert speed[True] < 2.5 < 3.0 < speed[False]
+
+
+def test_communication_settings_change_nothing_without_communication() -> None:
+    """The right of way and the age margin's weight act only on stale messages: without communication
+    (the default config) the dmpc's actions are bit-identical with them off and at other values."""
+    runs = []
+    for st in (UAVMPCSettings(), UAVMPCSettings(age_margin_priority=False, age_margin_weight=0.02,
+                                                age_margin_lead=0.0)):
+        env = parallel_env(num_uavs=6, max_cycles=12)
+        pol = MPCPolicy(env.cfg, 6, settings=st)
+        assert pol.messages is None
+        obs, _ = env.reset(seed=2)
+        pol.reset(2)
+        acts = []
+        while env.agents:
+            act = pol.act(obs)
+            acts.append(_stack(act))
+            obs, *_ = env.step(act)
+        runs.append(np.stack(acts))
+    assert np.array_equal(runs[0], runs[1])

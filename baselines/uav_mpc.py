@@ -54,6 +54,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from formation_env.comm import PlanMessages, comm_enabled, extrapolated_others
+from formation_env.comm import _from_parent as from_parent  # the message frames (comm.py's own helpers)
+from formation_env.comm import _structure_pose as structure_pose
+from formation_env.comm import _to_parent as to_parent
 from formation_env.config import FormationConfig
 from formation_env.costs import (
     J_col,
@@ -126,17 +129,26 @@ class UAVMPCSettings:
     #: plan, each time within ``consistency`` of the last (2.5 m gave violations at N = 16 with delay 1).
     age_margin: float = 5.0
     #: A plan's age margin is a soft tier above the separation constraint: a step closer than
-    #: ``d1 + separation_margin + margin`` costs this fraction of ``w_hard`` (about J_col's scale at 0.02),
+    #: ``d1 + separation_margin + margin`` costs this fraction of ``w_hard`` (a few times J_col's scale at 0.1),
     #: one closer than ``d1 + separation_margin`` the full ``w_hard`` as well (docs/model.md §Communication:
     #: with one weight for both, the crowded, infeasible searches of the gathering phase traded a predicted
-    #: collision for a few margin violations; 0.1 and 1.0 gave 8 and 7 violations on paper_passage, 16 UAVs,
-    #: delay 2, seed 1, 0.02 none).
-    age_margin_weight: float = 0.02
+    #: collision for a few margin violations).  Without the right of way below 0.1 and 1.0 gave 8 and 7
+    #: violations on paper_passage, 16 UAVs, delay 2, seed 1, 0.02 none; with it 0.02 gave 3 on 6 episodes
+    #: at 16 UAVs, delay 2 (age_margin_lead 0), 0.1 none.
+    age_margin_weight: float = 0.1
+    #: The age margin as a right of way (ours): of a pair, only the receiver with the higher index keeps the
+    #: full age margin against the other's stale plan, the lower index ``age_margin_lead`` of it.  With both
+    #: giving way alike, each dodged the other's plan of 3 replans before (delay 2) and pairs kept closing
+    #: (16 UAVs, delay 2, 6 episodes: 16 violations; with the right of way 0; docs/model.md §Communication).
+    age_margin_priority: bool = True
+    #: ... the fraction of the age margin the lower index keeps (0: only the separation; 0 gave 1 violation,
+    #: min 5.6 m, at delay 1, three_gates, 16 UAVs, seed 0, where 0.5 gave none).
+    age_margin_lead: float = 0.5
 
     def __post_init__(self) -> None:
         bad = [k for k in ("neighbour_margin", "separation_margin", "obstacle_margin", "consistency",
                            "consistency_steps", "w_hard", "blocked_distance", "refine_col",
-                           "refine_again_col", "age_margin", "age_margin_weight")
+                           "refine_again_col", "age_margin", "age_margin_weight", "age_margin_lead")
                if not getattr(self, k) >= 0]
         if self.max_neighbours < 1:
             bad.append("max_neighbours")
@@ -621,6 +633,30 @@ class PlanChannel:
         return from_structure_frame(self.plans[:, 1:], block0)
 
 
+def receive_with_senders(msg: PlanMessages, dec: dict[str, FloatArray], ages: NDArray[np.int64],
+                         own_plan: FloatArray | None, radius: float, cap: int,
+                         age_margin: float) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
+    """:meth:`formation_env.comm.PlanMessages.receive` (the selected senders' positions ``(N, HP, M, 2)``
+    in each receiver's frame, ``inf``: none, and their age margins ``(N, M)`` [m]) plus the selected
+    senders' indices ``(N, M)``, which the right of way needs (tested equal to ``receive``)."""
+    S = structure_pose(dec["structure"][:, 0])
+    pred, ages = msg.predictions(ages)  # structure frame now
+    N, HP = msg.N, msg.cfg.HP_uav
+    own = np.zeros((N, HP, 2)) if own_plan is None else own_plan
+    own_s = np.stack([from_parent(S[i], own[i]) for i in range(N)])  # (N, HP, 2)
+    d = np.hypot(pred[..., 0] - own_s[:, None, :, 0], pred[..., 1] - own_s[:, None, :, 1]).min(-1)
+    d = np.where(np.isnan(d), np.inf, d)
+    margin = age_margin * np.maximum(ages, 0)
+    near = d < radius + margin
+    m = int(min(max(near.sum(1).max(initial=0), 1), cap, max(N - 1, 1)))
+    idx = np.argsort(np.where(near, d, np.inf), axis=1, kind="stable")[:, :m]
+    keep = np.take_along_axis(near, idx, 1)
+    sel = np.take_along_axis(pred, idx[:, :, None, None], 1)  # (N, M, HP, 2), structure frame
+    sel = np.stack([to_parent(S[i], sel[i]) for i in range(N)])
+    others = np.where(keep[:, :, None, None], sel, np.inf).transpose(0, 2, 1, 3)
+    return others, np.where(keep, np.take_along_axis(margin, idx, 1), 0.0).astype(float), idx
+
+
 def constant_velocity_plans(others: FloatArray, others_vel: FloatArray, v: FloatArray, HP: int,
                             dt: float) -> FloatArray:
     """The observed neighbours ``(N, M, 2)`` flown straight on at their velocity
@@ -698,8 +734,11 @@ class MPCPolicy:
         own_plan = self.channel.own_plans(dec["structure"][:, 0])
         if self._reads_messages(len(dec["v"])) and self.messages.t > 0:  # plans as received, aged, extrapolated
             # (docs/model.md §Communication; at the first step no plan is sent yet: the slots' pre-flight states)
-            plans, margin = self.messages.receive(dec, self.inbox(), own_plan, cfg.d1 + cfg.d2 + st.neighbour_margin,
-                                                  st.max_neighbours, st.age_margin)
+            plans, margin, senders = receive_with_senders(self.messages, dec, self.inbox(), own_plan,
+                                                          cfg.d1 + cfg.d2 + st.neighbour_margin, st.max_neighbours,
+                                                          st.age_margin)
+            if st.age_margin_priority:  # the right of way: give way (keep the margin) to lower indices only
+                margin = np.where(senders < np.arange(len(senders))[:, None], margin, st.age_margin_lead * margin)
         elif comm_enabled(cfg):  # no inbox: the heard states flown straight on, margins by age
             plans = constant_velocity_plans(others, dec["others_vel"], dec["v"], cfg.HP_uav, cfg.dt)
             margin = st.age_margin * dec["others_age"]

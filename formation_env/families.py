@@ -5,9 +5,12 @@ A family is any object with a ``name`` and a ``draw(seed, cfg) -> Scenario`` met
 covers its longest route; default: the first level's ``max_cycles``) and a ``version`` (any text that
 changes with the generator's code: then its checked layouts are kept on disk beside the plans).
 ``draw`` must be a pure
-function of ``(seed, cfg)``; ``cfg`` is the env's own config (the layout must be passable for its
-``l1``: the env checks that with :func:`formation_env.guidance.reference_path` and names the level
-if not).  Register one and every env constructor takes its name::
+function of ``(seed, cfg)``; ``cfg`` is the env's own config.  With ``guidance="path"`` every level
+must be one the structure flies (the contract, :mod:`formation_env.contract`): passable for its
+``l1`` (:func:`formation_env.guidance.reference_path`) and its plan, with the layout's own
+``max_cycles``, reaching the target within the contract's bounds; the env names the family, the
+level and the reason if not.  The built-in families redraw from the seed's stream until both hold.
+Register one and every env constructor takes its name::
 
     import numpy as np
     from formation_env import Scenario, parallel_env
@@ -39,10 +42,11 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from .config import FormationConfig, check_choice, check_int
+from .contract import flown_plan
 from .drawn import DRAWN_FAMILIES, draw_layout
 from .guidance import check_passable, reference_path
-from .layouts import family_max_cycles, random_layout
-from .plans import atomic_write, cache_dir
+from .layouts import LayoutOptions, _draw, family_max_cycles
+from .plans import CODE_VERSION, atomic_write, cache_dir
 from .scenario import Scenario, scenario_from_dict, scenario_to_dict
 
 #: First seed of the held-out levels: ``split="train"`` levels lie below it, ``split="test"`` at or above.
@@ -85,17 +89,47 @@ def source_version(*modules: str) -> str:
     return h.hexdigest()[:16]
 
 
+def flies(scen: Scenario, cfg: FormationConfig) -> bool:
+    """Whether the structure flies ``scen`` (:func:`formation_env.contract.flown_plan`, with the layout's
+    own ``max_cycles``; the accepted plan stays in memory, where the pool finds it)."""
+    if cfg.guidance != "path":
+        return True
+    try:
+        flown_plan(scen, cfg)
+    except ValueError:
+        return False
+    return True
+
+
+def random_level(seed: int, cfg: FormationConfig, num_uavs: int = 8) -> Scenario:
+    """:func:`formation_env.layouts.random_layout`'s stream of seed ``seed``, redrawn until the layout is
+    passable for ``cfg`` and the structure flies it: the same layout wherever the first passable draw
+    flies (every seed of 1000-1099)."""
+    opt = LayoutOptions()
+    rng = np.random.default_rng(seed)
+    for _ in range(opt.max_redraws):
+        scen = _draw(rng, opt, seed, num_uavs)
+        try:
+            reference_path(scen, cfg)
+        except ValueError:
+            continue
+        if flies(scen, cfg):
+            return scen
+    raise ValueError(f"family 'random': no layout the structure flies in {opt.max_redraws} draws from seed {seed}")
+
+
 class RandomFamily:
     """``random``: gates along a route in any direction (:func:`formation_env.layouts.random_layout`),
-    redrawn from the seed's stream until passable with the env's config."""
+    redrawn from the seed's stream until passable with the env's config and flown (:func:`random_level`)."""
 
     name = "random"
     max_cycles = family_max_cycles()
-    #: Drawn layouts are stored in the plan cache under this version (the generator's code).
-    version = source_version("layouts", "guidance", "scenario", "geometry", "primitives")
+    #: Drawn layouts are stored in the plan cache under this version (the generator's and the structure's code:
+    #: the flight check accepts them).
+    version = source_version("layouts", "guidance", "scenario", "geometry", "primitives") + CODE_VERSION
 
     def draw(self, seed: int, cfg: FormationConfig) -> Scenario:
-        return random_layout(seed, cfg=cfg)
+        return random_level(seed, cfg)
 
 
 _FAMILIES: dict[str, ScenarioFamily] = {}
@@ -146,17 +180,39 @@ def levels(num_levels: int | None = None, start_level: int = 0, split: str = "tr
 _DRAWN: OrderedDict[tuple, Scenario] = OrderedDict()
 
 
+def layout_path(family: ScenarioFamily, seed: int, cfg: FormationConfig, root: Path | None) -> Path | None:
+    """Where a family with a ``version`` keeps its accepted layout of ``seed`` for ``cfg`` (None: it keeps none)."""
+    version = getattr(family, "version", None)
+    if root is None or version is None:
+        return None
+    h = hashlib.sha256(repr((family.name, str(version), int(seed), repr(cfg))).encode()).hexdigest()[:32]
+    return Path(root) / f"layout-{h}.json"
+
+
+def known_layout(family: ScenarioFamily, seed: int, cfg: FormationConfig, root: Path | None) -> bool:
+    """Whether :func:`drawn_layout` finds this level without drawing it (in memory, or its file under ``root``)."""
+    if (family, int(seed), _token(cfg)) in _DRAWN:
+        return True
+    path = layout_path(family, seed, cfg, root)
+    return path is not None and path.exists()
+
+
+def remember_layout(family: ScenarioFamily, seed: int, cfg: FormationConfig, scen: Scenario) -> None:
+    """Keep a level accepted elsewhere (a planning worker) as :func:`drawn_layout` would."""
+    _DRAWN[(family, int(seed), _token(cfg))] = scen
+    if len(_DRAWN) > DRAWN_LAYOUTS:
+        _DRAWN.popitem(last=False)
+
+
 def drawn_layout(family: ScenarioFamily, seed: int, cfg: FormationConfig, root: Path | None = None) -> Scenario:
-    """``family.draw(seed, cfg)``, checked passable for ``cfg`` (``guidance="path"``), once per process
-    (least recently used, :data:`DRAWN_LAYOUTS`).  A family with a ``version`` attribute also keeps its
-    checked layouts in the plan cache directory ``root``, so that other processes skip the check."""
+    """``family.draw(seed, cfg)``, checked against the contract for ``cfg`` (``guidance="path"``:
+    passable, and flown by its plan with the layout's own ``max_cycles``, :func:`formation_env.contract.flown_plan`,
+    whose plan is kept in memory and under ``root``), once per process (least recently used,
+    :data:`DRAWN_LAYOUTS`).  A family with a ``version`` attribute also keeps its accepted layouts in
+    the plan cache directory ``root``, so that other processes skip the draw and the check."""
     seed = int(seed)
     key = (family, seed, _token(cfg))
-    version = getattr(family, "version", None)
-    path = None
-    if root is not None and version is not None:
-        h = hashlib.sha256(repr((family.name, str(version), seed, repr(cfg))).encode()).hexdigest()[:32]
-        path = Path(root) / f"layout-{h}.json"
+    path = layout_path(family, seed, cfg, root)
     scen = _DRAWN.get(key)
     if scen is not None:
         _DRAWN.move_to_end(key)
@@ -175,11 +231,13 @@ def drawn_layout(family: ScenarioFamily, seed: int, cfg: FormationConfig, root: 
                 reference_path(scen, cfg)  # cached: the planner reuses it
             except ValueError as e:
                 raise ValueError(f"family {family.name!r}, level {seed} is not passable for this config: {e}") from None
+            try:  # the built-in families checked it already: then a lookup in memory
+                flown_plan(scen, cfg, root)
+            except ValueError as e:
+                raise ValueError(f"family {family.name!r}, level {seed} is not flown for this config: {e}") from None
         if path is not None:
             _store_layout(path, scen)
-    _DRAWN[key] = scen
-    if len(_DRAWN) > DRAWN_LAYOUTS:
-        _DRAWN.popitem(last=False)
+    remember_layout(family, seed, cfg, scen)
     return scen
 
 
@@ -240,10 +298,11 @@ class DrawnFamily:
     """Hand-drawn-style layouts (:mod:`formation_env.drawn`: bent corridors, narrow gaps, close targets,
     S-bends, blocks near the ends, tilted gates, forests, long walls), one member family picked per draw
     from the seed's stream and redrawn until the structure's contract accepts the layout for the env's
-    config (:func:`formation_env.guidance.check_passable`), so every level is one the structure flies."""
+    config (:func:`formation_env.guidance.check_passable`) and the structure flies it (its plan,
+    :func:`flies`), so every level is one the structure flies."""
 
     max_cycles = DRAWN_MAX_CYCLES
-    version = source_version("drawn", "guidance", "scenario", "geometry", "primitives")
+    version = source_version("drawn", "guidance", "scenario", "geometry", "primitives") + CODE_VERSION
 
     def __init__(self, name: str, members: Sequence[str]) -> None:
         unknown = sorted(set(members) - set(DRAWN_FAMILIES))
@@ -260,7 +319,8 @@ class DrawnFamily:
                 check_passable(scen, cfg)
             except ValueError:
                 continue
-            return scen
+            if flies(scen, cfg):
+                return scen
         raise ValueError(f"family {self.name!r}: no layout the structure can fly in {DRAWN_REDRAWS} draws "
                          f"from seed {seed} (members {self.members})")
 
@@ -278,8 +338,10 @@ class MixedFamily:
         self.version = "+".join(str(getattr(f, "version", "")) for f in parts)
 
     def draw(self, seed: int, cfg: FormationConfig) -> Scenario:
+        # The part's layout as it drew it, its own max_cycles included: the contract was checked (and the
+        # plan made) with that horizon; the pool's episodes run the family's max_cycles.
         k = int(np.random.default_rng([int(seed), 0x4D1]).choice(len(self.parts), p=self.p))
-        return self.parts[k].draw(seed, cfg).with_(max_cycles=self.max_cycles)
+        return self.parts[k].draw(seed, cfg)
 
 
 register_family(DrawnFamily("drawn", DRAWN_FAMILIES))

@@ -240,6 +240,11 @@ class FormationEnv(ParallelEnv, EzPickle):
             check_int("plan_workers", plan_workers, 0, 1024)
         #: The episode factory (a layout pool for families), shared with the vector env built on this env.
         self.episodes = EpisodeFactory(self.scenario, self.cfg, self._layout_overrides, plan_cache, plan_workers)
+        if self.cfg.guidance == "path" and not self.scenario.random_pool:
+            # The flight half of the contract (docs/model.md §Scenarios): the structure's plan (made here,
+            # cached, so the first reset finds it) must stay within the overlap and area bounds, and reach
+            # the target unless the caller chose the episode length.
+            self.episodes.check_fixed(self.max_cycles, reach=default_length)
         n = self.scenario.num_uavs
         self.possible_agents = [f"uav_{i}" for i in range(n)]
         self._index = {a: i for i, a in enumerate(self.possible_agents)}

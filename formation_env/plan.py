@@ -97,40 +97,64 @@ def default_workers() -> int:
         return max(os.cpu_count() or 1, 1)
 
 
-def plan_many(jobs: Iterable[tuple[Scenario, str] | None], total: int, cfg: FormationConfig,
+Job = tuple[Scenario, str] | Callable[[], Any]
+
+
+def _run_job(job: Job, cfg: FormationConfig, settings: SamplingSettings, root: Path | None) -> Any:
+    """One job here: a ``(scenario, key)`` is planned (:func:`_plan_one`), a callable is called."""
+    if callable(job):
+        return job()
+    return _plan_one(job[0], cfg, settings, job[1], root)
+
+
+def _submit(ex: ProcessPoolExecutor, job: Job, cfg: FormationConfig, settings: SamplingSettings,
+            root: Path | None) -> Future:
+    if callable(job):
+        return ex.submit(job)
+    return ex.submit(_plan_one, job[0], cfg, settings, job[1], root)
+
+
+def plan_many(jobs: Iterable[Job | None], total: int, cfg: FormationConfig,
               settings: SamplingSettings, root: Path | None, workers: int | None = None,
               on_plan: Callable[[str, StructurePlan], None] | None = None, progress: bool = True,
-              what: str = "planning layouts", min_parallel: int = 2) -> int:
+              what: str = "planning layouts", min_parallel: int = 2,
+              on_result: Callable[[Any], None] | None = None) -> int:
     """Plan every ``(scenario, key)`` of ``jobs`` (``total`` items; None marks one already cached),
     ``workers`` at a time in worker processes (None: one per CPU; 0 or 1: in this process), storing
-    each under ``root`` and handing it to ``on_plan``.  ``jobs`` is consumed lazily, so drawing
-    overlaps planning; workers start only once ``min_parallel`` plans are missing (starting one costs
-    about a second), else this process plans them.  Returns the number planned."""
+    each under ``root`` and handing it to ``on_plan``.  A job may also be a picklable callable (a pool's
+    level: drawn, checked against the contract and planned where it runs, :mod:`formation_env.episodes`):
+    its result goes to ``on_result``.  ``jobs`` is consumed lazily, so drawing overlaps planning; workers
+    start only once ``min_parallel`` jobs are waiting (starting one costs about a second), else this
+    process runs them.  An exception of a job (a level the contract refuses) is raised here.  Returns
+    the number of jobs run."""
     workers = default_workers() if workers is None else int(workers)
     serial = workers <= 1 or multiprocessing.current_process().daemon  # daemons may not start processes
     bar = Progress(total, what, progress)
     done = 0
 
-    def finish(key: str, plan: StructurePlan) -> None:
+    def finish(job: Job, result: Any) -> None:
         nonlocal done
-        if on_plan is not None:
-            on_plan(key, plan)
+        if callable(job):
+            if on_result is not None:
+                on_result(result)
+        elif on_plan is not None:
+            on_plan(*result)
         done += 1
         bar.update()
 
     ex: ProcessPoolExecutor | None = None
-    running: dict[Future, tuple[Scenario, str]] = {}
-    pending: list[tuple[Scenario, str]] = []
+    running: dict[Future, Job] = {}
+    pending: list[Job] = []
 
     def collect(limit: int) -> bool:
-        """Finish plans until at most ``limit`` run; True if the workers broke (their jobs go back to
+        """Finish jobs until at most ``limit`` run; True if the workers broke (their jobs go back to
         ``pending``): e.g. a spawned worker re-ran an unguarded ``__main__`` script."""
         while len(running) > limit:
             finished, _ = wait(running, return_when=FIRST_COMPLETED)
             for f in finished:
                 job = running.pop(f)
                 try:
-                    finish(*f.result())
+                    finish(job, f.result())
                 except BrokenProcessPool as e:
                     warnings.warn(f"planning workers failed ({e}); planning in this process instead",
                                   RuntimeWarning, stacklevel=4)
@@ -145,7 +169,7 @@ def plan_many(jobs: Iterable[tuple[Scenario, str] | None], total: int, cfg: Form
                 bar.update()
                 continue
             if serial:
-                finish(*_plan_one(job[0], cfg, settings, job[1], root))
+                finish(job, _run_job(job, cfg, settings, root))
                 continue
             pending.append(job)
             if ex is None and len(pending) < max(min_parallel, 2):
@@ -155,15 +179,15 @@ def plan_many(jobs: Iterable[tuple[Scenario, str] | None], total: int, cfg: Form
             submitted = 0
             try:
                 for j in pending:
-                    running[ex.submit(_plan_one, j[0], cfg, settings, j[1], root)] = j
+                    running[_submit(ex, j, cfg, settings, root)] = j
                     submitted += 1
             except BrokenProcessPool:
                 serial = True
             del pending[:submitted]
             serial = collect(2 * workers - 1) or serial  # keep every worker busy, draw no further ahead
         collect(0)
-        for scen, key in pending:  # too few for workers, or the workers broke
-            finish(*_plan_one(scen, cfg, settings, key, root))
+        for job in pending:  # too few for workers, or the workers broke
+            finish(job, _run_job(job, cfg, settings, root))
         return done
     finally:
         if ex is not None:

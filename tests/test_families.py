@@ -17,6 +17,7 @@ from formation_env.families import (
     RandomFamily,
     get_family,
     levels,
+    random_level,
     register_family,
 )
 from formation_env.layouts import random_layout
@@ -139,8 +140,8 @@ def test_passability_is_checked_with_the_envs_own_config(monkeypatch: pytest.Mon
     with pytest.raises(ValueError, match="'test_closed', level 0 is not passable"):
         parallel_env("test_closed", num_levels=1).reset(seed=0)
     seen = []
-    monkeypatch.setattr("formation_env.families.random_layout", lambda seed, cfg: seen.append(cfg) or
-                        random_layout(seed, cfg=cfg))
+    monkeypatch.setattr("formation_env.families.random_level", lambda seed, cfg: seen.append(cfg) or
+                        random_level(seed, cfg))
     parallel_env("random", random_pool=[7], l1=60.0, max_cycles=5, num_uavs=2).reset(seed=0)
     assert any(c.l1 == 60.0 for c in seen)  # the episode layouts are drawn against the env's l1
 

@@ -237,7 +237,11 @@ class EpisodeFactory:
                 yield functools.partial(_level_job, pool, seed)
                 continue
             lv = self._entry(i)
-            if plans._CACHE.get(lv.key) is not None:
+            plan = plans._CACHE.get(lv.key)
+            if plan is not None:
+                path = plans._disk_path(lv.key, self.root)
+                if path is not None and not path.exists():  # made for another directory (the first level's)
+                    plans._disk_store(lv.key, plan, self.root)
                 yield None
                 continue
             if lv.check:  # planned and checked together, where it runs

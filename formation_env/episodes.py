@@ -102,16 +102,16 @@ class _Pool:
         if plan is not None:
             return plan
         plan = plans._disk_load(lv.key, self.root)
-        if plan is None:
+        if plan is not None:
+            self._check(lv, plan, seed)
+        else:  # cut from its own plan, else planned; stored either way (a later process loads it)
             plan = self._from_own(lv)
-        if plan is None:
-            from .structure_mpc import plan_structure
+            if plan is None:
+                from .structure_mpc import plan_structure
 
-            plan = plan_structure(lv.scenario, self.cfg, self.settings, use_cache=False)
+                plan = plan_structure(lv.scenario, self.cfg, self.settings, use_cache=False)
             self._check(lv, plan, seed)
             plans._disk_store(lv.key, plan, self.root)
-        else:
-            self._check(lv, plan, seed)
         plans._CACHE.put(lv.key, plan)
         return plan
 
@@ -135,7 +135,15 @@ class _Pool:
 def _level_job(pool: _Pool, seed: int) -> tuple[int, Scenario, Level, StructurePlan]:
     """Worker (or this process): draw level ``seed``, check it against the contract, plan it."""
     drawn, lv = pool.level(seed)
-    return seed, drawn, lv, pool.plan(lv, seed)
+    plan = pool.plan(lv, seed)
+    _store_once(lv.key, plan, pool.root)  # found in memory (the check's plan): on disk for later processes too
+    return seed, drawn, lv, plan
+
+
+def _store_once(key: str, plan: StructurePlan, root: Path | None) -> None:
+    path = plans._disk_path(key, root)
+    if path is not None and not path.exists():
+        plans._disk_store(key, plan, root)
 
 
 def _picklable(obj: object) -> bool:
@@ -182,8 +190,11 @@ class EpisodeFactory:
             if not self.prepared:
                 self.prepare()
             i = int(rng.integers(len(self.levels)))
+        fresh = i not in self._levels
         lv = self._entry(i)
         plan = self._pool.plan(lv, None if i < 0 else int(self.levels[i]))
+        if fresh and i >= 0:  # a level drawn at this reset (large pools): its check's plan on disk too
+            _store_once(lv.key, plan, self.root)
         return lv.scenario, plan, np.asarray(lv.scenario.uav_states0(rng, self.cfg), float)
 
     def check_fixed(self, max_cycles: int, reach: bool = True) -> StructurePlan:
@@ -228,7 +239,8 @@ class EpisodeFactory:
     def _jobs(self, index: dict[int, int]) -> Iterator[tuple[Scenario, str] | functools.partial | None]:
         """Each level in turn: None if its plan is at hand (a plan on disk is loaded into memory while the
         memory cache is less than half full), ``(scenario, key)`` if only its plan is missing, else a job
-        that draws, checks and plans it (``index``: seed -> level, for the results)."""
+        that draws, checks and plans it (``index``: seed -> level, for the results; -1: the plans cut here
+        from a level's own plan)."""
         pool = self._pool
         for i in range(len(self.levels)):
             seed = int(self.levels[i])
@@ -239,9 +251,7 @@ class EpisodeFactory:
             lv = self._entry(i)
             plan = plans._CACHE.get(lv.key)
             if plan is not None:
-                path = plans._disk_path(lv.key, self.root)
-                if path is not None and not path.exists():  # made for another directory (the first level's)
-                    plans._disk_store(lv.key, plan, self.root)
+                _store_once(lv.key, plan, self.root)  # made for another directory, or as the check's plan
                 yield None
                 continue
             if lv.check:  # planned and checked together, where it runs
@@ -255,7 +265,9 @@ class EpisodeFactory:
                     yield lv.scenario, lv.key
                 else:
                     pool._check(lv, own, seed)
+                    plans._disk_store(lv.key, own, self.root)
                     plans._CACHE.put(lv.key, own)
+                    index[-1] = index.get(-1, 0) + 1  # made here: counted as planned
                     yield None
                 continue
             if plans._CACHE.nbytes < plans._memory_limit() // 2:
@@ -290,7 +302,8 @@ class EpisodeFactory:
         per_plan = max(self._max_cycles, self.scenario.max_cycles) * STEP_COST_S
         workers = self.workers if _picklable(self._pool) else 0
         index: dict[int, int] = {}
-        return plan_many(self._jobs(index), n, self.cfg, self.settings, self.root, workers,
-                         on_plan=plans._CACHE.put, what=f"{self.family.name}: {n} levels",
-                         min_parallel=math.ceil(PARALLEL_AFTER_S / per_plan),
-                         on_result=functools.partial(self._level_done, index))
+        n = plan_many(self._jobs(index), n, self.cfg, self.settings, self.root, workers,
+                      on_plan=plans._CACHE.put, what=f"{self.family.name}: {n} levels",
+                      min_parallel=math.ceil(PARALLEL_AFTER_S / per_plan),
+                      on_result=functools.partial(self._level_done, index))
+        return n + index.get(-1, 0)

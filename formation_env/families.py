@@ -231,8 +231,9 @@ def drawn_layout(family: ScenarioFamily, seed: int, cfg: FormationConfig, root: 
                 reference_path(scen, cfg)  # cached: the planner reuses it
             except ValueError as e:
                 raise ValueError(f"family {family.name!r}, level {seed} is not passable for this config: {e}") from None
-            try:  # the built-in families checked it already: then a lookup in memory
-                flown_plan(scen, cfg, root)
+            try:  # the built-in families checked it already: then a lookup in memory.  The pool stores the
+                # episodes' plans; the layout's own plan is stored only where no layout file records the check.
+                flown_plan(scen, cfg, root if getattr(family, "version", None) is None else None)
             except ValueError as e:
                 raise ValueError(f"family {family.name!r}, level {seed} is not flown for this config: {e}") from None
         if path is not None:

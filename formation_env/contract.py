@@ -98,7 +98,8 @@ def check_flown(plan: StructurePlan, scenario: Scenario, cfg: FormationConfig, *
     report = flight_report(plan, scenario, cfg)
     failed = report.failures(scenario.max_cycles, reach)
     if failed:
-        raise ValueError(f"the structure MPC does not fly layout {scenario.name!r}: " + "; ".join(failed))
+        raise ValueError(f"scenario {scenario.name!r}: the structure MPC does not fly this layout: "
+                         + "; ".join(failed))
     return report
 
 

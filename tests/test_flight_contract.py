@@ -45,7 +45,8 @@ def _unflown() -> tuple[Scenario, StructurePlan]:
 def test_a_layout_the_rules_accept_but_the_structure_does_not_fly_is_refused_at_construction() -> None:
     scen, plan = _unflown()
     rep = flight_report(plan, scen, CFG)
-    with pytest.raises(ValueError, match=re.escape(f"the structure MPC does not fly layout {scen.name!r}")) as e:
+    head = f"scenario {scen.name!r}: the structure MPC does not fly this layout: "
+    with pytest.raises(ValueError, match=re.escape(head)) as e:
         parallel_env(scen)
     msg = str(e.value)
     if rep.overlap_max > OVERLAP_OK:
@@ -90,7 +91,8 @@ def test_the_report_names_the_step_the_obstacle_and_the_numbers() -> None:
     with pytest.raises(ValueError) as e:
         check_flown(plan, scen.with_(max_cycles=40), CFG)
     msg = str(e.value)
-    assert "layout 'probe'" in msg and "at step 40 its ellipse overlaps obstacle 1 by" in msg
+    assert msg.startswith("scenario 'probe': the structure MPC")
+    assert "at step 40 its ellipse overlaps obstacle 1 by" in msg
     assert "its area is 50.0 % off pi a0 b0 (limit 25 %)" in msg
     assert "does not reach the target within max_cycles = 40 (closest 1600 m at step 40)" in msg
     with pytest.raises(ValueError) as e:  # a caller's short episode: the bounds only
@@ -120,8 +122,8 @@ def _unflown_level(seed: int, cfg: FormationConfig) -> Scenario:
 def test_a_user_family_whose_level_is_not_flown_is_refused_naming_the_family_and_the_level() -> None:
     _unflown()  # skips when every candidate flies
     register_family(FunctionFamily("test_unflown", _unflown_level), replace=True)
-    with pytest.raises(ValueError, match=r"family 'test_unflown', level 0 is not flown for this config: "
-                                         r"the structure MPC does not fly layout 'unflown\[0\]': at step \d+"):
+    with pytest.raises(ValueError, match=r"family 'test_unflown', level 0 is not flown for this config: scenario "
+                                         r"'unflown\[0\]': the structure MPC does not fly this layout: at step \d+"):
         parallel_env("test_unflown", num_levels=1)
 
 

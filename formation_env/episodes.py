@@ -233,8 +233,7 @@ class EpisodeFactory:
     # ------------------------------------------------------------------- plans
     def plan(self, scen: Scenario, key: str) -> StructurePlan:
         """The plan of the episode scenario ``scen`` (key ``key``): memory, else disk, else planned here."""
-        own = plan_key(scen, self.cfg, self.settings)
-        return self._pool.plan(Level(scen, key, own, scen.max_cycles, False))
+        return self._pool.plan(Level(scen, key, key, scen.max_cycles, False))
 
     def _jobs(self, index: dict[int, int]) -> Iterator[tuple[Scenario, str] | functools.partial | None]:
         """Each level in turn: None if its plan is at hand (a plan on disk is loaded into memory while the

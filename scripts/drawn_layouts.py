@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from formation_env.config import FormationConfig
+from formation_env.contract import AREA_OK, OVERLAP_OK
 from formation_env.costs import structure_obstacle_areas
 from formation_env.drawn import (
     DRAWN_FAMILIES,
@@ -39,8 +40,6 @@ from formation_env.dynamics import SA, SB
 from formation_env.guidance import check_passable
 from formation_env.scenarios import Scenario
 from formation_env.structure_mpc import plan_structure
-
-OVERLAP_OK, AREA_OK = 0.01, 0.25  #: the contract's bounds (issue 18)
 
 
 def fly(scenario: Scenario, cfg: FormationConfig | None = None) -> dict[str, Any]:

@@ -101,19 +101,36 @@ def flies(scen: Scenario, cfg: FormationConfig) -> bool:
     return True
 
 
+#: Draws a family may see refused by the flight check (each costs a whole plan) before it gives up on a
+#: seed: a config under which the structure flies none of the family's layouts fails in bounded time.
+FLIGHT_REDRAWS = 8
+
+
+def _flown_or_count(scen: Scenario, cfg: FormationConfig, refused: int, family: str, seed: int) -> tuple[bool, int]:
+    """Whether the structure flies ``scen``; counts the refusals and raises past :data:`FLIGHT_REDRAWS`."""
+    if flies(scen, cfg):
+        return True, refused
+    if refused + 1 >= FLIGHT_REDRAWS:
+        raise ValueError(f"family {family!r}: the structure flies none of the {FLIGHT_REDRAWS} passable layouts "
+                         f"drawn from seed {seed} with this config (the flight check, formation_env/contract.py)")
+    return False, refused + 1
+
+
 def random_level(seed: int, cfg: FormationConfig, num_uavs: int = 8) -> Scenario:
     """:func:`formation_env.layouts.random_layout`'s stream of seed ``seed``, redrawn until the layout is
     passable for ``cfg`` and the structure flies it: the same layout wherever the first passable draw
     flies (every seed of 1000-1099)."""
     opt = LayoutOptions()
     rng = np.random.default_rng(seed)
+    refused = 0
     for _ in range(opt.max_redraws):
         scen = _draw(rng, opt, seed, num_uavs)
         try:
             reference_path(scen, cfg)
         except ValueError:
             continue
-        if flies(scen, cfg):
+        ok, refused = _flown_or_count(scen, cfg, refused, "random", seed)
+        if ok:
             return scen
     raise ValueError(f"family 'random': no layout the structure flies in {opt.max_redraws} draws from seed {seed}")
 
@@ -313,6 +330,7 @@ class DrawnFamily:
 
     def draw(self, seed: int, cfg: FormationConfig) -> Scenario:
         rng = np.random.default_rng(seed)
+        refused = 0
         for _ in range(DRAWN_REDRAWS):
             member = self.members[int(rng.integers(len(self.members)))]
             scen = draw_layout(member, rng).with_(max_cycles=self.max_cycles)
@@ -320,7 +338,8 @@ class DrawnFamily:
                 check_passable(scen, cfg)
             except ValueError:
                 continue
-            if flies(scen, cfg):
+            ok, refused = _flown_or_count(scen, cfg, refused, self.name, seed)
+            if ok:
                 return scen
         raise ValueError(f"family {self.name!r}: no layout the structure can fly in {DRAWN_REDRAWS} draws "
                          f"from seed {seed} (members {self.members})")

@@ -101,6 +101,8 @@ class ReferencePath:
     def points_at(self, arc: FloatArray) -> FloatArray:
         """The points ``(n, 2)`` at arc lengths ``arc`` (clamped to the ends)."""
         arc = np.clip(arc, 0.0, self.length)
+        if not len(self.seg_len):  # a one-point path (start on the target): every arc is that point
+            return np.repeat(self.points[:1], len(arc), axis=0)
         i = np.clip(np.searchsorted(self.cum, arc, side="right") - 1, 0, len(self.seg_len) - 1)
         f = ((arc - self.cum[i]) / np.maximum(self.seg_len[i], 1e-12))[:, None]
         return self.points[i] + f * (self.points[i + 1] - self.points[i])
@@ -267,7 +269,7 @@ def _check_corridors(scenario: Scenario, cfg: FormationConfig, path: FloatArray)
     """Refuse a long narrow stretch (a corridor leg) too narrow for the non-rotating ellipse at the
     route's direction there: its half-width across the route mixes ``a`` and ``b`` once the route
     has turned (docs/model.md §Guidance).  Only with ``u_theta_max = 0`` and obstacles."""
-    if not scenario.obstacles or cfg.u_theta_max > 0:
+    if not scenario.obstacles or cfg.u_theta_max > 0 or len(path) < 2:
         return
     ref = ReferencePath(path)
     s = _samples(ref)
@@ -335,7 +337,8 @@ def _plan(scenario: Scenario, cfg: FormationConfig) -> FloatArray:
         out = _with_lead_ins(pts, scenario.obstacles, cfg, grid.h)
     except (ValueError, IndexError):  # never a numpy error from planning: the plain string-pulled path
         out = _pull_string(pts, _clearance_at(pts, scenario.obstacles), scenario.obstacles, cfg.a0, grid.h)
-    return _turn_in(out, scenario, cfg, r_min)
+    out = _turn_in(out, scenario, cfg, r_min)
+    return out if len(out) >= 2 else np.stack([start, target])  # start on the target: a zero-length leg
 
 
 TURN_IN_MIN = math.radians(20.0)  #: initial heading this far off the path's first leg: a turn-in arc [rad]

@@ -66,9 +66,10 @@ def episode(task: tuple[str, str, str, int, int]) -> dict[str, Any]:
     from formation_env.evaluation import run_episode
 
     env = parallel_env(LAYOUTS[layout], num_uavs=n, **SETTINGS[setting])
-    pol = make_policy(policy, env)
-    if policy.startswith("sb3:"):
-        pol = _OwnFeatures(pol, env.cfg)
+    if policy.startswith("sb3:"):  # loaded against the env it was trained on: no age block
+        pol = _OwnFeatures(make_policy(policy, parallel_env(LAYOUTS[layout], num_uavs=n)), env.cfg)
+    else:
+        pol = make_policy(policy, env)
     m, _ = run_episode(env, pol, seed=seed)
     keys = ("separation_violations", "uav_obstacle_hits", "inside_fraction", "return_mean", "reached_target",
             "min_separation")

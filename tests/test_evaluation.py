@@ -23,6 +23,9 @@ from formation_env.scenarios import PASSAGE_OBSTACLES
 ROOT = Path(__file__).resolve().parents[1]
 BLOCK = [[140.0, -20.0], [180.0, -20.0], [180.0, 20.0], [140.0, 20.0]]
 #: Two UAVs 3 m apart (closer than d1 = 6 m) and one inside the obstacle: the cost is non-zero.
+#: The crowded set-up starts the ellipse against the block, which the path guidance's flight check
+#: refuses (formation_env/contract.py); the metrics under test do not depend on the guidance.
+LITERAL = {"guidance": "literal"}
 CROWDED = {
     "name": "crowded", "obstacles": [BLOCK], "num_uavs": 3,
     "uav_start": [[100.0, 0.0, 4.0, 0.0], [100.0, 3.0, 4.0, 0.0], [160.0, 0.0, 2.0, 0.0]], "max_cycles": 6,
@@ -58,7 +61,7 @@ def recount(env: FormationEnv, seed: int) -> dict[str, float]:
 
 
 def test_episode_metrics_match_a_recount() -> None:
-    env = FormationEnv(CROWDED)
+    env = FormationEnv(CROWDED, **LITERAL)
     m, rec = run_episode(env, RandomPolicy(env.cfg), seed=3)
     ref = recount(env, seed=3)
     assert set(EPISODE_METRICS) <= set(m)
@@ -74,7 +77,7 @@ def test_episode_metrics_match_a_recount() -> None:
 
 
 def test_evaluate_reports_each_episode_cost_and_the_mean(tmp_path: Path) -> None:
-    res = evaluate(policy_factory("random"), CROWDED, episodes=3, seed=0, out=tmp_path, plots=False, name="rnd")
+    res = evaluate(policy_factory("random"), CROWDED, episodes=3, seed=0, out=tmp_path, plots=False, name="rnd", **LITERAL)
     costs = [e["cost"] for e in res["episodes"]]
     assert len(costs) == 3 and all(c > 0 for c in costs)
     assert res["summary"]["cost"] == pytest.approx(np.mean(costs))
@@ -94,16 +97,16 @@ def test_summarize_means_rates_and_minima() -> None:
 
 
 def test_evaluate_takes_a_policy_object_and_rejects_non_policies() -> None:
-    env = FormationEnv(CROWDED)
-    res = evaluate(RandomPolicy(env.cfg), CROWDED, episodes=1, seed=3)
+    env = FormationEnv(CROWDED, **LITERAL)
+    res = evaluate(RandomPolicy(env.cfg), CROWDED, episodes=1, seed=3, **LITERAL)
     assert res["policy"] == "RandomPolicy"
     assert res["episodes"][0]["cost"] == run_episode(env, RandomPolicy(env.cfg), seed=3)[0]["cost"]
     with pytest.raises(TypeError, match="factory returned ndarray"):
-        evaluate(lambda obs: np.zeros(2), CROWDED)
+        evaluate(lambda obs: np.zeros(2), CROWDED, **LITERAL)
     with pytest.raises(TypeError, match="Policy"):
-        evaluate(3, CROWDED)  # type: ignore[arg-type]
+        evaluate(3, CROWDED, **LITERAL)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="episodes"):
-        evaluate(policy_factory("random"), CROWDED, episodes=0)
+        evaluate(policy_factory("random"), CROWDED, episodes=0, **LITERAL)
 
 
 def test_cli_rejects_a_missing_rllib_checkpoint_before_running(tmp_path: Path) -> None:
@@ -128,7 +131,7 @@ def test_timings_exclude_compilation_and_report_it_apart() -> None:
         def act(self, obs):
             return {a: _scaled(u, 0.5) for a, u in super().act(obs).items()}
 
-    env = FormationEnv(CROWDED)
+    env = FormationEnv(CROWDED, **LITERAL)
     first, _ = run_episode(env, CompilingPolicy(env.cfg), seed=0)
     second, _ = run_episode(env, CompilingPolicy(env.cfg), seed=0)
     assert first["compile_ms"] > 10.0  # compiling even a one-line kernel takes tens of ms
@@ -155,15 +158,15 @@ def _no_timings(episodes: list[dict]) -> list[dict]:
 
 
 def test_workers_give_the_serial_results() -> None:
-    serial = evaluate(policy_factory("random"), CROWDED, episodes=3, seed=4)
-    parallel = evaluate(policy_factory("random"), CROWDED, episodes=3, seed=4, workers=2)
+    serial = evaluate(policy_factory("random"), CROWDED, episodes=3, seed=4, **LITERAL)
+    parallel = evaluate(policy_factory("random"), CROWDED, episodes=3, seed=4, workers=2, **LITERAL)
     assert [e["seed"] for e in parallel["episodes"]] == [4, 5, 6]
     assert _no_timings(parallel["episodes"]) == _no_timings(serial["episodes"])
     assert len({e["return_mean"] for e in serial["episodes"]}) == 3  # the seeds matter: a real comparison
     with pytest.raises(TypeError, match="picklable"):
-        evaluate(lambda env: RandomPolicy(env.cfg), CROWDED, episodes=2, workers=2)
+        evaluate(lambda env: RandomPolicy(env.cfg), CROWDED, episodes=2, workers=2, **LITERAL)
     with pytest.raises(ValueError, match="workers"):
-        evaluate(policy_factory("random"), CROWDED, workers=0)
+        evaluate(policy_factory("random"), CROWDED, workers=0, **LITERAL)
 
 
 def test_workers_on_a_layout_pool_give_the_serial_results() -> None:

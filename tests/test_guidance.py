@@ -193,3 +193,12 @@ def test_structure_passes_a_shifted_gap(dy: float) -> None:
                               "three_gates"])
 def test_structure_passes_gates(scen: Scenario) -> None:
     _check_closed_loop(scen)
+
+
+def test_start_on_the_target_beside_an_obstacle_plans_without_numpy_errors() -> None:
+    # Found by the validation fuzz: start and target in one grid cell gave a one-point path.
+    scen = Scenario(name="on_target", target=(0.0, 0.0), start=(0.0, 0.0),
+                    obstacles=(np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, 2.0]]),), num_uavs=1, max_cycles=1)
+    cfg = FormationConfig.from_kwargs(l1=0.0, l2=1.0, v_c_min=0.0, u_alpha_max=0.0)
+    path = reference_path(scen, cfg)
+    assert path.shape == (2, 2) and np.allclose(path, 0.0)

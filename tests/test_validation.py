@@ -28,6 +28,7 @@ from formation_env.config import (
     StructureWeights,
     UAVWeights,
 )
+from formation_env.plans import UAV_ONLY_FIELDS
 from formation_env.scenarios import (
     MAX_CYCLES_LIMIT,
     OBSTACLE_LIMIT,
@@ -348,6 +349,8 @@ def _check_outputs(e, obs, rewards, infos):
 @settings(max_examples=120, **FUZZ)
 @given(config_overrides(), scenarios(), st.data())
 def test_fuzz_valid_inputs_give_finite_consistent_outputs(kw, scen, data):
+    if len(scen.random_pool):  # a family's levels are planned whole and flight-checked per config:
+        kw = kw if set(kw) <= UAV_ONLY_FIELDS else {}  # structure keys are fuzzed on the fixed layouts
     try:
         e = FormationEnv(scen, **kw)
     except ValueError as err:  # the structure's contract: a layout this config cannot fly, refused by name

@@ -77,7 +77,8 @@ def test_episode_metrics_match_a_recount() -> None:
 
 
 def test_evaluate_reports_each_episode_cost_and_the_mean(tmp_path: Path) -> None:
-    res = evaluate(policy_factory("random"), CROWDED, episodes=3, seed=0, out=tmp_path, plots=False, name="rnd", **LITERAL)
+    res = evaluate(policy_factory("random"), CROWDED, episodes=3, seed=0, out=tmp_path, plots=False, name="rnd",
+                   **LITERAL)
     costs = [e["cost"] for e in res["episodes"]]
     assert len(costs) == 3 and all(c > 0 for c in costs)
     assert res["summary"]["cost"] == pytest.approx(np.mean(costs))

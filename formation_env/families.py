@@ -333,8 +333,8 @@ class DrawnFamily:
         refused = 0
         for _ in range(DRAWN_REDRAWS):
             member = self.members[int(rng.integers(len(self.members)))]
-            scen = draw_layout(member, rng).with_(max_cycles=self.max_cycles)
-            try:
+            try:  # an invalid draw (a bent corridor's target inside an earlier wall) is redrawn too
+                scen = draw_layout(member, rng).with_(max_cycles=self.max_cycles)
                 check_passable(scen, cfg)
             except ValueError:
                 continue

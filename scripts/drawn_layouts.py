@@ -73,7 +73,11 @@ def fly(scenario: Scenario, cfg: FormationConfig | None = None) -> dict[str, Any
 def _one(job: tuple[str, int]) -> dict[str, Any]:
     warnings.simplefilter("ignore", UserWarning)  # the max_cycles warning: check_passable refuses those
     family, seed = job
-    scen = draw_layout(family, np.random.default_rng([seed, DRAWN_FAMILIES.index(family)]))
+    try:
+        scen = draw_layout(family, np.random.default_rng([seed, DRAWN_FAMILIES.index(family)]))
+    except ValueError as e:  # not a layout at all (the env's families redraw these)
+        return {"family": family, "seed": seed, "name": f"{family}[{seed}]", "accepted": False,
+                "message": f"invalid draw: {e}"}
     return {"family": family, "seed": seed, **fly(scen)}
 
 

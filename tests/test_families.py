@@ -215,3 +215,15 @@ def test_random_levels_are_random_layout_where_it_flies() -> None:
     for seed in (1000, 1001):
         a, b = RandomFamily().draw(seed, cfg), random_layout(seed, cfg=cfg)
         assert a.structure_key() == b.structure_key() and a.name == b.name
+
+
+def test_a_drawn_level_whose_first_draw_is_not_a_valid_layout_is_redrawn() -> None:
+    # Seed 32's first bent corridor puts its target inside an earlier wall: Scenario refuses it.
+    from formation_env.drawn import draw_layout
+
+    with pytest.raises(ValueError, match="target must lie outside every obstacle"):
+        rng = np.random.default_rng(32)
+        fam = get_family("drawn_bent_corridor")
+        draw_layout(fam.members[int(rng.integers(len(fam.members)))], rng)
+    scen = get_family("drawn_bent_corridor").draw(32, FormationConfig())
+    assert scen.obstacles and scen.name.startswith("drawn:bent_corridor")

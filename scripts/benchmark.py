@@ -39,7 +39,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from sidebyside import rate, side_by_side, vector_stepper
+from sidebyside import RandomVector, rate, side_by_side, vector_stepper
 
 from formation_env.config import FormationConfig
 from formation_env.scenarios import make_scenario
@@ -344,41 +344,6 @@ def _reset_ms(env: Any, n: int) -> float:
     return statistics.median(out)
 
 
-class _RandomVector:
-    """FormationVectorEnv on ``random``: steps before any sub-env ended, then in steady state."""
-
-    def __init__(self, B: int, seed: int = 0) -> None:
-        from formation_env.vector import FormationVectorEnv
-
-        self.B, self.env = B, FormationVectorEnv(B, scenario="random")
-        self.env.reset(seed=seed)
-        rng = np.random.default_rng(seed)
-        self.acts = [rng.uniform(-1, 1, (B, self.env.num_uavs, 2)).astype(np.float32) for _ in range(8)]
-        self.i, self.ends = 0, 0
-
-    def run(self, steps: int = 4) -> int:
-        for _ in range(steps):
-            _, _, te, tr, _ = self.env.step(self.acts[self.i % 8])
-            self.i += 1
-            self.ends += int((te | tr).sum())
-        return self.B * steps
-
-    def before_any_end(self, steps: int) -> float:
-        t0 = time.perf_counter()
-        self.run(steps)
-        rate = self.B * steps / (time.perf_counter() - t0)
-        assert self.ends == 0, "a sub-env ended inside the before-any-end window"
-        return rate
-
-    def to_steady_state(self) -> None:
-        """Step until every sub-env has ended at least once."""
-        ended = np.zeros(self.B, bool)
-        while not ended.all():
-            _, _, te, tr, _ = self.env.step(self.acts[self.i % 8])
-            self.i += 1
-            ended |= te | tr
-
-
 _FIRST_RESET = """
 import sys, time
 t0 = time.perf_counter()
@@ -444,7 +409,7 @@ def bench_resets(quick: bool) -> None:
 
     ratios, befores, steadies = [], [], []
     for k in range(1 if quick else 2):
-        v = _RandomVector(256, seed=k)
+        v = RandomVector(256, seed=k)
         v.run(2)  # warm
         before = v.before_any_end(100)
         v.to_steady_state()
@@ -457,7 +422,7 @@ def bench_resets(quick: bool) -> None:
           f"steady state with autoresets {statistics.median(steadies):.0f} ({v.ends} ends in the last window); "
           f"ratio {statistics.median(ratios):.2f} (target >= 0.8)")
 
-    big = _RandomVector(4096)
+    big = RandomVector(4096)
     t0 = time.perf_counter()
     big.to_steady_state()
     settle = time.perf_counter() - t0

@@ -91,3 +91,38 @@ def vector_stepper(B: int, scenario: str = "paper_passage", seed: int = 0, **kw:
             env.step(a)
         return B * len(acts)
     return run
+
+
+class RandomVector:
+    """FormationVectorEnv on ``random``: steps before any sub-env ended, then in steady state."""
+
+    def __init__(self, B: int, seed: int = 0) -> None:
+        from formation_env.vector import FormationVectorEnv
+
+        self.B, self.env = B, FormationVectorEnv(B, scenario="random")
+        self.env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        self.acts = [rng.uniform(-1, 1, (B, self.env.num_uavs, 2)).astype(np.float32) for _ in range(8)]
+        self.i, self.ends = 0, 0
+
+    def run(self, steps: int = 4) -> int:
+        for _ in range(steps):
+            _, _, te, tr, _ = self.env.step(self.acts[self.i % 8])
+            self.i += 1
+            self.ends += int((te | tr).sum())
+        return self.B * steps
+
+    def before_any_end(self, steps: int) -> float:
+        t0 = time.perf_counter()
+        self.run(steps)
+        rate = self.B * steps / (time.perf_counter() - t0)
+        assert self.ends == 0, "a sub-env ended inside the before-any-end window"
+        return rate
+
+    def to_steady_state(self) -> None:
+        """Step until every sub-env has ended at least once."""
+        ended = np.zeros(self.B, bool)
+        while not ended.all():
+            _, _, te, tr, _ = self.env.step(self.acts[self.i % 8])
+            self.i += 1
+            ended |= te | tr

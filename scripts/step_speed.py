@@ -28,38 +28,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from sidebyside import compare, rate  # scripts/ is on sys.path: the script's own folder
+from sidebyside import RandomVector, compare, rate  # scripts/ is on sys.path: the script's own folder
 
 N_UAVS = 8
 ROOT = Path(__file__).resolve().parents[1]
-
-
-class RandomVector:
-    """FormationVectorEnv on ``random`` stepped into steady state (a copy of benchmark.py's ``_RandomVector``)."""
-
-    def __init__(self, B: int, seed: int = 0) -> None:
-        from formation_env.vector import FormationVectorEnv
-
-        self.B, self.env = B, FormationVectorEnv(B, scenario="random")
-        self.env.reset(seed=seed)
-        rng = np.random.default_rng(seed)
-        self.acts = [rng.uniform(-1, 1, (B, self.env.num_uavs, 2)).astype(np.float32) for _ in range(8)]
-        self.i, self.ends = 0, 0
-
-    def run(self, steps: int = 4) -> int:
-        for _ in range(steps):
-            _, _, te, tr, _ = self.env.step(self.acts[self.i % 8])
-            self.i += 1
-            self.ends += int((te | tr).sum())
-        return self.B * steps
-
-    def to_steady_state(self) -> None:
-        """Step until every sub-env has ended at least once."""
-        ended = np.zeros(self.B, bool)
-        while not ended.all():
-            _, _, te, tr, _ = self.env.step(self.acts[self.i % 8])
-            self.i += 1
-            ended |= te | tr
 
 
 def worker(B: int) -> None:

@@ -54,9 +54,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from formation_env.comm import PlanMessages, comm_enabled, extrapolated_others
-from formation_env.comm import _from_parent as from_parent  # the message frames (comm.py's own helpers)
-from formation_env.comm import _structure_pose as structure_pose
-from formation_env.comm import _to_parent as to_parent
 from formation_env.config import FormationConfig
 from formation_env.costs import (
     J_col,
@@ -633,30 +630,6 @@ class PlanChannel:
         return from_structure_frame(self.plans[:, 1:], block0)
 
 
-def receive_with_senders(msg: PlanMessages, dec: dict[str, FloatArray], ages: NDArray[np.int64],
-                         own_plan: FloatArray | None, radius: float, cap: int,
-                         age_margin: float) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
-    """:meth:`formation_env.comm.PlanMessages.receive` (the selected senders' positions ``(N, HP, M, 2)``
-    in each receiver's frame, ``inf``: none, and their age margins ``(N, M)`` [m]) plus the selected
-    senders' indices ``(N, M)``, which the right of way needs (tested equal to ``receive``)."""
-    S = structure_pose(dec["structure"][:, 0])
-    pred, ages = msg.predictions(ages)  # structure frame now
-    N, HP = msg.N, msg.cfg.HP_uav
-    own = np.zeros((N, HP, 2)) if own_plan is None else own_plan
-    own_s = np.stack([from_parent(S[i], own[i]) for i in range(N)])  # (N, HP, 2)
-    d = np.hypot(pred[..., 0] - own_s[:, None, :, 0], pred[..., 1] - own_s[:, None, :, 1]).min(-1)
-    d = np.where(np.isnan(d), np.inf, d)
-    margin = age_margin * np.maximum(ages, 0)
-    near = d < radius + margin
-    m = int(min(max(near.sum(1).max(initial=0), 1), cap, max(N - 1, 1)))
-    idx = np.argsort(np.where(near, d, np.inf), axis=1, kind="stable")[:, :m]
-    keep = np.take_along_axis(near, idx, 1)
-    sel = np.take_along_axis(pred, idx[:, :, None, None], 1)  # (N, M, HP, 2), structure frame
-    sel = np.stack([to_parent(S[i], sel[i]) for i in range(N)])
-    others = np.where(keep[:, :, None, None], sel, np.inf).transpose(0, 2, 1, 3)
-    return others, np.where(keep, np.take_along_axis(margin, idx, 1), 0.0).astype(float), idx
-
-
 def constant_velocity_plans(others: FloatArray, others_vel: FloatArray, v: FloatArray, HP: int,
                             dt: float) -> FloatArray:
     """The observed neighbours ``(N, M, 2)`` flown straight on at their velocity
@@ -734,9 +707,8 @@ class MPCPolicy:
         own_plan = self.channel.own_plans(dec["structure"][:, 0])
         if self._reads_messages(len(dec["v"])) and self.messages.t > 0:  # plans as received, aged, extrapolated
             # (docs/model.md §Communication; at the first step no plan is sent yet: the slots' pre-flight states)
-            plans, margin, senders = receive_with_senders(self.messages, dec, self.inbox(), own_plan,
-                                                          cfg.d1 + cfg.d2 + st.neighbour_margin, st.max_neighbours,
-                                                          st.age_margin)
+            plans, margin, senders = self.messages.receive_with_senders(
+                dec, self.inbox(), own_plan, cfg.d1 + cfg.d2 + st.neighbour_margin, st.max_neighbours, st.age_margin)
             if st.age_margin_priority:  # the right of way: give way (keep the margin) to lower indices only
                 margin = np.where(senders < np.arange(len(senders))[:, None], margin, st.age_margin_lead * margin)
         elif comm_enabled(cfg):  # no inbox: the heard states flown straight on, margins by age

@@ -474,6 +474,12 @@ class PlanMessages:
         (``inf``: none) and their extra separation margins ``(N, M)`` [m] (``age_margin`` per step of
         age): the (at most ``cap``) senders whose predicted track comes nearest to the receiver's own
         (its last plan, else its position now), within ``radius`` plus the margin."""
+        return self.receive_with_senders(dec, ages, own_plan, radius, cap, age_margin)[:2]
+
+    def receive_with_senders(self, dec: dict[str, FloatArray], ages: NDArray[np.int64], own_plan: FloatArray | None,
+                             radius: float, cap: int,
+                             age_margin: float) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
+        """:meth:`receive`, plus the selected senders' indices ``(N, M)`` (the dmpc's right of way needs them)."""
         S = _structure_pose(dec["structure"][:, 0])
         pred, ages = self.predictions(ages)  # structure frame now
         N, HP = self.N, self.cfg.HP_uav
@@ -489,4 +495,4 @@ class PlanMessages:
         sel = np.take_along_axis(pred, idx[:, :, None, None], 1)  # (N, M, HP, 2), S frame
         sel = np.stack([_to_parent(S[i], sel[i]) for i in range(N)])
         others = np.where(keep[:, :, None, None], sel, np.inf).transpose(0, 2, 1, 3)
-        return others, np.where(keep, np.take_along_axis(margin, idx, 1), 0.0).astype(float)
+        return others, np.where(keep, np.take_along_axis(margin, idx, 1), 0.0).astype(float), idx

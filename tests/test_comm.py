@@ -377,16 +377,14 @@ def _delayed_policy_after(steps: int, **settings: object) -> tuple[MPCPolicy, di
 
 
 def test_receive_with_senders_equals_the_messages_receive() -> None:
-    """The dmpc's reading of the messages with the senders' indices is PlanMessages.receive, and the
+    """PlanMessages.receive_with_senders is PlanMessages.receive plus indices, and the
     indices name the senders whose predictions it returns."""
-    from baselines.uav_mpc import receive_with_senders
-
     pol, dec, _ = _delayed_policy_after(6)
     st, cfg = pol.settings, pol.cfg
     own_plan = pol.channel.own_plans(dec["structure"][:, 0])
     args = (dec, pol.inbox(), own_plan, cfg.d1 + cfg.d2 + st.neighbour_margin, 2, st.age_margin)
     want, want_margin = pol.messages.receive(*args)
-    got, got_margin, senders = receive_with_senders(pol.messages, *args)
+    got, got_margin, senders = pol.messages.receive_with_senders(*args)
     np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(got_margin, want_margin)
     assert senders.shape == got_margin.shape == (6, 2)
@@ -401,15 +399,13 @@ def test_right_of_way_keeps_the_age_margin_only_against_lower_indices() -> None:
     """With age_margin_priority a receiver keeps a stale plan's full age margin only when the sender's index
     is lower (it gives way), against a higher index age_margin_lead of it; without it, the full margin against
     every stale plan (docs/model.md §Communication)."""
-    from baselines.uav_mpc import receive_with_senders
-
     for priority in (True, False):
         pol, dec, _ = _delayed_policy_after(6, age_margin_priority=priority)
         st, cfg = pol.settings, pol.cfg
         own_plan = pol.channel.own_plans(dec["structure"][:, 0])
-        _, margin, senders = receive_with_senders(pol.messages, dec, pol.inbox(), own_plan,
-                                                  cfg.d1 + cfg.d2 + st.neighbour_margin, st.max_neighbours,
-                                                  st.age_margin)
+        _, margin, senders = pol.messages.receive_with_senders(dec, pol.inbox(), own_plan,
+                                                               cfg.d1 + cfg.d2 + st.neighbour_margin,
+                                                               st.max_neighbours, st.age_margin)
         got = pol.problem(dec).others_margin
         assert np.any(margin > 0)  # delay 2: the messages are stale
         lower = senders < np.arange(6)[:, None]

@@ -45,7 +45,7 @@ from .config import FormationConfig, check_choice, check_int
 from .contract import flown_plan
 from .drawn import DRAWN_FAMILIES, draw_layout
 from .guidance import check_passable, reference_path
-from .layouts import LayoutOptions, _draw, family_max_cycles
+from .layouts import family_max_cycles, random_layout
 from .plans import CODE_VERSION, atomic_write, cache_dir
 from .scenario import Scenario, scenario_from_dict, scenario_to_dict
 
@@ -120,19 +120,14 @@ def random_level(seed: int, cfg: FormationConfig, num_uavs: int = 8) -> Scenario
     """:func:`formation_env.layouts.random_layout`'s stream of seed ``seed``, redrawn until the layout is
     passable for ``cfg`` and the structure flies it: the same layout wherever the first passable draw
     flies (every seed of 1000-1099)."""
-    opt = LayoutOptions()
-    rng = np.random.default_rng(seed)
     refused = 0
-    for _ in range(opt.max_redraws):
-        scen = _draw(rng, opt, seed, num_uavs)
-        try:
-            reference_path(scen, cfg)
-        except ValueError:
-            continue
+
+    def flown(scen: Scenario) -> bool:
+        nonlocal refused
         ok, refused = _flown_or_count(scen, cfg, refused, "random", seed)
-        if ok:
-            return scen
-    raise ValueError(f"family 'random': no layout the structure flies in {opt.max_redraws} draws from seed {seed}")
+        return ok
+
+    return random_layout(seed, num_uavs, cfg, accept=flown)
 
 
 class RandomFamily:

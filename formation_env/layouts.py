@@ -20,6 +20,7 @@ every seed is a different layout.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
@@ -61,9 +62,11 @@ def family_max_cycles(opt: LayoutOptions = LayoutOptions()) -> int:
     return int(longest / 3.0) + 200
 
 
-def random_layout(seed: int, num_uavs: int = 8, cfg: FormationConfig | None = None, **options: Any) -> Scenario:
-    """One layout passable for ``cfg`` (default: :class:`FormationConfig()`; the env passes its own);
-    ``options`` override :class:`LayoutOptions` fields."""
+def random_layout(seed: int, num_uavs: int = 8, cfg: FormationConfig | None = None,
+                  accept: Callable[[Scenario], bool] | None = None, **options: Any) -> Scenario:
+    """One layout passable for ``cfg`` (default: :class:`FormationConfig()`; the env passes its own)
+    and, with ``accept``, one it accepts (the families' flight check); ``options`` override
+    :class:`LayoutOptions` fields."""
     check_known_keys(options, tuple(f.name for f in fields(LayoutOptions)), "random_layout")
     opt = replace(LayoutOptions(), **options)
     rng = np.random.default_rng(seed)
@@ -74,7 +77,8 @@ def random_layout(seed: int, num_uavs: int = 8, cfg: FormationConfig | None = No
             reference_path(scen, cfg)
         except ValueError:
             continue
-        return scen
+        if accept is None or accept(scen):
+            return scen
     raise ValueError(f"random_layout({seed}): no passable layout in {opt.max_redraws} draws with {opt}")
 
 

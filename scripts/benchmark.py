@@ -368,13 +368,15 @@ def _first_reset_s(cache_home: str) -> tuple[float, float]:
 
 
 def _open_field(seed: int, cfg: Any) -> Any:
-    """A cheap family for the memory row: no obstacles, the target 300 to 600 m away in any direction."""
+    """A cheap family for the memory row: no obstacles, the target 300 to 600 m away in any direction
+    (flown for 40 steps only: the env's ``max_cycles=40`` is the caller's choice, so the flight check
+    asks for the bounds, not the reach, and each plan costs a few ms)."""
     from formation_env import Scenario
 
     rng = np.random.default_rng(seed)
     r, h = rng.uniform(300.0, 600.0), rng.uniform(-np.pi, np.pi)
     return Scenario(name=f"open[{seed}]", start=(0.0, 0.0), target=(r * np.cos(h), r * np.sin(h)),
-                    uav_start="scattered", scatter=200.0, max_cycles=40)
+                    uav_start="scattered", scatter=200.0)
 
 
 def _rss_mb() -> float:
@@ -458,10 +460,11 @@ def bench_resets(quick: bool) -> None:
     print(f"  planning {k} fresh random layouts: {rates[2]:.2f} plans/s on 2 workers, {rates[1]:.2f} serially; "
           f"ratio {rates[2] / rates[1]:.2f}x (worker start included; {os.cpu_count()} CPUs)")
 
-    register_family(FunctionFamily("bench_open", _open_field, max_cycles=40), replace=True)
+    register_family(FunctionFamily("bench_open", _open_field), replace=True)
     total = 20_000 if quick else 100_000
     with tempfile.TemporaryDirectory() as root:
-        e = parallel_env("bench_open", num_levels=1000, num_uavs=8, plan_cache=root, plan_workers=2)
+        e = parallel_env("bench_open", num_levels=1000, num_uavs=8, plan_cache=root, plan_workers=2,
+                         max_cycles=40)
         t0 = time.perf_counter()
         e.reset(seed=0)
         prep = time.perf_counter() - t0
@@ -470,7 +473,7 @@ def bench_resets(quick: bool) -> None:
             e.reset()
             if i in (total // 10, total):
                 marks[i] = _rss_mb()
-        v = FormationVectorEnv(256, "bench_open", num_levels=1000, num_uavs=8, plan_cache=root)
+        v = FormationVectorEnv(256, "bench_open", num_levels=1000, num_uavs=8, plan_cache=root, max_cycles=40)
         vm = {}
         for i in range(1, total // 256 + 1):
             v.reset(seed=i)

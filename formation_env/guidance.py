@@ -94,9 +94,14 @@ class ReferencePath:
     def carrots(self, p: FloatArray, s_prev: float, distance: float, spacing: float,
                 n: int) -> tuple[FloatArray, float]:
         """Points ``(n, 2)`` at ``distance + k * spacing`` (k = 1..n) ahead of the projection
-        of ``p``, clamped at the end, and the new progress."""
-        s = self.project(p, s_prev)
-        return self.points_at(s + distance + spacing * np.arange(1, n + 1)), s
+        of ``p``, clamped at the end, and the new progress.
+
+        Compiled (:func:`_carrots`, once per structure solve); :meth:`project` and
+        :meth:`points_at` are its numpy reference, equal bit for bit (tests/test_guidance.py)."""
+        out = np.empty((n, 2))
+        s = _carrots(self.points, self.cum, self.seg_len, float(p[0]), float(p[1]), float(s_prev),
+                     float(distance), float(spacing), out)
+        return out, s
 
     def points_at(self, arc: FloatArray) -> FloatArray:
         """The points ``(n, 2)`` at arc lengths ``arc`` (clamped to the ends)."""
@@ -106,6 +111,41 @@ class ReferencePath:
         i = np.clip(np.searchsorted(self.cum, arc, side="right") - 1, 0, len(self.seg_len) - 1)
         f = ((arc - self.cum[i]) / np.maximum(self.seg_len[i], 1e-12))[:, None]
         return self.points[i] + f * (self.points[i + 1] - self.points[i])
+
+
+@numba.njit(cache=True)
+def _carrots(points, cum, seg_len, px, py, s_prev, distance, spacing, out):  # pragma: no cover - compiled
+    """:meth:`ReferencePath.carrots` into ``out`` ``(n, 2)``, returning the progress: the numpy
+    methods' operations one by one (the same roundings; ties in the projection go to the first
+    segment, as ``np.argmin``), without their per-call arrays."""
+    nseg = seg_len.shape[0]
+    # ReferencePath.project
+    lo = np.searchsorted(cum, s_prev - _SEARCH_BACK, side="right") - 1
+    hi = np.searchsorted(cum, s_prev + _SEARCH_AHEAD, side="left")
+    lo = max(lo, 0)
+    hi = min(max(hi, lo + 1), nseg)
+    best, bk, bt = np.inf, -1, 0.0
+    for j in range(lo, hi):
+        ax, ay = points[j, 0], points[j, 1]
+        dx, dy = points[j + 1, 0] - ax, points[j + 1, 1] - ay
+        L = seg_len[j]
+        t = min(max(((px - ax) * dx + (py - ay) * dy) / max(L * L, 1e-12), 0.0), 1.0)
+        h = math.hypot(ax + t * dx - px, ay + t * dy - py)
+        if bk < 0 or h < best or (h != h and best == best):  # np.argmin: the first minimum (or NaN)
+            best, bk, bt = h, j, t
+    if bk < 0:  # an empty window (a one-point path): np.argmin raises, so does this
+        raise ValueError("attempt to get argmin of an empty sequence")
+    s = max(cum[bk] + bt * seg_len[bk], s_prev - _SEARCH_BACK)
+    # ReferencePath.points_at(s + distance + spacing * (1..n))
+    length = cum[cum.shape[0] - 1]
+    base = s + distance
+    for k in range(out.shape[0]):
+        arc = min(max(base + spacing * float(k + 1), 0.0), length)
+        i = min(max(np.searchsorted(cum, arc, side="right") - 1, 0), nseg - 1)
+        f = (arc - cum[i]) / max(seg_len[i], 1e-12)
+        out[k, 0] = points[i, 0] + f * (points[i + 1, 0] - points[i, 0])
+        out[k, 1] = points[i, 1] + f * (points[i + 1, 1] - points[i, 1])
+    return s
 
 
 # --------------------------------------------------------------------------

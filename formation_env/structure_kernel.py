@@ -598,3 +598,38 @@ def solve_structure(s0, warm, prims, noise, st, active, u_max, HP, p, obstacles,
         elif prune:
             _reference(s0, btraj, p, ref)
     return bU, bJ[0], btraj, bterms
+
+
+@numba.njit(cache=True)
+def shift_warm_start(U_prev):  # pragma: no cover - compiled
+    """:func:`formation_env.optim.shift_warm_start` for one plan ``(HC, m)``: a copy, one step on."""
+    HC = U_prev.shape[0]
+    out = np.empty_like(U_prev)
+    for k in range(HC):
+        src = min(k + 1, HC - 1)
+        for q in range(U_prev.shape[1]):
+            out[k, q] = U_prev[src, q]
+    return out
+
+
+@numba.njit(cache=True)
+def step_state(s, u, p):  # pragma: no cover - compiled
+    """:func:`formation_env.dynamics.structure_step` of one state ``(7,)`` for inputs ``(5,)`` with
+    ``p``'s ``dt``, ``v_c_min``, ``v_c_max`` (this step's ceiling) and ``axis_min`` (the same
+    operations: np.clip and np.maximum of finite values are these min and max)."""
+    out = np.empty(7)
+    out[0], out[1], out[2], out[3], out[4], out[5], out[6] = structure_step(
+        s[0], s[1], s[2], s[3], s[4], s[5], s[6], u[0], u[1], u[2], u[3], u[4],
+        p[_P_DT], p[_P_VMIN], p[_P_VMAX], p[_P_AMIN])
+    return out
+
+
+@numba.njit(cache=True)
+def solve_and_step(s0, U_prev, prims, noise, st, active, u_max, HP, p, obstacles,
+                   goal):  # pragma: no cover - compiled
+    """One closed-loop step in one call: :func:`solve_structure` from the shifted warm start of
+    ``U_prev``, then the state after the plan's first input (:func:`step_state`).  Returns
+    ``(U, J, prediction, terms, s_next)``."""
+    U, J, pred, T = solve_structure(s0, shift_warm_start(U_prev), prims, noise, st, active, u_max, HP, p,
+                                    obstacles, goal)
+    return U, J, pred, T, step_state(s0, U[0], p)

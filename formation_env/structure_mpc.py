@@ -67,10 +67,18 @@ from .structure_kernel import (
     evaluate_candidates,
     kernel_available,
     kernel_params,
+    solve_and_step,
     solve_structure,
 )
+from .structure_kernel import shift_warm_start as _shift_compiled
 
 BACKENDS = ("auto", "numba", "numpy")
+
+#: Solves' worth of standard normal draws taken from the generator at once (compiled backend).
+#: numpy's Generator.standard_normal fills sequentially, so one draw of k * n numbers is the k
+#: draws of n, bit for bit (tests/test_structure_mpc.py): every solve gets the noise it got with
+#: one draw per solve; only the generator's state runs up to a chunk ahead, and nothing reads it.
+NOISE_CHUNK = 16
 
 
 def _backend(name: str) -> str:
@@ -130,10 +138,17 @@ class StructureMPC:
         self.active = np.flatnonzero(self.u_max > 0)
         self.optimizer = SamplingOptimizer(self.u_max, cfg.HC_ell, settings,
                                            constant_primitives(self.u_max, cfg.HC_ell))
+        st = settings  # the compiled solve's fixed arguments, built once
+        self._prims = np.ascontiguousarray(self.optimizer.primitives if st.primitives
+                                           else self.optimizer.primitives[:0])
+        self._flags = np.array([st.n_elite, st.std0, st.std_decay, st.n_polish, st.polish_step,
+                                st.keep_best_in_samples], float)
+        self._noise_shape = (st.n_iters, st.n_samples, cfg.HC_ell, 5)
         self.reset()
 
     def reset(self) -> None:
         self.rng = np.random.default_rng(self.settings.seed)
+        self._noise_buf, self._noise_at = np.empty((0, *self._noise_shape)), 0
         self.U_prev = np.zeros((self.cfg.HC_ell, 5))
         self.progress = 0.0  # arc length of the centre's projection on the path [m]
         self.goal = np.tile(self.target, (self.cfg.HP_ell, 1))
@@ -185,22 +200,41 @@ class StructureMPC:
         return total(terms), terms, traj
 
     # --- solve ----------------------------------------------------------------
+    def _noise(self) -> FloatArray:
+        """This solve's standard normals ``(n_iters, n_samples, HC, 5)``, from a chunk (NOISE_CHUNK)."""
+        if self._noise_at == len(self._noise_buf):
+            self._noise_buf, self._noise_at = self.rng.standard_normal((NOISE_CHUNK, *self._noise_shape)), 0
+        self._noise_at += 1
+        return self._noise_buf[self._noise_at - 1]
+
     def _solve_compiled(self, s0: FloatArray) -> StructureSolution:
         """The same search as :meth:`SamplingOptimizer.solve`, as one compiled call."""
-        st, opt = self.settings, self.optimizer
-        noise = self.rng.standard_normal((st.n_iters, st.n_samples, self.cfg.HC_ell, 5))
-        prims = opt.primitives if st.primitives else opt.primitives[:0]
-        flags = np.array([st.n_elite, st.std0, st.std_decay, st.n_polish, st.polish_step, st.keep_best_in_samples],
-                         float)
-        U, J, pred, T = solve_structure(s0, shift_warm_start(self.U_prev), prims, noise, flags, self.active,
-                                        self.u_max, self.cfg.HP_ell, self._params, self.obstacles,
+        U, J, pred, T = solve_structure(s0, _shift_compiled(self.U_prev), self._prims, self._noise(), self._flags,
+                                        self.active, self.u_max, self.cfg.HP_ell, self._params, self.obstacles,
                                         self.goal)
         self.U_prev = U
         terms = {k: float(T[i]) for i, k in enumerate(STRUCTURE_TERMS)}
         return StructureSolution(u=U[0].copy(), U=U, prediction=pred, cost=float(J), terms=terms)
 
-    def solve(self, s0: ArrayLike) -> StructureSolution:
-        s0 = np.asarray(s0, float)
+    def advance(self, s0: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+        """One closed-loop step: :meth:`solve`, then the state after its first input (eq. 3 with
+        this step's speed ceiling).  Returns ``(s_next, u, prediction, cost)``, ``u`` as applied
+        (``u_v`` after the ceiling's clip).  The compiled backend solves and steps in one call."""
+        if self.backend != "numba":
+            sol = self.solve(s0)
+            s_next, u = structure_step(s0, sol.u, self.step_cfg), sol.u.copy()
+            pred, cost = sol.prediction, sol.cost
+        else:
+            self._prepare(s0)
+            U, J, pred, _, s_next = solve_and_step(s0, self.U_prev, self._prims, self._noise(), self._flags,
+                                                   self.active, self.u_max, self.cfg.HP_ell, self._params,
+                                                   self.obstacles, self.goal)
+            self.U_prev, u, cost = U, U[0].copy(), float(J)
+        u[0] = (s_next[VC] - s0[VC]) / self.cfg.dt
+        return s_next, u, pred, cost
+
+    def _prepare(self, s0: FloatArray) -> None:
+        """This step's J_target points, speed ceiling and reference shape."""
         self.aim(s0)
         v_cap, a_ref = self.ceiling(s0), self.reference_a()
         b_ref = self.cfg.b0 if a_ref == self.cfg.a0 else self.cfg.a0 * self.cfg.b0 / a_ref  # same area
@@ -209,6 +243,10 @@ class StructureMPC:
         if (v_cap, a_ref, b_ref) != (self.step_cfg.v_c_max, self.step_cfg.a0, self.step_cfg.b0):
             self.step_cfg = _step_view(self.cfg, v_c_max=v_cap, a0=a_ref, b0=b_ref)
             self._set_step_params(v_cap, a_ref, b_ref)
+
+    def solve(self, s0: ArrayLike) -> StructureSolution:
+        s0 = np.asarray(s0, float)
+        self._prepare(s0)
         if self.backend == "numba":
             return self._solve_compiled(s0)
 
@@ -282,16 +320,12 @@ def _closed_loop(scenario: Scenario, cfg: FormationConfig, settings: SamplingSet
     reached = None  # checked after each step: a start inside goal_radius still flies one step
     for t in range(scenario.max_cycles):
         t0 = time.perf_counter()
-        sol = mpc.solve(s)
+        s, u, pred, cost = mpc.advance(s)  # u recorded as applied: u_v after the speed ceiling's clip
         ms.append(1e3 * (time.perf_counter() - t0))
-        s_next = structure_step(s, sol.u, mpc.step_cfg)
-        u = sol.u.copy()  # recorded as applied: u_v after the speed ceiling's clip
-        u[0] = (s_next[VC] - s[VC]) / cfg.dt
-        s = s_next
         states.append(s)
         inputs.append(u)
-        preds.append(sol.prediction)
-        costs.append(sol.cost)
+        preds.append(pred)
+        costs.append(cost)
         if _within(s, scenario):
             reached = t + 1
             break

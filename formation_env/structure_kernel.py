@@ -387,8 +387,12 @@ def _bounded_cheap(s0, U, i, HP, p, goal, traj, terms, thr, strict, bU, btraj, b
             return math.inf
     else:
         x, y, v, al, jt = s0[0], s0[1], s0[2], s0[3], 0.0
+        al_c, c, sn = math.nan, 1.0, 0.0  # the heading whose cos, sin c, sn hold (_same_angle)
         for k in range(hc):
-            c, sn = (ref[k, 0], ref[k, 1]) if same_al else (math.cos(al), math.sin(al))
+            if same_al:
+                c, sn = ref[k, 0], ref[k, 1]
+            elif not _same_angle(al, al_c):
+                c, sn, al_c = math.cos(al), math.sin(al), al
             x, y = x + dt * v * c, y + dt * v * sn
             v, al = traj[i, k, 2], traj[i, k, 3]
             traj[i, k, 0], traj[i, k, 1] = x, y
@@ -398,7 +402,10 @@ def _bounded_cheap(s0, U, i, HP, p, goal, traj, terms, thr, strict, bU, btraj, b
                 return math.inf
         cx, cy = 0.0, 0.0
         for k in range(hc, HP):  # the held tail's closed form
-            c, sn = (ref[k, 0], ref[k, 1]) if same_al else (math.cos(al), math.sin(al))
+            if same_al:
+                c, sn = ref[k, 0], ref[k, 1]
+            elif not _same_angle(al, al_c):  # a held u_alpha = 0 keeps the heading: one cos, sin
+                c, sn, al_c = math.cos(al), math.sin(al), al
             cx += v * c
             cy += v * sn
             v, al = traj[i, k, 2], traj[i, k, 3]
@@ -413,15 +420,30 @@ def _bounded_cheap(s0, U, i, HP, p, goal, traj, terms, thr, strict, bU, btraj, b
         t3 = bterms[3]
     else:
         jmin = 0.0
+        a_c, b_c, fa, fb = math.nan, math.nan, 0.0, 0.0  # the semi-axes whose blend fa, fb hold
         for k in range(HP):
-            fa = ref[k, 2] if same_a else blend(traj[i, k, 5], l1, l2)
-            fb = ref[k, 3] if same_b else blend(traj[i, k, 6], l1, l2)
+            a, b = traj[i, k, 5], traj[i, k, 6]
+            if same_a:
+                fa = ref[k, 2]
+            elif a != a_c:  # equal floats, equal blend (x - l1 is the same for -0 and 0)
+                fa, a_c = blend(a, l1, l2), a
+            if same_b:
+                fb = ref[k, 3]
+            elif b != b_c:
+                fb, b_c = blend(b, l1, l2), b
             jmin += fa + fb
             if _beaten(s3 + wmin * jmin, thr, strict):
                 return math.inf
         t3 = wmin * jmin
     terms[i, 0], terms[i, 1], terms[i, 2], terms[i, 3] = t0, t1, t2, t3
     return s3 + t3
+
+
+@numba.njit(cache=True)
+def _same_angle(x, y):  # pragma: no cover - compiled
+    """Whether ``x`` and ``y`` are the same float for cos and sin: equal and of the same sign
+    (sin(-0.0) is -0.0), so that a cos, sin pair computed for one serves the other bit for bit."""
+    return x == y and math.copysign(1.0, x) == math.copysign(1.0, y)
 
 
 @numba.njit(cache=True)
@@ -625,11 +647,25 @@ def step_state(s, u, p):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def solve_and_step(s0, U_prev, prims, noise, st, active, u_max, HP, p, obstacles,
+def standard_normal(rng, n_iters, n_samples, HC, m):  # pragma: no cover - compiled
+    """``rng.standard_normal((n_iters, n_samples, HC, m))`` of a numpy Generator, drawn in numba:
+    numba's Generator support runs numpy's algorithm (ziggurat) on the same bit generator, so the
+    numbers and the generator's state afterwards are numpy's, bit for bit (tests/test_structure_kernel.py),
+    without numpy's per-call overhead."""
+    out = np.empty((n_iters, n_samples, HC, m))
+    flat = out.reshape(-1)
+    for i in range(flat.shape[0]):  # C order: numpy fills the array in this order
+        flat[i] = rng.standard_normal()
+    return out
+
+
+@numba.njit(cache=True)
+def solve_and_step(s0, U_prev, prims, rng, n_iters, n_samples, st, active, u_max, HP, p, obstacles,
                    goal):  # pragma: no cover - compiled
-    """One closed-loop step in one call: :func:`solve_structure` from the shifted warm start of
-    ``U_prev``, then the state after the plan's first input (:func:`step_state`).  Returns
-    ``(U, J, prediction, terms, s_next)``."""
+    """One closed-loop step in one call: the optimizer's noise from ``rng`` (:func:`standard_normal`),
+    :func:`solve_structure` from the shifted warm start of ``U_prev``, then the state after the
+    plan's first input (:func:`step_state`).  Returns ``(U, J, prediction, terms, s_next)``."""
+    noise = standard_normal(rng, n_iters, n_samples, U_prev.shape[0], U_prev.shape[1])
     U, J, pred, T = solve_structure(s0, shift_warm_start(U_prev), prims, noise, st, active, u_max, HP, p,
                                     obstacles, goal)
     return U, J, pred, T, step_state(s0, U[0], p)

@@ -74,12 +74,6 @@ from .structure_kernel import shift_warm_start as _shift_compiled
 
 BACKENDS = ("auto", "numba", "numpy")
 
-#: Solves' worth of standard normal draws taken from the generator at once (compiled backend).
-#: numpy's Generator.standard_normal fills sequentially, so one draw of k * n numbers is the k
-#: draws of n, bit for bit (tests/test_structure_mpc.py): every solve gets the noise it got with
-#: one draw per solve; only the generator's state runs up to a chunk ahead, and nothing reads it.
-NOISE_CHUNK = 16
-
 
 def _backend(name: str) -> str:
     """``"auto"``: the compiled kernel unless numba's JIT is disabled; ``"numpy"``: the reference."""
@@ -143,12 +137,10 @@ class StructureMPC:
                                            else self.optimizer.primitives[:0])
         self._flags = np.array([st.n_elite, st.std0, st.std_decay, st.n_polish, st.polish_step,
                                 st.keep_best_in_samples], float)
-        self._noise_shape = (st.n_iters, st.n_samples, cfg.HC_ell, 5)
         self.reset()
 
     def reset(self) -> None:
         self.rng = np.random.default_rng(self.settings.seed)
-        self._noise_buf, self._noise_at = np.empty((0, *self._noise_shape)), 0
         self.U_prev = np.zeros((self.cfg.HC_ell, 5))
         self.progress = 0.0  # arc length of the centre's projection on the path [m]
         self.goal = np.tile(self.target, (self.cfg.HP_ell, 1))
@@ -200,16 +192,11 @@ class StructureMPC:
         return total(terms), terms, traj
 
     # --- solve ----------------------------------------------------------------
-    def _noise(self) -> FloatArray:
-        """This solve's standard normals ``(n_iters, n_samples, HC, 5)``, from a chunk (NOISE_CHUNK)."""
-        if self._noise_at == len(self._noise_buf):
-            self._noise_buf, self._noise_at = self.rng.standard_normal((NOISE_CHUNK, *self._noise_shape)), 0
-        self._noise_at += 1
-        return self._noise_buf[self._noise_at - 1]
-
     def _solve_compiled(self, s0: FloatArray) -> StructureSolution:
         """The same search as :meth:`SamplingOptimizer.solve`, as one compiled call."""
-        U, J, pred, T = solve_structure(s0, _shift_compiled(self.U_prev), self._prims, self._noise(), self._flags,
+        st = self.settings
+        noise = self.rng.standard_normal((st.n_iters, st.n_samples, self.cfg.HC_ell, 5))
+        U, J, pred, T = solve_structure(s0, _shift_compiled(self.U_prev), self._prims, noise, self._flags,
                                         self.active, self.u_max, self.cfg.HP_ell, self._params, self.obstacles,
                                         self.goal)
         self.U_prev = U
@@ -226,9 +213,10 @@ class StructureMPC:
             pred, cost = sol.prediction, sol.cost
         else:
             self._prepare(s0)
-            U, J, pred, _, s_next = solve_and_step(s0, self.U_prev, self._prims, self._noise(), self._flags,
-                                                   self.active, self.u_max, self.cfg.HP_ell, self._params,
-                                                   self.obstacles, self.goal)
+            st = self.settings  # the noise is drawn from self.rng inside, as solve() draws it
+            U, J, pred, _, s_next = solve_and_step(s0, self.U_prev, self._prims, self.rng, st.n_iters, st.n_samples,
+                                                   self._flags, self.active, self.u_max, self.cfg.HP_ell,
+                                                   self._params, self.obstacles, self.goal)
             self.U_prev, u, cost = U, U[0].copy(), float(J)
         u[0] = (s_next[VC] - s0[VC]) / self.cfg.dt
         return s_next, u, pred, cost

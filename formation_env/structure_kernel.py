@@ -23,6 +23,7 @@ import math
 from collections.abc import Callable
 
 import numba
+import numba.np.random._constants as _zig
 import numpy as np
 from numpy.typing import NDArray
 
@@ -646,23 +647,107 @@ def step_state(s, u, p):  # pragma: no cover - compiled
     return out
 
 
+# numpy's PCG64 (``np.random.default_rng``) and its ziggurat standard normal, compiled inline on
+# the generator's state as 4 uint64 (state high, low, increment high, low): the same numbers and the
+# same state afterwards as ``Generator.standard_normal``, bit for bit (tests/test_structure_kernel.py),
+# without numpy's per-call overhead or numba's per-call unboxing of a Generator (about 30 us).
+# The tables are numpy's, as numba ships them for its own Generator support.
+_ZIG_WI = np.asarray(_zig.wi_double, np.float64)
+_ZIG_KI = np.asarray(_zig.ki_double, np.uint64)
+_ZIG_FI = np.asarray(_zig.fi_double, np.float64)
+_ZIG_R, _ZIG_INV_R = float(_zig.ziggurat_nor_r), float(_zig.ziggurat_nor_inv_r)
+_PCG_MUL_HI, _PCG_MUL_LO = np.uint64(2549297995355413924), np.uint64(4865540595714422341)
+_U32 = np.uint64(0xFFFFFFFF)
+
+
 @numba.njit(cache=True)
-def standard_normal(rng, n_iters, n_samples, HC, m):  # pragma: no cover - compiled
-    """``rng.standard_normal((n_iters, n_samples, HC, m))`` of a numpy Generator, drawn in numba:
-    numba's Generator support runs numpy's algorithm (ziggurat) on the same bit generator, so the
-    numbers and the generator's state afterwards are numpy's, bit for bit (tests/test_structure_kernel.py),
-    without numpy's per-call overhead."""
+def _mulhi64(a, b):  # pragma: no cover - compiled
+    """The high 64 bits of the 128-bit product of uint64 ``a`` and ``b``."""
+    s32 = np.uint64(32)
+    a0, a1, b0, b1 = a & _U32, a >> s32, b & _U32, b >> s32
+    p00, p01, p10, p11 = a0 * b0, a0 * b1, a1 * b0, a1 * b1
+    mid = (p00 >> s32) + (p01 & _U32) + (p10 & _U32)
+    return p11 + (p01 >> s32) + (p10 >> s32) + (mid >> s32)
+
+
+@numba.njit(cache=True)
+def _pcg64_next(st):  # pragma: no cover - compiled
+    """numpy's pcg64_next64: one LCG step of the 128-bit state, then the XSL-RR output."""
+    hi, lo = st[0], st[1]
+    nlo = lo * _PCG_MUL_LO
+    nhi = _mulhi64(lo, _PCG_MUL_LO) + lo * _PCG_MUL_HI + hi * _PCG_MUL_LO
+    lo = nlo + st[3]
+    hi = nhi + st[2] + (np.uint64(1) if lo < nlo else np.uint64(0))
+    st[0], st[1] = hi, lo
+    x, rot = hi ^ lo, hi >> np.uint64(58)
+    return (x >> rot) | (x << ((np.uint64(64) - rot) & np.uint64(63)))
+
+
+@numba.njit(cache=True)
+def _pcg64_double(st):  # pragma: no cover - compiled
+    return float(_pcg64_next(st) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@numba.njit(cache=True)
+def _standard_normal(st):  # pragma: no cover - compiled
+    """numpy's random_standard_normal (ziggurat) on the PCG64 state ``st``."""
+    while True:
+        r = _pcg64_next(st)
+        idx = np.intp(r & np.uint64(0xFF))
+        r = r >> np.uint64(8)
+        rabs = (r >> np.uint64(1)) & np.uint64(0x000FFFFFFFFFFFFF)
+        x = float(rabs) * _ZIG_WI[idx]
+        if r & np.uint64(1):
+            x = -x
+        if rabs < _ZIG_KI[idx]:
+            return x
+        if idx == 0:
+            while True:
+                xx = -_ZIG_INV_R * math.log1p(-_pcg64_double(st))
+                yy = -math.log1p(-_pcg64_double(st))
+                if yy + yy > xx * xx:
+                    if (rabs >> np.uint64(8)) & np.uint64(1):
+                        return -(_ZIG_R + xx)
+                    return _ZIG_R + xx
+        elif (_ZIG_FI[idx - 1] - _ZIG_FI[idx]) * _pcg64_double(st) + _ZIG_FI[idx] < math.exp(-0.5 * x * x):
+            return x
+
+
+@numba.njit(cache=True)
+def standard_normal(st, n_iters, n_samples, HC, m):  # pragma: no cover - compiled
+    """``Generator.standard_normal((n_iters, n_samples, HC, m))`` of a PCG64 generator whose state
+    is ``st`` (:func:`pcg64_state`; advanced in place), filled in C order as numpy fills it."""
     out = np.empty((n_iters, n_samples, HC, m))
     flat = out.reshape(-1)
-    for i in range(flat.shape[0]):  # C order: numpy fills the array in this order
-        flat[i] = rng.standard_normal()
+    for i in range(flat.shape[0]):
+        flat[i] = _standard_normal(st)
     return out
+
+
+_M64 = (1 << 64) - 1
+
+
+def pcg64_state(rng: np.random.Generator) -> NDArray[np.uint64]:
+    """The state of ``rng`` (a PCG64 Generator) as :func:`standard_normal` takes it."""
+    d = rng.bit_generator.state
+    if d["bit_generator"] != "PCG64":
+        raise TypeError(f"the compiled noise follows numpy's PCG64, not {d['bit_generator']}")
+    s, inc = d["state"]["state"], d["state"]["inc"]
+    return np.array([s >> 64, s & _M64, inc >> 64, inc & _M64], dtype=np.uint64)
+
+
+def set_pcg64_state(rng: np.random.Generator, st: NDArray[np.uint64]) -> None:
+    """Write the state ``st`` of :func:`standard_normal` back into ``rng`` (its 32-bit buffer kept)."""
+    d = rng.bit_generator.state
+    d["state"] = {"state": (int(st[0]) << 64) | int(st[1]), "inc": (int(st[2]) << 64) | int(st[3])}
+    rng.bit_generator.state = d
 
 
 @numba.njit(cache=True)
 def solve_and_step(s0, U_prev, prims, rng, n_iters, n_samples, st, active, u_max, HP, p, obstacles,
                    goal):  # pragma: no cover - compiled
-    """One closed-loop step in one call: the optimizer's noise from ``rng`` (:func:`standard_normal`),
+    """One closed-loop step in one call: the optimizer's noise from the PCG64 state ``rng``
+    (:func:`standard_normal`, advanced in place),
     :func:`solve_structure` from the shifted warm start of ``U_prev``, then the state after the
     plan's first input (:func:`step_state`).  Returns ``(U, J, prediction, terms, s_next)``."""
     noise = standard_normal(rng, n_iters, n_samples, U_prev.shape[0], U_prev.shape[1])

@@ -67,8 +67,11 @@ from .structure_kernel import (
     evaluate_candidates,
     kernel_available,
     kernel_params,
+    pcg64_state,
+    set_pcg64_state,
     solve_and_step,
     solve_structure,
+    standard_normal,
 )
 from .structure_kernel import shift_warm_start as _shift_compiled
 
@@ -139,6 +142,28 @@ class StructureMPC:
                                 st.keep_best_in_samples], float)
         self.reset()
 
+    # The compiled backend draws the optimizer's noise from the generator's PCG64 state held as an
+    # array (structure_kernel.standard_normal: numpy's numbers, bit for bit), which avoids about 10 us
+    # per solve of crossing into numba with a Generator.  ``rng`` stays the one source: reading it
+    # writes that state back first, and the next solve reads the state again from it.  Another
+    # bit generator than PCG64 is drawn from by numpy, as before.
+    @property
+    def rng(self) -> np.random.Generator:
+        if self._rng_state is not None:
+            set_pcg64_state(self._rng, self._rng_state)
+            self._rng_state = None
+        return self._rng
+
+    @rng.setter
+    def rng(self, value: np.random.Generator) -> None:
+        self._rng, self._rng_state = value, None
+        self._pcg64 = isinstance(value.bit_generator, np.random.PCG64)  # else numpy draws the noise
+
+    def _state(self) -> NDArray[np.uint64]:
+        if self._rng_state is None:
+            self._rng_state = pcg64_state(self._rng)
+        return self._rng_state
+
     def reset(self) -> None:
         self.rng = np.random.default_rng(self.settings.seed)
         self.U_prev = np.zeros((self.cfg.HC_ell, 5))
@@ -195,7 +220,8 @@ class StructureMPC:
     def _solve_compiled(self, s0: FloatArray) -> StructureSolution:
         """The same search as :meth:`SamplingOptimizer.solve`, as one compiled call."""
         st = self.settings
-        noise = self.rng.standard_normal((st.n_iters, st.n_samples, self.cfg.HC_ell, 5))
+        shape = (st.n_iters, st.n_samples, self.cfg.HC_ell, 5)
+        noise = standard_normal(self._state(), *shape) if self._pcg64 else self.rng.standard_normal(shape)
         U, J, pred, T = solve_structure(s0, _shift_compiled(self.U_prev), self._prims, noise, self._flags,
                                         self.active, self.u_max, self.cfg.HP_ell, self._params, self.obstacles,
                                         self.goal)
@@ -207,16 +233,16 @@ class StructureMPC:
         """One closed-loop step: :meth:`solve`, then the state after its first input (eq. 3 with
         this step's speed ceiling).  Returns ``(s_next, u, prediction, cost)``, ``u`` as applied
         (``u_v`` after the ceiling's clip).  The compiled backend solves and steps in one call."""
-        if self.backend != "numba":
+        if self.backend != "numba" or not self._pcg64:
             sol = self.solve(s0)
             s_next, u = structure_step(s0, sol.u, self.step_cfg), sol.u.copy()
             pred, cost = sol.prediction, sol.cost
         else:
             self._prepare(s0)
-            st = self.settings  # the noise is drawn from self.rng inside, as solve() draws it
-            U, J, pred, _, s_next = solve_and_step(s0, self.U_prev, self._prims, self.rng, st.n_iters, st.n_samples,
-                                                   self._flags, self.active, self.u_max, self.cfg.HP_ell,
-                                                   self._params, self.obstacles, self.goal)
+            st = self.settings  # the noise is drawn inside, as solve() draws it
+            U, J, pred, _, s_next = solve_and_step(s0, self.U_prev, self._prims, self._state(), st.n_iters,
+                                                   st.n_samples, self._flags, self.active, self.u_max,
+                                                   self.cfg.HP_ell, self._params, self.obstacles, self.goal)
             self.U_prev, u, cost = U, U[0].copy(), float(J)
         u[0] = (s_next[VC] - s0[VC]) / self.cfg.dt
         return s_next, u, pred, cost

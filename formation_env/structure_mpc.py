@@ -157,7 +157,7 @@ class StructureMPC:
     @rng.setter
     def rng(self, value: np.random.Generator) -> None:
         self._rng, self._rng_state = value, None
-        self._pcg64 = isinstance(value.bit_generator, np.random.PCG64)  # else numpy draws the noise
+        self._pcg64 = _compiled_noise(value)
 
     def _state(self) -> NDArray[np.uint64]:
         if self._rng_state is None:
@@ -273,6 +273,12 @@ class StructureMPC:
         self.U_prev = U
         terms = {k: float(aux[k]) for k in STRUCTURE_TERMS}
         return StructureSolution(u=U[0].copy(), U=U, prediction=aux["prediction"], cost=float(res.J[0]), terms=terms)
+
+
+def _compiled_noise(rng: np.random.Generator) -> bool:
+    """Whether the compiled backend draws ``rng``'s normals itself (PCG64); else numpy does, and a
+    step is :meth:`StructureMPC.solve` then :func:`formation_env.dynamics.structure_step` (the reference)."""
+    return isinstance(rng.bit_generator, np.random.PCG64)
 
 
 def _step_view(cfg: FormationConfig, **values: float) -> FormationConfig:

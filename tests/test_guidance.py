@@ -202,3 +202,23 @@ def test_start_on_the_target_beside_an_obstacle_plans_without_numpy_errors() -> 
     cfg = FormationConfig.from_kwargs(l1=0.0, l2=1.0, v_c_min=0.0, u_alpha_max=0.0)
     path = reference_path(scen, cfg)
     assert path.shape == (2, 2) and np.allclose(path, 0.0)
+
+
+def test_compiled_carrots_equal_project_and_points_at() -> None:
+    """ReferencePath.carrots (compiled) equals its numpy reference, project then points_at, bit for
+    bit: random polylines (zero-length segments too), centres off the path, progress carried on."""
+    rng = np.random.default_rng(0)
+    for trial in range(200):
+        P = np.cumsum(rng.normal(size=(int(rng.integers(2, 12)), 2)) * rng.uniform(5, 400), axis=0)
+        if trial % 7 == 0 and len(P) > 4:
+            P[3] = P[2]  # a zero-length segment
+        ref = ReferencePath(P)
+        s = rng.uniform(-50, ref.length)
+        for _ in range(20):
+            p = P[rng.integers(len(P))] + rng.normal(size=2) * 100
+            d, spacing = rng.uniform(0, 400), rng.uniform(0, 3)
+            want_s = ref.project(p, s)
+            want = ref.points_at(want_s + d + spacing * np.arange(1, 31))
+            got, s = ref.carrots(p, s, d, spacing, 30)
+            assert s == want_s
+            np.testing.assert_array_equal(got, want)

@@ -101,15 +101,81 @@ def test_pruned_solve_returns_exactly_the_unpruned_solve(n_elite: int) -> None:
     assert touching > 0  # J_c of the optimum is exercised, not only the cheap terms
 
 
-def test_default_plan_is_the_unpruned_plan(monkeypatch: pytest.MonkeyPatch) -> None:
-    """A closed-loop plan (paper passage, shortened) with the pruned solve equals the reference's."""
+@pytest.mark.parametrize("name", ["paper_passage", "three_gates"])
+def test_default_plan_is_the_unpruned_plan(monkeypatch: pytest.MonkeyPatch, name: str) -> None:
+    """A closed-loop plan (shortened) with the compiled step (noise, pruned solve and state step in
+    one call) equals the reference's: numpy's noise, the unpruned solve, numpy's structure step."""
+    from pathlib import Path
+
     import formation_env.structure_mpc as sm
     from formation_env.scenarios import make_scenario
     from formation_env.structure_kernel import solve_structure
 
-    scen, cfg = make_scenario("paper_passage").with_(max_cycles=120), FormationConfig()
+    if name == "three_gates":
+        name = str(Path(__file__).resolve().parents[1] / "scripts" / "scenarios" / "three_gates.json")
+    scen, cfg = make_scenario(name).with_(max_cycles=120), FormationConfig()
     a = plan_structure(scen, cfg, use_cache=False)
     monkeypatch.setattr(sm, "solve_structure", lambda *args: solve_structure(*args, prune=False))
+    monkeypatch.setattr(sm, "solve_and_step", None)  # not called: the reference path steps
+    monkeypatch.setattr(sm, "_compiled_noise", lambda rng: False)
     b = plan_structure(scen, cfg, use_cache=False)
     for k in ("states", "inputs", "costs", "predictions"):
         np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2026])
+def test_compiled_standard_normal_is_numpys(seed: int) -> None:
+    """The compiled PCG64 + ziggurat draws numpy's numbers and leaves numpy's state, over enough
+    draws to take the wedge and the tail rejections (|x| > ziggurat's r only from the tail)."""
+    from formation_env.structure_kernel import pcg64_state, set_pcg64_state, standard_normal
+
+    a, b = np.random.default_rng(seed), np.random.default_rng(seed)
+    st = pcg64_state(a)
+    for shape in [(3, 48, 5, 5), (1, 1, 1, 1), (40, 50, 50, 5)]:
+        x = standard_normal(st, *shape)
+        y = b.standard_normal(shape)
+        np.testing.assert_array_equal(x, y)
+    assert np.abs(y).max() > 3.6541528853610088  # the tail is exercised
+    set_pcg64_state(a, st)
+    assert a.bit_generator.state == b.bit_generator.state
+    np.testing.assert_array_equal(a.standard_normal(7), b.standard_normal(7))
+
+
+def test_mpc_generator_stays_the_one_source_of_noise() -> None:
+    """Reading ``StructureMPC.rng`` between compiled solves gives the state numpy's draws would
+    have left; draws made from it in between are seen by the next solve."""
+    cfg = FormationConfig()
+    scen = Scenario(start=(200, 0), target=(2000, 300), obstacles=OBSTACLES)
+    st = StructureMPC(cfg, scen.packed_obstacles, scen.target).settings
+    shape = (st.n_iters, st.n_samples, cfg.HC_ell, 5)
+    mpc = StructureMPC(cfg, scen.packed_obstacles, scen.target)
+    ref = np.random.default_rng(st.seed)
+    s = scen.structure_state0(cfg)
+    for t in range(4):
+        mpc.advance(s) if t % 2 else mpc.solve(s)
+        ref.standard_normal(shape)
+        assert mpc.rng.bit_generator.state == ref.bit_generator.state
+        np.testing.assert_array_equal(mpc.rng.standard_normal(3), ref.standard_normal(3))
+
+
+def test_compiled_step_helpers_equal_numpy() -> None:
+    """structure_kernel.step_state and shift_warm_start equal dynamics.structure_step (with a
+    speed ceiling in the parameters) and optim.shift_warm_start, bit for bit."""
+    from formation_env.dynamics import structure_step
+    from formation_env.optim import shift_warm_start as shift_numpy
+    from formation_env.structure_kernel import KERNEL_PARAM_INDEX, kernel_params, shift_warm_start, step_state
+    from formation_env.structure_mpc import _step_view
+
+    cfg = FormationConfig()
+    rng = np.random.default_rng(11)
+    for i in range(500):
+        vmax = cfg.v_c_max if i % 2 else rng.uniform(cfg.v_c_min, cfg.v_c_max)
+        view = _step_view(cfg, v_c_max=vmax)
+        p = kernel_params(cfg)
+        p[KERNEL_PARAM_INDEX["v_c_max"]] = vmax
+        s = np.array([rng.uniform(-1e3, 1e3), rng.uniform(-1e3, 1e3), rng.uniform(0, 6), rng.uniform(-7, 7),
+                      rng.uniform(-3, 3), rng.uniform(5, 300), rng.uniform(5, 300)])
+        u = rng.uniform(-1, 1, 5) * np.array([2.0, 0.2, 0.1, 40.0, 40.0])
+        np.testing.assert_array_equal(step_state(s, u, p), structure_step(s, u, view))
+        U = rng.normal(size=(int(rng.integers(1, 7)), 5))
+        np.testing.assert_array_equal(shift_warm_start(U), shift_numpy(U))

@@ -23,6 +23,7 @@ import math
 from collections.abc import Callable
 
 import numba
+import numba.np.random._constants as _zig
 import numpy as np
 from numpy.typing import NDArray
 
@@ -387,8 +388,12 @@ def _bounded_cheap(s0, U, i, HP, p, goal, traj, terms, thr, strict, bU, btraj, b
             return math.inf
     else:
         x, y, v, al, jt = s0[0], s0[1], s0[2], s0[3], 0.0
+        al_c, c, sn = math.nan, 1.0, 0.0  # the heading whose cos, sin c, sn hold (_same_angle)
         for k in range(hc):
-            c, sn = (ref[k, 0], ref[k, 1]) if same_al else (math.cos(al), math.sin(al))
+            if same_al:
+                c, sn = ref[k, 0], ref[k, 1]
+            elif not _same_angle(al, al_c):
+                c, sn, al_c = math.cos(al), math.sin(al), al
             x, y = x + dt * v * c, y + dt * v * sn
             v, al = traj[i, k, 2], traj[i, k, 3]
             traj[i, k, 0], traj[i, k, 1] = x, y
@@ -398,7 +403,10 @@ def _bounded_cheap(s0, U, i, HP, p, goal, traj, terms, thr, strict, bU, btraj, b
                 return math.inf
         cx, cy = 0.0, 0.0
         for k in range(hc, HP):  # the held tail's closed form
-            c, sn = (ref[k, 0], ref[k, 1]) if same_al else (math.cos(al), math.sin(al))
+            if same_al:
+                c, sn = ref[k, 0], ref[k, 1]
+            elif not _same_angle(al, al_c):  # a held u_alpha = 0 keeps the heading: one cos, sin
+                c, sn, al_c = math.cos(al), math.sin(al), al
             cx += v * c
             cy += v * sn
             v, al = traj[i, k, 2], traj[i, k, 3]
@@ -413,15 +421,30 @@ def _bounded_cheap(s0, U, i, HP, p, goal, traj, terms, thr, strict, bU, btraj, b
         t3 = bterms[3]
     else:
         jmin = 0.0
+        a_c, b_c, fa, fb = math.nan, math.nan, 0.0, 0.0  # the semi-axes whose blend fa, fb hold
         for k in range(HP):
-            fa = ref[k, 2] if same_a else blend(traj[i, k, 5], l1, l2)
-            fb = ref[k, 3] if same_b else blend(traj[i, k, 6], l1, l2)
+            a, b = traj[i, k, 5], traj[i, k, 6]
+            if same_a:
+                fa = ref[k, 2]
+            elif a != a_c:  # equal floats, equal blend (x - l1 is the same for -0 and 0)
+                fa, a_c = blend(a, l1, l2), a
+            if same_b:
+                fb = ref[k, 3]
+            elif b != b_c:
+                fb, b_c = blend(b, l1, l2), b
             jmin += fa + fb
             if _beaten(s3 + wmin * jmin, thr, strict):
                 return math.inf
         t3 = wmin * jmin
     terms[i, 0], terms[i, 1], terms[i, 2], terms[i, 3] = t0, t1, t2, t3
     return s3 + t3
+
+
+@numba.njit(cache=True)
+def _same_angle(x, y):  # pragma: no cover - compiled
+    """Whether ``x`` and ``y`` are the same float for cos and sin: equal and of the same sign
+    (sin(-0.0) is -0.0), so that a cos, sin pair computed for one serves the other bit for bit."""
+    return x == y and math.copysign(1.0, x) == math.copysign(1.0, y)
 
 
 @numba.njit(cache=True)
@@ -598,3 +621,136 @@ def solve_structure(s0, warm, prims, noise, st, active, u_max, HP, p, obstacles,
         elif prune:
             _reference(s0, btraj, p, ref)
     return bU, bJ[0], btraj, bterms
+
+
+@numba.njit(cache=True)
+def shift_warm_start(U_prev):  # pragma: no cover - compiled
+    """:func:`formation_env.optim.shift_warm_start` for one plan ``(HC, m)``: a copy, one step on."""
+    HC = U_prev.shape[0]
+    out = np.empty_like(U_prev)
+    for k in range(HC):
+        src = min(k + 1, HC - 1)
+        for q in range(U_prev.shape[1]):
+            out[k, q] = U_prev[src, q]
+    return out
+
+
+@numba.njit(cache=True)
+def step_state(s, u, p):  # pragma: no cover - compiled
+    """:func:`formation_env.dynamics.structure_step` of one state ``(7,)`` for inputs ``(5,)`` with
+    ``p``'s ``dt``, ``v_c_min``, ``v_c_max`` (this step's ceiling) and ``axis_min`` (the same
+    operations: np.clip and np.maximum of finite values are these min and max)."""
+    out = np.empty(7)
+    out[0], out[1], out[2], out[3], out[4], out[5], out[6] = structure_step(
+        s[0], s[1], s[2], s[3], s[4], s[5], s[6], u[0], u[1], u[2], u[3], u[4],
+        p[_P_DT], p[_P_VMIN], p[_P_VMAX], p[_P_AMIN])
+    return out
+
+
+# numpy's PCG64 (``np.random.default_rng``) and its ziggurat standard normal, compiled inline on
+# the generator's state as 4 uint64 (state high, low, increment high, low): the same numbers and the
+# same state afterwards as ``Generator.standard_normal``, bit for bit (tests/test_structure_kernel.py),
+# without numpy's per-call overhead or numba's per-call unboxing of a Generator (about 30 us).
+# The tables are numpy's, as numba ships them for its own Generator support.
+_ZIG_WI = np.asarray(_zig.wi_double, np.float64)
+_ZIG_KI = np.asarray(_zig.ki_double, np.uint64)
+_ZIG_FI = np.asarray(_zig.fi_double, np.float64)
+_ZIG_R, _ZIG_INV_R = float(_zig.ziggurat_nor_r), float(_zig.ziggurat_nor_inv_r)
+_PCG_MUL_HI, _PCG_MUL_LO = np.uint64(2549297995355413924), np.uint64(4865540595714422341)
+_U32 = np.uint64(0xFFFFFFFF)
+
+
+@numba.njit(cache=True)
+def _mulhi64(a, b):  # pragma: no cover - compiled
+    """The high 64 bits of the 128-bit product of uint64 ``a`` and ``b``."""
+    s32 = np.uint64(32)
+    a0, a1, b0, b1 = a & _U32, a >> s32, b & _U32, b >> s32
+    p00, p01, p10, p11 = a0 * b0, a0 * b1, a1 * b0, a1 * b1
+    mid = (p00 >> s32) + (p01 & _U32) + (p10 & _U32)
+    return p11 + (p01 >> s32) + (p10 >> s32) + (mid >> s32)
+
+
+@numba.njit(cache=True)
+def _pcg64_next(st):  # pragma: no cover - compiled
+    """numpy's pcg64_next64: one LCG step of the 128-bit state, then the XSL-RR output."""
+    hi, lo = st[0], st[1]
+    nlo = lo * _PCG_MUL_LO
+    nhi = _mulhi64(lo, _PCG_MUL_LO) + lo * _PCG_MUL_HI + hi * _PCG_MUL_LO
+    lo = nlo + st[3]
+    hi = nhi + st[2] + (np.uint64(1) if lo < nlo else np.uint64(0))
+    st[0], st[1] = hi, lo
+    x, rot = hi ^ lo, hi >> np.uint64(58)
+    return (x >> rot) | (x << ((np.uint64(64) - rot) & np.uint64(63)))
+
+
+@numba.njit(cache=True)
+def _pcg64_double(st):  # pragma: no cover - compiled
+    return float(_pcg64_next(st) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@numba.njit(cache=True)
+def _standard_normal(st):  # pragma: no cover - compiled
+    """numpy's random_standard_normal (ziggurat) on the PCG64 state ``st``."""
+    while True:
+        r = _pcg64_next(st)
+        idx = np.intp(r & np.uint64(0xFF))
+        r = r >> np.uint64(8)
+        rabs = (r >> np.uint64(1)) & np.uint64(0x000FFFFFFFFFFFFF)
+        x = float(rabs) * _ZIG_WI[idx]
+        if r & np.uint64(1):
+            x = -x
+        if rabs < _ZIG_KI[idx]:
+            return x
+        if idx == 0:
+            while True:
+                xx = -_ZIG_INV_R * math.log1p(-_pcg64_double(st))
+                yy = -math.log1p(-_pcg64_double(st))
+                if yy + yy > xx * xx:
+                    if (rabs >> np.uint64(8)) & np.uint64(1):
+                        return -(_ZIG_R + xx)
+                    return _ZIG_R + xx
+        elif (_ZIG_FI[idx - 1] - _ZIG_FI[idx]) * _pcg64_double(st) + _ZIG_FI[idx] < math.exp(-0.5 * x * x):
+            return x
+
+
+@numba.njit(cache=True)
+def standard_normal(st, n_iters, n_samples, HC, m):  # pragma: no cover - compiled
+    """``Generator.standard_normal((n_iters, n_samples, HC, m))`` of a PCG64 generator whose state
+    is ``st`` (:func:`pcg64_state`; advanced in place), filled in C order as numpy fills it."""
+    out = np.empty((n_iters, n_samples, HC, m))
+    flat = out.reshape(-1)
+    for i in range(flat.shape[0]):
+        flat[i] = _standard_normal(st)
+    return out
+
+
+_M64 = (1 << 64) - 1
+
+
+def pcg64_state(rng: np.random.Generator) -> NDArray[np.uint64]:
+    """The state of ``rng`` (a PCG64 Generator) as :func:`standard_normal` takes it."""
+    d = rng.bit_generator.state
+    if d["bit_generator"] != "PCG64":
+        raise TypeError(f"the compiled noise follows numpy's PCG64, not {d['bit_generator']}")
+    s, inc = d["state"]["state"], d["state"]["inc"]
+    return np.array([s >> 64, s & _M64, inc >> 64, inc & _M64], dtype=np.uint64)
+
+
+def set_pcg64_state(rng: np.random.Generator, st: NDArray[np.uint64]) -> None:
+    """Write the state ``st`` of :func:`standard_normal` back into ``rng`` (its 32-bit buffer kept)."""
+    d = rng.bit_generator.state
+    d["state"] = {"state": (int(st[0]) << 64) | int(st[1]), "inc": (int(st[2]) << 64) | int(st[3])}
+    rng.bit_generator.state = d
+
+
+@numba.njit(cache=True)
+def solve_and_step(s0, U_prev, prims, rng, n_iters, n_samples, st, active, u_max, HP, p, obstacles,
+                   goal):  # pragma: no cover - compiled
+    """One closed-loop step in one call: the optimizer's noise from the PCG64 state ``rng``
+    (:func:`standard_normal`, advanced in place),
+    :func:`solve_structure` from the shifted warm start of ``U_prev``, then the state after the
+    plan's first input (:func:`step_state`).  Returns ``(U, J, prediction, terms, s_next)``."""
+    noise = standard_normal(rng, n_iters, n_samples, U_prev.shape[0], U_prev.shape[1])
+    U, J, pred, T = solve_structure(s0, shift_warm_start(U_prev), prims, noise, st, active, u_max, HP, p,
+                                    obstacles, goal)
+    return U, J, pred, T, step_state(s0, U[0], p)

@@ -67,8 +67,13 @@ from .structure_kernel import (
     evaluate_candidates,
     kernel_available,
     kernel_params,
+    pcg64_state,
+    set_pcg64_state,
+    solve_and_step,
     solve_structure,
+    standard_normal,
 )
+from .structure_kernel import shift_warm_start as _shift_compiled
 
 BACKENDS = ("auto", "numba", "numpy")
 
@@ -130,7 +135,34 @@ class StructureMPC:
         self.active = np.flatnonzero(self.u_max > 0)
         self.optimizer = SamplingOptimizer(self.u_max, cfg.HC_ell, settings,
                                            constant_primitives(self.u_max, cfg.HC_ell))
+        st = settings  # the compiled solve's fixed arguments, built once
+        self._prims = np.ascontiguousarray(self.optimizer.primitives if st.primitives
+                                           else self.optimizer.primitives[:0])
+        self._flags = np.array([st.n_elite, st.std0, st.std_decay, st.n_polish, st.polish_step,
+                                st.keep_best_in_samples], float)
         self.reset()
+
+    # The compiled backend draws the optimizer's noise from the generator's PCG64 state held as an
+    # array (structure_kernel.standard_normal: numpy's numbers, bit for bit), which avoids about 10 us
+    # per solve of crossing into numba with a Generator.  ``rng`` stays the one source: reading it
+    # writes that state back first, and the next solve reads the state again from it.  Another
+    # bit generator than PCG64 is drawn from by numpy, as before.
+    @property
+    def rng(self) -> np.random.Generator:
+        if self._rng_state is not None:
+            set_pcg64_state(self._rng, self._rng_state)
+            self._rng_state = None
+        return self._rng
+
+    @rng.setter
+    def rng(self, value: np.random.Generator) -> None:
+        self._rng, self._rng_state = value, None
+        self._pcg64 = _compiled_noise(value)
+
+    def _state(self) -> NDArray[np.uint64]:
+        if self._rng_state is None:
+            self._rng_state = pcg64_state(self._rng)
+        return self._rng_state
 
     def reset(self) -> None:
         self.rng = np.random.default_rng(self.settings.seed)
@@ -187,20 +219,36 @@ class StructureMPC:
     # --- solve ----------------------------------------------------------------
     def _solve_compiled(self, s0: FloatArray) -> StructureSolution:
         """The same search as :meth:`SamplingOptimizer.solve`, as one compiled call."""
-        st, opt = self.settings, self.optimizer
-        noise = self.rng.standard_normal((st.n_iters, st.n_samples, self.cfg.HC_ell, 5))
-        prims = opt.primitives if st.primitives else opt.primitives[:0]
-        flags = np.array([st.n_elite, st.std0, st.std_decay, st.n_polish, st.polish_step, st.keep_best_in_samples],
-                         float)
-        U, J, pred, T = solve_structure(s0, shift_warm_start(self.U_prev), prims, noise, flags, self.active,
-                                        self.u_max, self.cfg.HP_ell, self._params, self.obstacles,
+        st = self.settings
+        shape = (st.n_iters, st.n_samples, self.cfg.HC_ell, 5)
+        noise = standard_normal(self._state(), *shape) if self._pcg64 else self.rng.standard_normal(shape)
+        U, J, pred, T = solve_structure(s0, _shift_compiled(self.U_prev), self._prims, noise, self._flags,
+                                        self.active, self.u_max, self.cfg.HP_ell, self._params, self.obstacles,
                                         self.goal)
         self.U_prev = U
         terms = {k: float(T[i]) for i, k in enumerate(STRUCTURE_TERMS)}
         return StructureSolution(u=U[0].copy(), U=U, prediction=pred, cost=float(J), terms=terms)
 
-    def solve(self, s0: ArrayLike) -> StructureSolution:
-        s0 = np.asarray(s0, float)
+    def advance(self, s0: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+        """One closed-loop step: :meth:`solve`, then the state after its first input (eq. 3 with
+        this step's speed ceiling).  Returns ``(s_next, u, prediction, cost)``, ``u`` as applied
+        (``u_v`` after the ceiling's clip).  The compiled backend solves and steps in one call."""
+        if self.backend != "numba" or not self._pcg64:
+            sol = self.solve(s0)
+            s_next, u = structure_step(s0, sol.u, self.step_cfg), sol.u.copy()
+            pred, cost = sol.prediction, sol.cost
+        else:
+            self._prepare(s0)
+            st = self.settings  # the noise is drawn inside, as solve() draws it
+            U, J, pred, _, s_next = solve_and_step(s0, self.U_prev, self._prims, self._state(), st.n_iters,
+                                                   st.n_samples, self._flags, self.active, self.u_max,
+                                                   self.cfg.HP_ell, self._params, self.obstacles, self.goal)
+            self.U_prev, u, cost = U, U[0].copy(), float(J)
+        u[0] = (s_next[VC] - s0[VC]) / self.cfg.dt
+        return s_next, u, pred, cost
+
+    def _prepare(self, s0: FloatArray) -> None:
+        """This step's J_target points, speed ceiling and reference shape."""
         self.aim(s0)
         v_cap, a_ref = self.ceiling(s0), self.reference_a()
         b_ref = self.cfg.b0 if a_ref == self.cfg.a0 else self.cfg.a0 * self.cfg.b0 / a_ref  # same area
@@ -209,6 +257,10 @@ class StructureMPC:
         if (v_cap, a_ref, b_ref) != (self.step_cfg.v_c_max, self.step_cfg.a0, self.step_cfg.b0):
             self.step_cfg = _step_view(self.cfg, v_c_max=v_cap, a0=a_ref, b0=b_ref)
             self._set_step_params(v_cap, a_ref, b_ref)
+
+    def solve(self, s0: ArrayLike) -> StructureSolution:
+        s0 = np.asarray(s0, float)
+        self._prepare(s0)
         if self.backend == "numba":
             return self._solve_compiled(s0)
 
@@ -221,6 +273,12 @@ class StructureMPC:
         self.U_prev = U
         terms = {k: float(aux[k]) for k in STRUCTURE_TERMS}
         return StructureSolution(u=U[0].copy(), U=U, prediction=aux["prediction"], cost=float(res.J[0]), terms=terms)
+
+
+def _compiled_noise(rng: np.random.Generator) -> bool:
+    """Whether the compiled backend draws ``rng``'s normals itself (PCG64); else numpy does, and a
+    step is :meth:`StructureMPC.solve` then :func:`formation_env.dynamics.structure_step` (the reference)."""
+    return isinstance(rng.bit_generator, np.random.PCG64)
 
 
 def _step_view(cfg: FormationConfig, **values: float) -> FormationConfig:
@@ -282,16 +340,12 @@ def _closed_loop(scenario: Scenario, cfg: FormationConfig, settings: SamplingSet
     reached = None  # checked after each step: a start inside goal_radius still flies one step
     for t in range(scenario.max_cycles):
         t0 = time.perf_counter()
-        sol = mpc.solve(s)
+        s, u, pred, cost = mpc.advance(s)  # u recorded as applied: u_v after the speed ceiling's clip
         ms.append(1e3 * (time.perf_counter() - t0))
-        s_next = structure_step(s, sol.u, mpc.step_cfg)
-        u = sol.u.copy()  # recorded as applied: u_v after the speed ceiling's clip
-        u[0] = (s_next[VC] - s[VC]) / cfg.dt
-        s = s_next
         states.append(s)
         inputs.append(u)
-        preds.append(sol.prediction)
-        costs.append(sol.cost)
+        preds.append(pred)
+        costs.append(cost)
         if _within(s, scenario):
             reached = t + 1
             break

@@ -98,8 +98,11 @@ def check_flown(plan: StructurePlan, scenario: Scenario, cfg: FormationConfig, *
     report = flight_report(plan, scenario, cfg)
     failed = report.failures(scenario.max_cycles, reach)
     if failed:
+        from .guidance import route_note
+
+        note = route_note(scenario, cfg) if cfg.guidance == "path" else ""
         raise ValueError(f"scenario {scenario.name!r}: the structure MPC does not fly this layout: "
-                         + "; ".join(failed))
+                         + "; ".join(failed) + (f" ({note})" if note else ""))
     return report
 
 

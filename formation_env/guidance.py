@@ -142,11 +142,26 @@ def check_passable(scenario: Scenario, cfg: FormationConfig, *, duration: bool =
 
 def _checked(scenario: Scenario, cfg: FormationConfig) -> tuple[FloatArray, str, str]:
     """The path, the refusal of the layout rules ('' if none) and of the duration rule."""
+    found = _entry(scenario, cfg)
+    if isinstance(found, ValueError):
+        raise ValueError(str(found))
+    return found[:3]
+
+
+def route_note(scenario: Scenario, cfg: FormationConfig) -> str:
+    """Why the path passes openings narrower than :func:`pass_width` ('' when it does not): the
+    route keeping ``pass_width`` is missing or too long for ``max_cycles`` (the flight check's
+    refusal then says so)."""
+    found = _entry(scenario, cfg)
+    return "" if isinstance(found, ValueError) else found[3]
+
+
+def _entry(scenario: Scenario, cfg: FormationConfig) -> tuple[FloatArray, str, str, str] | ValueError:
     key = (scenario.structure_key(), cfg.l1, cfg.a0, cfg.b0, cfg.dt, cfg.v_c_min, cfg.v_c_max, cfg.u_v_max,
            cfg.u_alpha_max)
     if key not in _PATHS:
         try:
-            path = _plan(scenario, cfg)
+            path, note = _route(scenario, cfg)
             try:  # the contract's other rules: refused by check_passable, warned by reference_path
                 _check_ends(scenario, cfg)
                 _check_corridors(scenario, cfg, path)
@@ -154,21 +169,44 @@ def _checked(scenario: Scenario, cfg: FormationConfig) -> tuple[FloatArray, str,
             except ValueError as e:
                 layout = str(e)
             too_long = _duration_message(scenario, cfg, path)
-            out: tuple[FloatArray, str, str] | ValueError = (path, layout, too_long)
+            out: tuple[FloatArray, str, str, str] | ValueError = (path, layout, too_long, note)
             if layout or too_long:
-                warnings.warn(layout or too_long, UserWarning, stacklevel=4)
+                warnings.warn(layout or too_long, UserWarning, stacklevel=5)
         except ValueError as e:
             out = ValueError(str(e))  # the message only: the traceback's frames hold the grid arrays
         _PATHS[key] = out
         if len(_PATHS) > 256:
             _PATHS.popitem(last=False)
-    found = _PATHS[key]
-    if isinstance(found, ValueError):
-        raise ValueError(str(found))
-    return found
+    return _PATHS[key]
 
 
-_PATHS: OrderedDict[tuple, tuple[FloatArray, str, str] | ValueError] = OrderedDict()
+def _route(scenario: Scenario, cfg: FormationConfig) -> tuple[FloatArray, str]:
+    """The path keeping :func:`pass_width`; where there is none, or it is too long for ``max_cycles``
+    while the path through openings down to :func:`narrow_pass_width` is not, that one, with why (for
+    the flight check's message).  So a layout the wide rule accepts keeps its plan.  Raises the
+    narrow search's refusal when neither path exists."""
+    try:
+        path = _plan(scenario, cfg)
+    except ValueError:
+        path = None
+    if path is not None and not _duration_message(scenario, cfg, path):
+        return path, ""  # the usual case: no second search
+    try:
+        narrow = _plan(scenario, cfg, narrow_pass_width(cfg))
+    except ValueError:
+        if path is None:
+            raise
+        return path, ""  # only the long route: the duration rule refuses it
+    if path is not None and _duration_message(scenario, cfg, narrow):
+        return path, ""  # both too long: refused for the route keeping pass_width, as before
+    pw = pass_width(cfg)
+    why = (f"no route keeps {pw:g} m" if path is None else f"the route keeping {pw:g} m is "
+           f"{ReferencePath(path).length:.0f} m long, too long for max_cycles = {scenario.max_cycles}")
+    return narrow, (f"its route passes openings narrower than {pw:g} m (2 (l1 + {PASS_MARGIN:g} m)), down to "
+                    f"{narrow_pass_width(cfg):g} m (2 l1), because {why}")
+
+
+_PATHS: OrderedDict[tuple, tuple[FloatArray, str, str, str] | ValueError] = OrderedDict()
 
 PASS_MARGIN = 25.0  #: the narrowest gap flown is 2 * (l1 + PASS_MARGIN) [m] (measured: 176 to 240 m pass)
 
@@ -178,6 +216,14 @@ def pass_width(cfg: FormationConfig) -> float:
     190 m by default.  Between ``2 l1`` and about 175 m the MPC failed erratically (it arrives
     with ``a`` near 117 m, then shrinks ``b`` to ``axis_min`` in front of the wall)."""
     return 2.0 * (cfg.l1 + PASS_MARGIN)
+
+
+def narrow_pass_width(cfg: FormationConfig) -> float:
+    """Width [m] of the narrowest gap the structure is planned through where the route keeping
+    :func:`pass_width` is missing or too long for ``max_cycles``: ``2 l1`` (140 m by default).
+    The flight check decides (measured on single gates 140 to 190 m wide, 2 m steps: 144, 150, 162
+    to 166, 170 and 172 m not flown, the other 18 flown)."""
+    return 2.0 * cfg.l1
 
 
 def flight_steps(scenario: Scenario, cfg: FormationConfig, path: FloatArray) -> int:
@@ -312,11 +358,12 @@ def _duration_message(scenario: Scenario, cfg: FormationConfig, path: FloatArray
             f"max_cycles to at least {need} (about {int(1.3 * need)} leaves room for the MPC's lag)")
 
 
-def _plan(scenario: Scenario, cfg: FormationConfig) -> FloatArray:
+def _plan(scenario: Scenario, cfg: FormationConfig, width: float | None = None) -> FloatArray:
+    """The path through openings at least ``width`` (default :func:`pass_width`) wide."""
     start, target = np.asarray(scenario.start), np.asarray(scenario.target)
     if not scenario.obstacles:
         return _turn_in(np.stack([start, target]), scenario, cfg)
-    r_min = pass_width(cfg) / 2
+    r_min = (pass_width(cfg) if width is None else width) / 2
     grid = _Grid(scenario, margin=2 * cfg.a0 + r_min)
     clear, owner = grid.clearance(scenario.obstacles)
     near_ends = (grid.dist_to(start) <= r_min) | (grid.dist_to(target) <= r_min)
@@ -326,8 +373,9 @@ def _plan(scenario: Scenario, cfg: FormationConfig) -> FloatArray:
     free.flat[[i0, i1]] = True
     dist, parent = _dijkstra(free.ravel(), weight.ravel(), grid.nx, grid.ny, i0, i1)
     if not np.isfinite(dist[i1]):
+        rule = f"2 (l1 + {PASS_MARGIN:g} m)" if width is None else "2 l1"
         raise ValueError(_blocked_message(scenario, grid, free, np.isfinite(dist), owner, clear, near_ends,
-                                          r_min, i0, i1))
+                                          r_min, i0, i1, rule))
     cells = [i1]
     while cells[-1] != i0:
         cells.append(int(parent[cells[-1]]))
@@ -705,7 +753,7 @@ def _segment_ok(p: FloatArray, q: FloatArray, need: float, obstacles: tuple[Floa
 
 def _blocked_message(scenario: Scenario, grid: _Grid, free: NDArray[np.bool_], from_start: NDArray[np.bool_],
                      owner: NDArray[np.intp], clear: FloatArray, near_ends: NDArray[np.bool_], r_min: float,
-                     i0: int, i1: int) -> str:
+                     i0: int, i1: int, rule: str) -> str:
     """Name the narrowest opening of the widest route (the pair of obstacles whose gap decides
     it, their distance against the width needed), then every obstacle whose surroundings
     border both the region reachable from the start and the one reachable from the target."""
@@ -714,7 +762,7 @@ def _blocked_message(scenario: Scenario, grid: _Grid, free: NDArray[np.bool_], f
     blocking = sorted(set(np.unique(owner[near_s]).tolist()) & set(np.unique(owner[near_t]).tolist()))
     names = ", ".join(f"obstacle {i}" for i in blocking) or "the obstacles"
     head = (f"scenario {scenario.name!r}: no passage from the start to the target at least {2 * r_min:g} m wide "
-            f"(the narrowest gap the structure flies: 2 * (l1 + {PASS_MARGIN:g} m))")
+            f"(the narrowest gap the structure is planned through: {rule})")
     pair = _narrowest_pair(scenario, grid, clear, near_ends, i0, i1)
     if pair is not None:
         i, j, width = pair

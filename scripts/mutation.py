@@ -76,7 +76,8 @@ MUTANTS: tuple[Mutant, ...] = (
            "self._limit[b] = min(int(self._env.max_cycles), plan.T) + 1", VEC),
     # --- guidance
     Mutant("guidance: clearance radius 0.8 of the pass width's half", "formation_env/guidance.py",
-           "    r_min = pass_width(cfg) / 2\n    grid", "    r_min = 0.8 * pass_width(cfg) / 2\n    grid", GUIDE),
+           "    r_min = (pass_width(cfg) if width is None else width) / 2\n    grid",
+           "    r_min = 0.8 * (pass_width(cfg) if width is None else width) / 2\n    grid", GUIDE),
     Mutant("guidance: path cache key loses a0", "formation_env/guidance.py",
            "cfg.l1, cfg.a0, cfg.b0, cfg.dt,", "cfg.l1, cfg.b0, cfg.dt,",
            GUIDE),

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from formation_env import FormationConfig, Scenario
+from formation_env.contract import check_flown
 from formation_env.costs import structure_obstacle_areas
 from formation_env.dynamics import SA, SB, structure_step
 from formation_env.guidance import (
@@ -15,6 +16,7 @@ from formation_env.guidance import (
     ReferencePath,
     check_passable,
     reference_path,
+    route_note,
     shape_reference,
     speed_ceiling,
 )
@@ -116,15 +118,22 @@ def test_blocked_layout_is_rejected_naming_the_blocking_obstacles() -> None:
             [[1750, -400], [2300, -400], [2300, -250], [1750, -250]],
             [[1550, -200], [1700, -200], [1700, 300], [1550, 300]]]
     scen = Scenario(obstacles=ring + [[[600, -900], [700, -900], [700, -800], [600, -800]]])
-    with pytest.raises(ValueError, match=r"190 m wide.*between obstacle 2 and obstacle 3: 71 m available, 190 m "
+    with pytest.raises(ValueError, match=r"140 m wide \(the narrowest gap the structure is planned through: 2 l1\)"
+                                         r".*between obstacle 2 and obstacle 3: 71 m available, 140 m "
                                          r"needed.*blocked by obstacle 0, obstacle 1, obstacle 2, obstacle 3$"):
         reference_path(scen, CFG)
     with pytest.raises(ValueError, match="obstacle 3"):
         plan_structure(scen, CFG)
     plan_structure(scen.with_(max_cycles=3), FormationConfig(guidance="literal"))  # eq. 7 plans without a path
     narrow = Scenario(obstacles=ring[:3] + [[[1550, -200], [1700, -200], [1700, 100], [1550, 100]]])
-    with pytest.raises(ValueError, match="between obstacle 0 and obstacle 3: 150 m available, 190 m needed"):
-        reference_path(narrow, CFG)  # 150 m: wider than 2 * l1, narrower than the structure flies
+    # 150 m: no route keeps pass_width (190 m), so the path goes through the opening (>= 2 l1) and the
+    # flight check decides; its refusal says why the route is that narrow
+    P = reference_path(narrow, CFG)
+    assert np.allclose(P[[0, -1]], [narrow.start, narrow.target])
+    assert route_note(narrow, CFG).endswith("down to 140 m (2 l1), because no route keeps 190 m")
+    with pytest.raises(ValueError, match=r"does not reach the target.*\(its route passes openings narrower than "
+                                         r"190 m .*no route keeps 190 m\)$"):
+        check_flown(plan_structure(narrow, CFG), narrow, CFG)
     open_ring = Scenario(obstacles=ring[:3] + [[[1550, -200], [1700, -200], [1700, 50], [1550, 50]]])
     assert reference_path(open_ring, CFG)[-1].tolist() == [2000.0, 0.0]  # a 200 m gap is enough
 

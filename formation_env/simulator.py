@@ -52,6 +52,7 @@ from .primitives import (
     mahalanobis,
     nearest_first,
     nearest_insert,
+    rank_first,
     uav_move,
     wrap_angle,
 )
@@ -324,7 +325,7 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ,
                 ob[q + 5] = feats[r, k, 5]
                 ob[q + 6] = feats[r, k, 6] * c + feats[r, k, 7] * s
                 ob[q + 7] = feats[r, k, 7] * c - feats[r, k, 6] * s
-            kept = nearest_first(dist, N - 1, n_nb, order)
+            kept = rank_first(dist, N - 1, n_nb, order)
             for j in range(n_nb):
                 q = o_nb + z_nb * j
                 if j < kept:

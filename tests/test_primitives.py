@@ -127,6 +127,21 @@ def test_cost_summands() -> None:
         np.testing.assert_allclose(got, ref, rtol=1e-14, atol=1e-14)
 
 
+def test_rank_first_equals_nearest_first() -> None:
+    """rank_first keeps what nearest_first keeps, in the same order, ties and NaN distances included."""
+    rng = np.random.default_rng(5)
+    for _ in range(500):
+        n, k = int(rng.integers(0, 12)), int(rng.integers(0, 12))
+        dist = rng.integers(0, 5, n).astype(float)  # many ties
+        if n and rng.random() < 0.2:
+            dist[rng.integers(n)] = np.nan
+        if n and rng.random() < 0.2:
+            dist[rng.integers(n)] = np.inf
+        want, got = np.full(max(k, 1), -1, np.int64), np.full(max(k, 1), -1, np.int64)
+        assert prim.rank_first(dist, n, k, got) == prim.nearest_first(dist, n, k, want)
+        assert np.array_equal(got, want)
+
+
 def test_nearest_first_and_nearest_insert() -> None:
     """nearest_first keeps what a stable argsort keeps; offering the indices one by one to nearest_insert
     gives the same, and skipping indices that are not kept changes nothing."""

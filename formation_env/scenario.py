@@ -14,6 +14,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
@@ -260,7 +261,79 @@ def _check_pool(value: Any) -> tuple[int, ...] | range:
 
 
 def _scattered(rng: np.random.Generator, n: int, centre: FloatArray, half: float, cfg: FormationConfig) -> FloatArray:
-    """Random starts at least d1 + d2 apart (rejection sampling, relaxed if crowded).
+    """Random starts at least d1 + d2 apart (rejection sampling, relaxed if crowded): what
+    :func:`_scattered_reference` draws, from the same numbers of ``rng``, leaving it in the same state.
+
+    On a PCG64 generator (``np.random.default_rng``'s) the uniforms come as one block (each of the
+    reference's ``uniform(lo, hi)`` draws is ``lo + (hi - lo) * random()``), the rejection runs compiled
+    (:func:`_scatter_kernel`), and the generator is put back and advanced by exactly the numbers used;
+    any other generator draws as the reference does."""
+    bg = rng.bit_generator
+    if type(bg) is not np.random.PCG64:
+        return _scattered_reference(rng, n, centre, half, cfg)
+    state = bg.state
+    size = 10 * n + 8  # about five draws per UAV and the headings: the usual case needs fewer
+    out = np.empty((n, 4))
+    while True:
+        u = rng.random(size)
+        used = _scatter_kernel(u, n, float(centre[0]), float(centre[1]), float(half), cfg.d1 + cfg.d2,
+                               50 * n, SCATTER_RELAXATIONS, out)
+        if used >= 0:
+            break
+        bg.state = state  # the block ran out: again, with room for every draw up to the grid fallback
+        size = 2 * 50 * n * (SCATTER_RELAXATIONS + 1) + n
+    if used >= _GRID_FLAG:  # the grid fallback
+        used -= _GRID_FLAG
+        out[:, :2] = _grid(n, centre, half)
+    out[:, 2] = cfg.v0
+    out[:, 3] = -math.pi + (math.pi - -math.pi) * u[used:used + n]
+    bg.state = state
+    bg.advance(used + n)
+    if state["has_uint32"] or state["uinteger"]:  # advance() cleared the buffered 32-bit half: put it back
+        after = bg.state
+        after["has_uint32"], after["uinteger"] = state["has_uint32"], state["uinteger"]
+        bg.state = after
+    return out
+
+
+#: Added to :func:`_scatter_kernel`'s count of used uniforms when it ends in the grid fallback.
+_GRID_FLAG = 1 << 40
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _scatter_kernel(u, n, cx, cy, half, sep, per_relax, relaxations, pos):
+    """:func:`_scattered_reference`'s rejection loop on the uniforms ``u`` (its draws, in order): fills ``pos``
+    (n, 2) and returns how many uniforms the positions used (plus :data:`_GRID_FLAG` where the positions are
+    the grid's), or -1 if ``u`` is too short for them and the n headings after them.  ``pos``: the
+    start array (n, 4) whose first two columns it fills."""
+    lo, width = -half, half - -half
+    placed, attempt, used = 0, 0, 0
+    while placed < n:
+        if used + 2 + n > u.shape[0]:
+            return -1
+        px = cx + (lo + width * u[used])
+        py = cy + (lo + width * u[used + 1])
+        used += 2
+        ok = True
+        for k in range(placed):
+            if not math.hypot(pos[k, 0] - px, pos[k, 1] - py) >= sep:
+                ok = False
+                break
+        if ok:
+            pos[placed, 0], pos[placed, 1] = px, py
+            placed += 1
+        attempt += 1
+        if attempt % per_relax == 0:
+            if attempt // per_relax > relaxations:
+                return used + _GRID_FLAG if used + n <= u.shape[0] else -1
+            sep *= 0.9
+    return used
+
+
+def _scattered_reference(rng: np.random.Generator, n: int, centre: FloatArray, half: float,
+                         cfg: FormationConfig) -> FloatArray:
+    """Random starts at least d1 + d2 apart (rejection sampling, relaxed if crowded); the numpy reference
+    of :func:`_scattered`.
 
     The spacing shrinks by 0.9 after every 50 n failed draws, at most SCATTER_RELAXATIONS
     times; then the UAVs go on a regular grid over the box (deterministic), so this always ends.

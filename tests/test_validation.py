@@ -246,6 +246,42 @@ def test_scattered_start_always_terminates():
     assert SCATTER_RELAXATIONS == 20
 
 
+@pytest.mark.parametrize(("n", "half"), [(8, 300.0), (8, 30.0), (8, 12.0), (8, 1.0), (1, 5.0), (3, 2.0), (20, 40.0),
+                                       (64, 80.0)])
+def test_fast_scattered_draws_what_the_numpy_reference_draws(n, half):
+    """The block-drawn, compiled _scattered equals the per-draw numpy reference for many seeds (roomy,
+    crowded with relaxations, and the grid fallback), and leaves the generator where the reference does
+    (its buffered 32-bit half included: the next draws of either kind agree)."""
+    from formation_env.scenario import _grid
+    from formation_env.scenario import _scattered_reference as numpy_reference
+
+    cfg = FormationConfig()
+    relaxed = grid = 0
+    for seed in range(40):
+        r1, r2 = np.random.default_rng(seed), np.random.default_rng(seed)
+        if seed % 2:  # a level draw before the start leaves half a 64-bit output buffered
+            r1.integers(16), r2.integers(16)
+        centre = np.array([100.0 * seed, -3.0])
+        ref, new = numpy_reference(r1, n, centre, half, cfg), _scattered(r2, n, centre, half, cfg)
+        np.testing.assert_array_equal(new, ref)
+        assert r1.bit_generator.state == r2.bit_generator.state
+        assert r1.integers(1 << 40, size=3).tolist() == r2.integers(1 << 40, size=3).tolist()
+        assert r1.random() == r2.random()
+        if np.array_equal(ref[:, :2], _grid(n, centre, half)):
+            grid += 1
+        elif n > 1:
+            d = np.hypot(*(ref[:, None, :2] - ref[None, :, :2]).transpose(2, 0, 1))
+            relaxed += d[~np.eye(n, dtype=bool)].min() < cfg.d1 + cfg.d2
+    if half <= 2.0 and n > 1:
+        assert grid > 0
+    if (n, half) in ((8, 30.0), (20, 40.0)):
+        assert relaxed > 0 and grid == 0
+    # Another bit generator draws as the reference does.
+    a = _scattered(np.random.Generator(np.random.MT19937(1)), n, np.zeros(2), half, cfg)
+    np.testing.assert_array_equal(a, numpy_reference(np.random.Generator(np.random.MT19937(1)), n, np.zeros(2),
+                                                     half, cfg))
+
+
 # ---------------------------------------------------------------------------
 # Hypothesis fuzz
 # ---------------------------------------------------------------------------

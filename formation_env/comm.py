@@ -180,6 +180,17 @@ def _rank_order(dist, m, order):
     return m
 
 
+@nb.njit(cache=True, inline="always")
+def _loss_pass(key, s, pair_c, thr, ok):
+    """``ok[j * N + i]``: whether the message ``j -> i`` sent at ``s`` survives the loss, for every
+    ordered pair at once (:func:`loss_uniform` ``>= loss`` as ``draw >> 11 >= thr``: the uniform is
+    that 53-bit integer times 2^-53, exactly; a branch-free loop LLVM vectorizes).  ``pair_c``:
+    the hash counter's sender and receiver part, ``j C_S + i C_R``."""
+    ct = np.uint64(s) * _C_T
+    for q in range(pair_c.shape[0]):
+        ok[q] = (_mix(key ^ _mix(ct + pair_c[q])) >> _S11) >= thr
+
+
 @nb.njit(cache=True, error_model="numpy")
 def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
     """One communication step of the envs whose mode is not 0 (2: a new episode, inboxes emptied,
@@ -193,12 +204,18 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
     loss, delay, H = p[_P_LOSS], int(p[_P_DELAY]), int(p[_P_H])
     inv_L, inv_v, inv_H, plim, vlim = 1.0 / p[_P_L], 1.0 / p[_P_V], 1.0 / H, lim[0], lim[1]
     o_nb, n_nb, z_nb, o_a, n_a = lay[0], lay[1], lay[2], lay[3], lay[4]
-    cand = np.empty(max(N, 1), np.int64)
-    dist = np.empty(max(N, 1))
-    slot = np.empty(max(N, 1), np.int64)
-    order = np.empty(max(N, 1), np.int64)
-    cs = np.empty(max(N, 1))
-    sns = np.empty(max(N, 1))
+    n1 = max(N, 1)
+    cand, dist, order = np.empty(n1, np.int64), np.empty(n1), np.empty(n1, np.int64)
+    ddx, ddy, dvx, dvy, age = np.empty(n1), np.empty(n1), np.empty(n1), np.empty(n1), np.empty(n1)
+    cs, sns = np.empty(n1), np.empty(n1)
+    # The loss: the draws' threshold (u >= loss iff its 53-bit integer >= ceil(loss 2^53), exactly) and
+    # the counter's constant part per (sender j, receiver i), at j * N + i.
+    thr = np.uint64(min(math.ceil(loss * 2.0 ** 53), 2 ** 53))
+    pair_c = np.empty(N * N, np.uint64)
+    for j in range(N):
+        for i in range(N):
+            pair_c[j * N + i] = np.uint64(j) * _C_S + np.uint64(i) * _C_R
+    ok = np.ones(N * N, np.bool_)
     for b in range(states.shape[0]):
         if mode[b] == 0:
             continue
@@ -219,39 +236,39 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
         s = tb - delay
         if s >= 0:  # deliver the messages sent at s, due now; each pair's range once (it is symmetric)
             due = ring[s & R1]
+            if loss > 0.0:
+                _loss_pass(key[b], s, pair_c, thr, ok)
             for i in range(N):
                 for j in range(i + 1, N):
-                    if _in_range(due, i, j, rng2):
-                        if loss == 0.0:
-                            ht[i, j] = ht[j, i] = s
-                        else:  # both directions' draws together (selects: a lost message is random)
-                            u_ij, u_ji = loss_uniform(key[b], s, j, i), loss_uniform(key[b], s, i, j)
-                            ht[i, j] = s if u_ij >= loss else ht[i, j]
-                            ht[j, i] = s if u_ji >= loss else ht[j, i]
+                    if _in_range(due, i, j, rng2):  # selects: a lost message is random
+                        ht[i, j] = s if ok[j * N + i] else ht[i, j]
+                        ht[j, i] = s if ok[i * N + j] else ht[j, i]
         for i in range(N):
-            px, py, vx, vy, c, sn = x[i, 0], x[i, 1], now[i, 2], now[i, 3], cs[i], sns[i]
+            px, py, vx, vy = x[i, 0], x[i, 1], now[i, 2], now[i, 3]
             m = 0
-            for j in range(N):
+            for j in range(N):  # the candidates: each last message not yet forgotten, relative to i now
                 hs = ht[i, j]
                 if hs >= 0 and tb - hs <= H:
-                    q = hs & R1
-                    cand[m], slot[m] = j, q
-                    dist[m] = (ring[q, j, 0] - px) ** 2 + (ring[q, j, 1] - py) ** 2
+                    msg = ring[hs & R1, j]
+                    cand[m] = j
+                    ddx[m], ddy[m] = msg[0] - px, msg[1] - py
+                    dvx[m], dvy[m] = msg[2] - vx, msg[3] - vy
+                    age[m] = (tb - hs) * inv_H
+                    dist[m] = ddx[m] ** 2 + ddy[m] ** 2
                     m += 1
             ob = obs[b, i]
+            c, sn = cs[i], sns[i]
             kept = _rank_order(dist, m, order) if m <= n_nb else nearest_first(dist, m, n_nb, order)
             for k in range(kept):
                 a = order[k]
-                o, j, q = o_nb + z_nb * k, cand[a], slot[a]
-                ddx, ddy = ring[q, j, 0] - px, ring[q, j, 1] - py
-                dvx, dvy = ring[q, j, 2] - vx, ring[q, j, 3] - vy
-                ob[o] = clip((c * ddx + sn * ddy) * inv_L, -plim, plim)
-                ob[o + 1] = clip((c * ddy - sn * ddx) * inv_L, -plim, plim)
-                ob[o + 2] = clip((c * dvx + sn * dvy) * inv_v, -vlim, vlim)
-                ob[o + 3] = clip((c * dvy - sn * dvx) * inv_v, -vlim, vlim)
+                o = o_nb + z_nb * k
+                ob[o] = clip((c * ddx[a] + sn * ddy[a]) * inv_L, -plim, plim)
+                ob[o + 1] = clip((c * ddy[a] - sn * ddx[a]) * inv_L, -plim, plim)
+                ob[o + 2] = clip((c * dvx[a] + sn * dvy[a]) * inv_v, -vlim, vlim)
+                ob[o + 3] = clip((c * dvy[a] - sn * dvx[a]) * inv_v, -vlim, vlim)
                 ob[o + 4] = 1.0
                 if k < n_a:
-                    ob[o_a + k] = (tb - ht[i, j]) * inv_H
+                    ob[o_a + k] = age[a]
             for o in range(o_nb + z_nb * kept, o_nb + z_nb * n_nb):  # the empty slots (loops: no slice views)
                 ob[o] = 0.0
             for o in range(o_a + min(kept, n_a), o_a + n_a):

@@ -34,6 +34,9 @@ from typing import Any
 
 import numba as nb
 import numpy as np
+from llvmlite import ir
+from numba.core import cgutils, types
+from numba.extending import intrinsic
 from numpy.typing import NDArray
 
 from .config import FormationConfig
@@ -50,6 +53,7 @@ COMM_PRESETS: dict[str, dict[str, Any]] = {
     "delayed": {"comm_delay": 2},
     "lossy": {"comm_loss": 0.2},
 }
+_AHEAD = 4  # comm_kernel prefetches the lines of the env this many ahead
 _NEVER = -1  # inbox send step of a UAV never heard from
 #: The config keys of this module.
 COMM_KEYS = frozenset({"comm_range", "comm_delay", "comm_loss"})
@@ -191,6 +195,21 @@ def _loss_pass(key, s, pair_c, thr, ok):
         ok[q] = (_mix(key ^ _mix(ct + pair_c[q])) >> _S11) >= thr
 
 
+@intrinsic
+def _prefetch(typingctx, arr, i, j):
+    """A hint: fetch the cache line of ``arr[i, j]`` (a 2-d C array) for writing (no effect on results)."""
+    def codegen(context, builder, sig, args):
+        ary = context.make_array(sig.args[0])(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, sig.args[0], ary, [args[1], args[2]], wraparound=False)
+        i8p = builder.bitcast(ptr, ir.IntType(8).as_pointer())
+        i32 = ir.IntType(32)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p.type, i32, i32, i32]),
+                                            "llvm.prefetch.p0i8")
+        builder.call(fn, [i8p, ir.Constant(i32, 1), ir.Constant(i32, 3), ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+    return types.void(arr, i, j), codegen
+
+
 @nb.njit(cache=True, error_model="numpy")
 def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
     """One communication step of the envs whose mode is not 0 (2: a new episode, inboxes emptied,
@@ -219,6 +238,16 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
     for b in range(states.shape[0]):
         if mode[b] == 0:
             continue
+        bp = b + _AHEAD  # the lines a later env will touch: its ring's slots now and one and two steps ago
+        if bp < states.shape[0]:  # (4 kB apart per env: no hardware prefetcher follows) and its obs slots
+            for q in range(3):
+                rq = sent[bp, (t[bp] - q) & R1]
+                for j in range(0, N, 2):
+                    _prefetch(rq, j, 0)
+            for i in range(N):
+                for o in range(o_nb, o_a + n_a, 16):
+                    _prefetch(obs[bp], i, o)
+                _prefetch(obs[bp], i, o_a + n_a - 1)
         tb, x, ring, ht = t[b], states[b], sent[b], heard_t[b]
         now = ring[tb & R1]
         for j in range(N):

@@ -185,6 +185,18 @@ def _rank_order(dist, m, order):
 
 
 @nb.njit(cache=True, inline="always")
+def _rank_order8(dist, m, order):
+    """:func:`_rank_order` for ``m <= 8`` (``dist`` of length >= 8): each rank counted over all 8 entries,
+    those from m on masked out, a loop of constant length that LLVM unrolls and vectorizes."""
+    for a in range(m):
+        da, r = dist[a], 0
+        for e in range(8):
+            r += (e < m) & ((dist[e] < da) | ((dist[e] == da) & (e < a)))
+        order[r] = a
+    return m
+
+
+@nb.njit(cache=True, inline="always")
 def _loss_pass(key, s, pair_c, thr, ok):
     """``ok[j * N + i]``: whether the message ``j -> i`` sent at ``s`` survives the loss, for every
     ordered pair at once (:func:`loss_uniform` ``>= loss`` as ``draw >> 11 >= thr``: the uniform is
@@ -287,7 +299,12 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
                     m += 1
             ob = obs[b, i]
             c, sn = cs[i], sns[i]
-            kept = _rank_order(dist, m, order) if m <= n_nb else nearest_first(dist, m, n_nb, order)
+            if m > n_nb:
+                kept = nearest_first(dist, m, n_nb, order)
+            elif m <= 8:
+                kept = _rank_order8(dist, m, order)
+            else:
+                kept = _rank_order(dist, m, order)
             for k in range(kept):
                 a = order[k]
                 o = o_nb + z_nb * k

@@ -53,6 +53,7 @@ COMM_PRESETS: dict[str, dict[str, Any]] = {
     "delayed": {"comm_delay": 2},
     "lossy": {"comm_loss": 0.2},
 }
+_MIX_ROWS = 64  # comm_kernel's cache of the loss hash's counter mixes by send step (a power of 2)
 _AHEAD = 4  # comm_kernel prefetches the lines of the env this many ahead
 _NEVER = -1  # inbox send step of a UAV never heard from
 #: The config keys of this module.
@@ -197,14 +198,22 @@ def _rank_order8(dist, m, order):
 
 
 @nb.njit(cache=True, inline="always")
-def _loss_pass(key, s, pair_c, thr, ok):
-    """``ok[j * N + i]``: whether the message ``j -> i`` sent at ``s`` survives the loss, for every
-    ordered pair at once (:func:`loss_uniform` ``>= loss`` as ``draw >> 11 >= thr``: the uniform is
-    that 53-bit integer times 2^-53, exactly; a branch-free loop LLVM vectorizes).  ``pair_c``:
-    the hash counter's sender and receiver part, ``j C_S + i C_R``."""
+def _counter_mix(s, pair_c, row):
+    """``row[j * N + i]``: the inner half of :func:`loss_uniform`'s hash, ``_mix(counter)``, of the
+    message ``j -> i`` sent at ``s`` (no key in it: shared by every env at that step).  ``pair_c``:
+    the counter's sender and receiver part, ``j C_S + i C_R``."""
     ct = np.uint64(s) * _C_T
     for q in range(pair_c.shape[0]):
-        ok[q] = (_mix(key ^ _mix(ct + pair_c[q])) >> _S11) >= thr
+        row[q] = _mix(ct + pair_c[q])
+
+
+@nb.njit(cache=True, inline="always")
+def _loss_pass(key, row, thr, ok):
+    """``ok[j * N + i]``: whether the message ``j -> i`` survives the loss, for every ordered pair at
+    once, from its :func:`_counter_mix` ``row`` (:func:`loss_uniform` ``>= loss`` as ``draw >> 11 >= thr``:
+    the uniform is that 53-bit integer times 2^-53, exactly; a branch-free loop LLVM vectorizes)."""
+    for q in range(row.shape[0]):
+        ok[q] = (_mix(key ^ row[q]) >> _S11) >= thr
 
 
 @intrinsic
@@ -247,6 +256,9 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
         for i in range(N):
             pair_c[j * N + i] = np.uint64(j) * _C_S + np.uint64(i) * _C_R
     ok = np.ones(N * N, np.bool_)
+    # The counters' mixes by send step, computed once per step met in this call (most envs share a few).
+    mixed = np.empty((_MIX_ROWS if loss > 0.0 else 1, N * N), np.uint64)
+    mixed_s = np.full(mixed.shape[0], -1, np.int64)
     for b in range(states.shape[0]):
         if mode[b] == 0:
             continue
@@ -278,7 +290,11 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
         if s >= 0:  # deliver the messages sent at s, due now; each pair's range once (it is symmetric)
             due = ring[s & R1]
             if loss > 0.0:
-                _loss_pass(key[b], s, pair_c, thr, ok)
+                w = s & (_MIX_ROWS - 1)
+                if mixed_s[w] != s:
+                    _counter_mix(s, pair_c, mixed[w])
+                    mixed_s[w] = s
+                _loss_pass(key[b], mixed[w], thr, ok)
             for i in range(N):
                 for j in range(i + 1, N):
                     if _in_range(due, i, j, rng2):  # selects: a lost message is random

@@ -197,6 +197,13 @@ def _rank_order8(dist, m, order):
     return m
 
 
+@nb.njit(cache=True)
+def _loss_threshold(loss):
+    """The integer ``thr`` with ``loss_uniform(...) >= loss`` iff its 53-bit draw ``>= thr``: the uniform is
+    that integer times 2^-53 exactly, so the test is ``draw >= ceil(loss 2^53)`` (a product that is exact)."""
+    return np.uint64(min(math.ceil(loss * 2.0 ** 53), 2 ** 53))
+
+
 @nb.njit(cache=True, inline="always")
 def _counter_mix(s, pair_c, row):
     """``row[j * N + i]``: the inner half of :func:`loss_uniform`'s hash, ``_mix(counter)``, of the
@@ -250,7 +257,7 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
     cs, sns = np.empty(n1), np.empty(n1)
     # The loss: the draws' threshold (u >= loss iff its 53-bit integer >= ceil(loss 2^53), exactly) and
     # the counter's constant part per (sender j, receiver i), at j * N + i.
-    thr = np.uint64(min(math.ceil(loss * 2.0 ** 53), 2 ** 53))
+    thr = _loss_threshold(loss)
     pair_c = np.empty(N * N, np.uint64)
     for j in range(N):
         for i in range(N):

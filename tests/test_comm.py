@@ -62,6 +62,20 @@ def test_loss_draws_equal_their_numpy_reference_and_look_uniform() -> None:
     assert not np.array_equal(comm.loss_uniform_reference(key, 3, s, r), comm.loss_uniform_reference(key, 3, r, s))
 
 
+def test_loss_pass_decides_as_loss_uniform() -> None:
+    """The kernel's loss decisions (integer threshold on the 53-bit draw, the counter's mix shared)
+    are ``loss_uniform(key, t, sender, receiver) >= loss``, also at losses equal to a draw."""
+    N, key = 8, np.uint64(0xDEAD_BEEF_0BAD_F00D)
+    pair_c = np.array([np.uint64(j) * comm._C_S + np.uint64(i) * comm._C_R for j in range(N) for i in range(N)])
+    for t in (0, 5, 12345):
+        u = np.array([loss_uniform(key, t, j, i) for j in range(N) for i in range(N)])
+        row, ok = np.empty(N * N, np.uint64), np.empty(N * N, bool)
+        comm._counter_mix(t, pair_c, row)
+        for loss in (0.2, 0.5, 1.0, float(u[3]), float(np.nextafter(u[3], 1.0)), float(u.min()), float(u.max())):
+            comm._loss_pass(key, row, comm._loss_threshold(loss), ok)
+            assert np.array_equal(ok, u >= loss), (t, loss)
+
+
 # --------------------------------------------------------------------------- the compiled step
 
 
@@ -342,6 +356,9 @@ def test_rank_order_equals_nearest_first_with_ties() -> None:
             want, got = np.zeros(max(m, 1), np.int64), np.zeros(max(m, 1), np.int64)
             assert nearest_first(dist, m, m, want) == _rank_order(dist, m, got) == m
             assert np.array_equal(got[:m], want[:m]) and np.array_equal(got[:m], np.argsort(dist, kind="stable"))
+            padded = np.concatenate([dist, rng.uniform(-1, 5, 8 - m)])  # what lies past m is ignored
+            got8 = np.zeros(8, np.int64)
+            assert comm._rank_order8(padded, m, got8) == m and np.array_equal(got8[:m], want[:m])
 
 
 def test_age_margin_is_a_softer_tier_than_the_separation() -> None:

@@ -252,7 +252,8 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
     inv_L, inv_v, inv_H, plim, vlim = 1.0 / p[_P_L], 1.0 / p[_P_V], 1.0 / H, lim[0], lim[1]
     o_nb, n_nb, z_nb, o_a, n_a = lay[0], lay[1], lay[2], lay[3], lay[4]
     n1 = max(N, 1)
-    cand, dist, order = np.empty(n1, np.int64), np.empty(n1), np.empty(n1, np.int64)
+    cand, order = np.empty(n1, np.int64), np.empty(n1, np.int64)
+    dist = np.zeros(max(N, 8))  # _rank_order8 reads 8 entries
     ddx, ddy, dvx, dvy, age = np.empty(n1), np.empty(n1), np.empty(n1), np.empty(n1), np.empty(n1)
     cs, sns = np.empty(n1), np.empty(n1)
     # The loss: the draws' threshold (u >= loss iff its 53-bit integer >= ceil(loss 2^53), exactly) and

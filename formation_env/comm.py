@@ -34,6 +34,9 @@ from typing import Any
 
 import numba as nb
 import numpy as np
+from llvmlite import ir
+from numba.core import cgutils, types
+from numba.extending import intrinsic
 from numpy.typing import NDArray
 
 from .config import FormationConfig
@@ -50,6 +53,8 @@ COMM_PRESETS: dict[str, dict[str, Any]] = {
     "delayed": {"comm_delay": 2},
     "lossy": {"comm_loss": 0.2},
 }
+_MIX_ROWS = 64  # comm_kernel's cache of the loss hash's counter mixes by send step (a power of 2)
+_AHEAD = 4  # comm_kernel prefetches the lines of the env this many ahead
 _NEVER = -1  # inbox send step of a UAV never heard from
 #: The config keys of this module.
 COMM_KEYS = frozenset({"comm_range", "comm_delay", "comm_loss"})
@@ -180,6 +185,59 @@ def _rank_order(dist, m, order):
     return m
 
 
+@nb.njit(cache=True, inline="always")
+def _rank_order8(dist, m, order):
+    """:func:`_rank_order` for ``m <= 8`` (``dist`` of length >= 8): each rank counted over all 8 entries,
+    those from m on masked out, a loop of constant length that LLVM unrolls and vectorizes."""
+    for a in range(m):
+        da, r = dist[a], 0
+        for e in range(8):
+            r += (e < m) & ((dist[e] < da) | ((dist[e] == da) & (e < a)))
+        order[r] = a
+    return m
+
+
+@nb.njit(cache=True)
+def _loss_threshold(loss):
+    """The integer ``thr`` with ``loss_uniform(...) >= loss`` iff its 53-bit draw ``>= thr``: the uniform is
+    that integer times 2^-53 exactly, so the test is ``draw >= ceil(loss 2^53)`` (a product that is exact)."""
+    return np.uint64(min(math.ceil(loss * 2.0 ** 53), 2 ** 53))
+
+
+@nb.njit(cache=True, inline="always")
+def _counter_mix(s, pair_c, row):
+    """``row[j * N + i]``: the inner half of :func:`loss_uniform`'s hash, ``_mix(counter)``, of the
+    message ``j -> i`` sent at ``s`` (no key in it: shared by every env at that step).  ``pair_c``:
+    the counter's sender and receiver part, ``j C_S + i C_R``."""
+    ct = np.uint64(s) * _C_T
+    for q in range(pair_c.shape[0]):
+        row[q] = _mix(ct + pair_c[q])
+
+
+@nb.njit(cache=True, inline="always")
+def _loss_pass(key, row, thr, ok):
+    """``ok[j * N + i]``: whether the message ``j -> i`` survives the loss, for every ordered pair at
+    once, from its :func:`_counter_mix` ``row`` (:func:`loss_uniform` ``>= loss`` as ``draw >> 11 >= thr``:
+    the uniform is that 53-bit integer times 2^-53, exactly; a branch-free loop LLVM vectorizes)."""
+    for q in range(row.shape[0]):
+        ok[q] = (_mix(key ^ row[q]) >> _S11) >= thr
+
+
+@intrinsic
+def _prefetch(typingctx, arr, i, j):
+    """A hint: fetch the cache line of ``arr[i, j]`` (a 2-d C array) for writing (no effect on results)."""
+    def codegen(context, builder, sig, args):
+        ary = context.make_array(sig.args[0])(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, sig.args[0], ary, [args[1], args[2]], wraparound=False)
+        i8p = builder.bitcast(ptr, ir.IntType(8).as_pointer())
+        i32 = ir.IntType(32)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p.type, i32, i32, i32]),
+                                            "llvm.prefetch.p0i8")
+        builder.call(fn, [i8p, ir.Constant(i32, 1), ir.Constant(i32, 3), ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+    return types.void(arr, i, j), codegen
+
+
 @nb.njit(cache=True, error_model="numpy")
 def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
     """One communication step of the envs whose mode is not 0 (2: a new episode, inboxes emptied,
@@ -193,15 +251,35 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
     loss, delay, H = p[_P_LOSS], int(p[_P_DELAY]), int(p[_P_H])
     inv_L, inv_v, inv_H, plim, vlim = 1.0 / p[_P_L], 1.0 / p[_P_V], 1.0 / H, lim[0], lim[1]
     o_nb, n_nb, z_nb, o_a, n_a = lay[0], lay[1], lay[2], lay[3], lay[4]
-    cand = np.empty(max(N, 1), np.int64)
-    dist = np.empty(max(N, 1))
-    slot = np.empty(max(N, 1), np.int64)
-    order = np.empty(max(N, 1), np.int64)
-    cs = np.empty(max(N, 1))
-    sns = np.empty(max(N, 1))
+    n1 = max(N, 1)
+    cand, order = np.empty(n1, np.int64), np.empty(n1, np.int64)
+    dist = np.zeros(max(N, 8))  # _rank_order8 reads 8 entries
+    ddx, ddy, dvx, dvy, age = np.empty(n1), np.empty(n1), np.empty(n1), np.empty(n1), np.empty(n1)
+    cs, sns = np.empty(n1), np.empty(n1)
+    # The loss: the draws' threshold (u >= loss iff its 53-bit integer >= ceil(loss 2^53), exactly) and
+    # the counter's constant part per (sender j, receiver i), at j * N + i.
+    thr = _loss_threshold(loss)
+    pair_c = np.empty(N * N, np.uint64)
+    for j in range(N):
+        for i in range(N):
+            pair_c[j * N + i] = np.uint64(j) * _C_S + np.uint64(i) * _C_R
+    ok = np.ones(N * N, np.bool_)
+    # The counters' mixes by send step, computed once per step met in this call (most envs share a few).
+    mixed = np.empty((_MIX_ROWS if loss > 0.0 else 1, N * N), np.uint64)
+    mixed_s = np.full(mixed.shape[0], -1, np.int64)
     for b in range(states.shape[0]):
         if mode[b] == 0:
             continue
+        bp = b + _AHEAD  # the lines a later env will touch: its ring's slots now and one and two steps ago
+        if bp < states.shape[0]:  # (4 kB apart per env: no hardware prefetcher follows) and its obs slots
+            for q in range(3):
+                rq = sent[bp, (t[bp] - q) & R1]
+                for j in range(0, N, 2):
+                    _prefetch(rq, j, 0)
+            for i in range(N):
+                for o in range(o_nb, o_a + n_a, 16):
+                    _prefetch(obs[bp], i, o)
+                _prefetch(obs[bp], i, o_a + n_a - 1)
         tb, x, ring, ht = t[b], states[b], sent[b], heard_t[b]
         now = ring[tb & R1]
         for j in range(N):
@@ -219,39 +297,48 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
         s = tb - delay
         if s >= 0:  # deliver the messages sent at s, due now; each pair's range once (it is symmetric)
             due = ring[s & R1]
+            if loss > 0.0:
+                w = s & (_MIX_ROWS - 1)
+                if mixed_s[w] != s:
+                    _counter_mix(s, pair_c, mixed[w])
+                    mixed_s[w] = s
+                _loss_pass(key[b], mixed[w], thr, ok)
             for i in range(N):
                 for j in range(i + 1, N):
-                    if _in_range(due, i, j, rng2):
-                        if loss == 0.0:
-                            ht[i, j] = ht[j, i] = s
-                        else:  # both directions' draws together (selects: a lost message is random)
-                            u_ij, u_ji = loss_uniform(key[b], s, j, i), loss_uniform(key[b], s, i, j)
-                            ht[i, j] = s if u_ij >= loss else ht[i, j]
-                            ht[j, i] = s if u_ji >= loss else ht[j, i]
+                    if _in_range(due, i, j, rng2):  # selects: a lost message is random
+                        ht[i, j] = s if ok[j * N + i] else ht[i, j]
+                        ht[j, i] = s if ok[i * N + j] else ht[j, i]
         for i in range(N):
-            px, py, vx, vy, c, sn = x[i, 0], x[i, 1], now[i, 2], now[i, 3], cs[i], sns[i]
+            px, py, vx, vy = x[i, 0], x[i, 1], now[i, 2], now[i, 3]
             m = 0
-            for j in range(N):
+            for j in range(N):  # the candidates: each last message not yet forgotten, relative to i now
                 hs = ht[i, j]
                 if hs >= 0 and tb - hs <= H:
-                    q = hs & R1
-                    cand[m], slot[m] = j, q
-                    dist[m] = (ring[q, j, 0] - px) ** 2 + (ring[q, j, 1] - py) ** 2
+                    msg = ring[hs & R1, j]
+                    cand[m] = j
+                    ddx[m], ddy[m] = msg[0] - px, msg[1] - py
+                    dvx[m], dvy[m] = msg[2] - vx, msg[3] - vy
+                    age[m] = (tb - hs) * inv_H
+                    dist[m] = ddx[m] ** 2 + ddy[m] ** 2
                     m += 1
             ob = obs[b, i]
-            kept = _rank_order(dist, m, order) if m <= n_nb else nearest_first(dist, m, n_nb, order)
+            c, sn = cs[i], sns[i]
+            if m > n_nb:
+                kept = nearest_first(dist, m, n_nb, order)
+            elif m <= 8:
+                kept = _rank_order8(dist, m, order)
+            else:
+                kept = _rank_order(dist, m, order)
             for k in range(kept):
                 a = order[k]
-                o, j, q = o_nb + z_nb * k, cand[a], slot[a]
-                ddx, ddy = ring[q, j, 0] - px, ring[q, j, 1] - py
-                dvx, dvy = ring[q, j, 2] - vx, ring[q, j, 3] - vy
-                ob[o] = clip((c * ddx + sn * ddy) * inv_L, -plim, plim)
-                ob[o + 1] = clip((c * ddy - sn * ddx) * inv_L, -plim, plim)
-                ob[o + 2] = clip((c * dvx + sn * dvy) * inv_v, -vlim, vlim)
-                ob[o + 3] = clip((c * dvy - sn * dvx) * inv_v, -vlim, vlim)
+                o = o_nb + z_nb * k
+                ob[o] = clip((c * ddx[a] + sn * ddy[a]) * inv_L, -plim, plim)
+                ob[o + 1] = clip((c * ddy[a] - sn * ddx[a]) * inv_L, -plim, plim)
+                ob[o + 2] = clip((c * dvx[a] + sn * dvy[a]) * inv_v, -vlim, vlim)
+                ob[o + 3] = clip((c * dvy[a] - sn * dvx[a]) * inv_v, -vlim, vlim)
                 ob[o + 4] = 1.0
                 if k < n_a:
-                    ob[o_a + k] = (tb - ht[i, j]) * inv_H
+                    ob[o_a + k] = age[a]
             for o in range(o_nb + z_nb * kept, o_nb + z_nb * n_nb):  # the empty slots (loops: no slice views)
                 ob[o] = 0.0
             for o in range(o_a + min(kept, n_a), o_a + n_a):

@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from formation_env import FormationEnv
+from formation_env.families import family_names
 
 from .cli import setting
 from .learned import stack_observations
@@ -58,8 +59,8 @@ class ImitationSettings:
     learning_rate: float = setting(1e-3, "Adam learning rate, cosine-annealed to 0 over each fit",
                                    flag="--imitation-lr")
     holdout: int = setting(20_000, "agent-steps held out to report the validation loss", flag="--imitation-holdout")
-    layouts: int | None = setting(1000, "random scenario: draw the layouts from seeds 0..K-1 (the env's default "
-                                  "pool has 16)", flag="--imitation-layouts", metavar="K")
+    layouts: int | None = setting(1000, "a family scenario (random, broad, ...): draw the layouts from seeds "
+                                  "0..K-1 (the env's default pool has 16)", flag="--imitation-layouts", metavar="K")
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "team_sizes", tuple(int(n) for n in self.team_sizes))
@@ -82,7 +83,7 @@ Learner = Callable[[F32], F32]  # (N, D) observations -> (N, 2) scaled actions
 def make_env(s: ImitationSettings, num_uavs: int, env_kwargs: Mapping[str, Any] | None = None) -> FormationEnv:
     """An env of the imitation's scenario; ``env_kwargs`` (the training's: weights, ...) apply too."""
     kw = {k: v for k, v in (env_kwargs or {}).items() if k != "num_uavs"}
-    if s.scenario == "random" and s.layouts is not None:
+    if isinstance(s.scenario, str) and s.scenario in family_names() and s.layouts is not None:
         kw.setdefault("random_pool", range(s.layouts))  # the training's own pool wins
     return FormationEnv(s.scenario, num_uavs=num_uavs, **kw)
 

@@ -11,7 +11,7 @@ import gymnasium
 import torch
 
 from baselines.encoders import SlotEncoder
-from baselines.imitation import ImitationSettings, collect, fit, learner_of, mean_action
+from baselines.imitation import ImitationSettings, collect, fit, learner_of, make_env, mean_action
 from formation_env import FormationEnv
 from formation_env.observation import NEIGHBOUR_BLOCK, block_offsets, observation_bounds
 
@@ -75,6 +75,12 @@ def test_settings_name_the_bad_field():
         ImitationSettings(team_sizes=())
     with pytest.raises(ValueError, match="noise"):
         ImitationSettings(noise=float("nan"))
+
+
+def test_every_family_scenario_draws_from_the_imitation_layouts_a_fixed_one_has_none():
+    assert make_env(ImitationSettings(scenario="broad", layouts=7), 4).scenario.random_pool == range(7)
+    assert make_env(ImitationSettings(scenario="random", layouts=5), 4).scenario.random_pool == range(5)
+    assert not make_env(ImitationSettings(scenario="paper_passage"), 4).scenario.random_pool
 
 
 def test_collect_labels_every_agent_step_with_the_teacher_and_is_seeded():

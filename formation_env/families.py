@@ -330,7 +330,9 @@ class DrawnFamily:
             member = self.members[int(rng.integers(len(self.members)))]
             try:  # an invalid draw (a bent corridor's target inside an earlier wall) is redrawn too
                 scen = draw_layout(member, rng).with_(max_cycles=self.max_cycles)
-                check_passable(scen, cfg)
+                with warnings.catch_warnings():  # a rule's warning comes with its refusal: the draw is redrawn
+                    warnings.simplefilter("ignore", UserWarning)
+                    check_passable(scen, cfg)
             except ValueError:
                 continue
             ok, refused = _flown_or_count(scen, cfg, refused, self.name, seed)

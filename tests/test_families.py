@@ -227,3 +227,18 @@ def test_a_drawn_level_whose_first_draw_is_not_a_valid_layout_is_redrawn() -> No
         draw_layout(fam.members[int(rng.integers(len(fam.members)))], rng)
     scen = get_family("drawn_bent_corridor").draw(32, FormationConfig())
     assert scen.obstacles and scen.name.startswith("drawn:bent_corridor")
+
+
+def test_a_drawn_family_does_not_warn_about_the_draws_it_refuses(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Level 2 of drawn_near_block is its third draw: the first two break a rule (check_passable's
+    warning and refusal come together) and are redrawn, so nothing reaches the user."""
+    import warnings
+
+    from formation_env import guidance
+
+    monkeypatch.setattr(guidance, "_PATHS", type(guidance._PATHS)())  # the rules run afresh, as in a new process
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scen = get_family("drawn_near_block").draw(2, FormationConfig())
+    assert scen.name == "drawn:near_block[start,d=52,bearing=-113deg,size=244x230]"
+    assert [str(w.message) for w in caught if issubclass(w.category, UserWarning)] == []

@@ -201,14 +201,13 @@ def _entry(scenario: Scenario, cfg: FormationConfig) -> tuple[FloatArray, str, s
            cfg.u_alpha_max)
     if key not in _PATHS:
         try:
-            path, note = _route(scenario, cfg)
+            path, too_long, note = _route(scenario, cfg)
             try:  # the contract's other rules: refused by check_passable, warned by reference_path
                 _check_ends(scenario, cfg)
                 _check_corridors(scenario, cfg, path)
                 layout = ""
             except ValueError as e:
                 layout = str(e)
-            too_long = _duration_message(scenario, cfg, path)
             out: tuple[FloatArray, str, str, str] | ValueError = (path, layout, too_long, note)
             if layout or too_long:
                 warnings.warn(layout or too_long, UserWarning, stacklevel=5)
@@ -220,30 +219,34 @@ def _entry(scenario: Scenario, cfg: FormationConfig) -> tuple[FloatArray, str, s
     return _PATHS[key]
 
 
-def _route(scenario: Scenario, cfg: FormationConfig) -> tuple[FloatArray, str]:
+def _route(scenario: Scenario, cfg: FormationConfig) -> tuple[FloatArray, str, str]:
     """The path keeping :func:`pass_width`; where there is none, or it is too long for ``max_cycles``
     while the path through openings down to :func:`narrow_pass_width` is not, that one, with why (for
     the flight check's message).  So a layout the wide rule accepts keeps its plan.  Raises the
-    narrow search's refusal when neither path exists."""
+    narrow search's refusal when neither path exists.  Returns the path, its duration refusal
+    (:func:`_duration_message`, '' if none) and the note."""
     try:
         path = _plan(scenario, cfg)
     except ValueError:
         path = None
-    if path is not None and not _duration_message(scenario, cfg, path):
-        return path, ""  # the usual case: no second search
+    wide_long = "" if path is None else _duration_message(scenario, cfg, path)
+    if path is not None and not wide_long:
+        return path, "", ""  # the usual case: no second search
     try:
         narrow = _plan(scenario, cfg, narrow_pass_width(cfg))
     except ValueError:
         if path is None:
             raise
-        return path, ""  # only the long route: the duration rule refuses it
-    if path is not None and _duration_message(scenario, cfg, narrow):
-        return path, ""  # both too long: refused for the route keeping pass_width, as before
+        return path, wide_long, ""  # only the long route: the duration rule refuses it
+    narrow_long = _duration_message(scenario, cfg, narrow)
+    if path is not None and narrow_long:
+        return path, wide_long, ""  # both too long: refused for the route keeping pass_width, as before
     pw = pass_width(cfg)
     why = (f"no route keeps {pw:g} m" if path is None else f"the route keeping {pw:g} m is "
            f"{ReferencePath(path).length:.0f} m long, too long for max_cycles = {scenario.max_cycles}")
-    return narrow, (f"its route passes openings narrower than {pw:g} m (2 (l1 + {PASS_MARGIN:g} m)), down to "
-                    f"{narrow_pass_width(cfg):g} m (2 l1), because {why}")
+    note = (f"its route passes openings narrower than {pw:g} m (2 (l1 + {PASS_MARGIN:g} m)), down to "
+            f"{narrow_pass_width(cfg):g} m (2 l1), because {why}")
+    return narrow, narrow_long, note
 
 
 _PATHS: OrderedDict[tuple, tuple[FloatArray, str, str, str] | ValueError] = OrderedDict()

@@ -197,6 +197,52 @@ def _rank_order8(dist, m, order):
     return m
 
 
+@nb.njit(cache=True, inline="always")
+def _swap_nearer(da, db, ka, kb):
+    """A compare-exchange of a sorting network on the keys (distance, index), in arithmetic that cannot
+    become a branch: the nearer (or as near with the lower index) first; equal distances need no swap."""
+    sw = np.int64((db < da) | ((db == da) & (kb < ka)))
+    x = (ka ^ kb) & -sw
+    return min(da, db), max(da, db), ka ^ x, kb ^ x
+
+
+@nb.njit(cache=True, inline="always")
+def _sort_order8(dist, m, order):
+    """:func:`_rank_order` for ``m <= 8`` and distances that are not NaN: the candidates, padded to 8 with
+    +inf after them, through the 19 compare-exchanges of Knuth's optimal 8-input network (in registers).
+    The keys are distinct (the index breaks ties), so its order is the one total order: nearest_first's."""
+    d0 = dist[0] if 0 < m else np.inf
+    d1 = dist[1] if 1 < m else np.inf
+    d2 = dist[2] if 2 < m else np.inf
+    d3 = dist[3] if 3 < m else np.inf
+    d4 = dist[4] if 4 < m else np.inf
+    d5 = dist[5] if 5 < m else np.inf
+    d6 = dist[6] if 6 < m else np.inf
+    d7 = dist[7] if 7 < m else np.inf
+    k0, k1, k2, k3, k4, k5, k6, k7 = 0, 1, 2, 3, 4, 5, 6, 7
+    d0, d2, k0, k2 = _swap_nearer(d0, d2, k0, k2)
+    d1, d3, k1, k3 = _swap_nearer(d1, d3, k1, k3)
+    d4, d6, k4, k6 = _swap_nearer(d4, d6, k4, k6)
+    d5, d7, k5, k7 = _swap_nearer(d5, d7, k5, k7)
+    d0, d4, k0, k4 = _swap_nearer(d0, d4, k0, k4)
+    d1, d5, k1, k5 = _swap_nearer(d1, d5, k1, k5)
+    d2, d6, k2, k6 = _swap_nearer(d2, d6, k2, k6)
+    d3, d7, k3, k7 = _swap_nearer(d3, d7, k3, k7)
+    d0, d1, k0, k1 = _swap_nearer(d0, d1, k0, k1)
+    d2, d3, k2, k3 = _swap_nearer(d2, d3, k2, k3)
+    d4, d5, k4, k5 = _swap_nearer(d4, d5, k4, k5)
+    d6, d7, k6, k7 = _swap_nearer(d6, d7, k6, k7)
+    d2, d4, k2, k4 = _swap_nearer(d2, d4, k2, k4)
+    d3, d5, k3, k5 = _swap_nearer(d3, d5, k3, k5)
+    d1, d4, k1, k4 = _swap_nearer(d1, d4, k1, k4)
+    d3, d6, k3, k6 = _swap_nearer(d3, d6, k3, k6)
+    d1, d2, k1, k2 = _swap_nearer(d1, d2, k1, k2)
+    d3, d4, k3, k4 = _swap_nearer(d3, d4, k3, k4)
+    d5, d6, k5, k6 = _swap_nearer(d5, d6, k5, k6)
+    order[0], order[1], order[2], order[3], order[4], order[5], order[6], order[7] = k0, k1, k2, k3, k4, k5, k6, k7
+    return m
+
+
 @nb.njit(cache=True)
 def _loss_threshold(loss):
     """The integer ``thr`` with ``loss_uniform(...) >= loss`` iff its 53-bit draw ``>= thr``: the uniform is
@@ -252,7 +298,7 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
     inv_L, inv_v, inv_H, plim, vlim = 1.0 / p[_P_L], 1.0 / p[_P_V], 1.0 / H, lim[0], lim[1]
     o_nb, n_nb, z_nb, o_a, n_a = lay[0], lay[1], lay[2], lay[3], lay[4]
     n1 = max(N, 1)
-    cand, order = np.empty(n1, np.int64), np.empty(n1, np.int64)
+    cand, order = np.empty(n1, np.int64), np.empty(max(N, 8), np.int64)  # _sort_order8 writes 8
     dist = np.zeros(max(N, 8))  # _rank_order8 reads 8 entries
     ddx, ddy, dvx, dvy, age = np.empty(n1), np.empty(n1), np.empty(n1), np.empty(n1), np.empty(n1)
     cs, sns = np.empty(n1), np.empty(n1)
@@ -280,6 +326,12 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
                 for o in range(o_nb, o_a + n_a, 16):
                     _prefetch(obs[bp], i, o)
                 _prefetch(obs[bp], i, o_a + n_a - 1)
+            if rng2 < np.inf:  # out of range, a message keeps up to max_age steps: the line of each one in use
+                tp, hp, rp = t[bp], heard_t[bp], sent[bp]
+                for i in range(N):
+                    for j in range(N):
+                        hs = hp[i, j]
+                        _prefetch(rp[(hs if (hs >= 0) & (tp - hs <= H) else tp) & R1], j, 0)
         tb, x, ring, ht = t[b], states[b], sent[b], heard_t[b]
         now = ring[tb & R1]
         for j in range(N):
@@ -310,32 +362,37 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
                         ht[j, i] = s if ok[i * N + j] else ht[j, i]
         for i in range(N):
             px, py, vx, vy = x[i, 0], x[i, 1], now[i, 2], now[i, 3]
-            m = 0
+            m, nan = 0, False
             for j in range(N):  # the candidates: each last message not yet forgotten, relative to i now
                 hs = ht[i, j]
                 if hs >= 0 and tb - hs <= H:
                     msg = ring[hs & R1, j]
+                    dx, dy = msg[0] - px, msg[1] - py  # locals: the stores below may alias for LLVM
                     cand[m] = j
-                    ddx[m], ddy[m] = msg[0] - px, msg[1] - py
+                    ddx[m], ddy[m] = dx, dy
                     dvx[m], dvy[m] = msg[2] - vx, msg[3] - vy
                     age[m] = (tb - hs) * inv_H
-                    dist[m] = ddx[m] ** 2 + ddy[m] ** 2
+                    dist[m] = dx ** 2 + dy ** 2
+                    nan |= dist[m] != dist[m]
                     m += 1
             ob = obs[b, i]
             c, sn = cs[i], sns[i]
             if m > n_nb:
                 kept = nearest_first(dist, m, n_nb, order)
+            elif m <= 8 and not nan:  # fewer: the rank's loops are shorter
+                kept = _sort_order8(dist, m, order)
             elif m <= 8:
                 kept = _rank_order8(dist, m, order)
             else:
                 kept = _rank_order(dist, m, order)
             for k in range(kept):
                 a = order[k]
+                dx, dy, wx, wy = ddx[a], ddy[a], dvx[a], dvy[a]  # loaded once: ob's stores may alias for LLVM
                 o = o_nb + z_nb * k
-                ob[o] = clip((c * ddx[a] + sn * ddy[a]) * inv_L, -plim, plim)
-                ob[o + 1] = clip((c * ddy[a] - sn * ddx[a]) * inv_L, -plim, plim)
-                ob[o + 2] = clip((c * dvx[a] + sn * dvy[a]) * inv_v, -vlim, vlim)
-                ob[o + 3] = clip((c * dvy[a] - sn * dvx[a]) * inv_v, -vlim, vlim)
+                ob[o] = clip((c * dx + sn * dy) * inv_L, -plim, plim)
+                ob[o + 1] = clip((c * dy - sn * dx) * inv_L, -plim, plim)
+                ob[o + 2] = clip((c * wx + sn * wy) * inv_v, -vlim, vlim)
+                ob[o + 3] = clip((c * wy - sn * wx) * inv_v, -vlim, vlim)
                 ob[o + 4] = 1.0
                 if k < n_a:
                     ob[o_a + k] = age[a]

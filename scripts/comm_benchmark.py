@@ -1,25 +1,84 @@
 #!/usr/bin/env python
 """What the communication model costs the vector env, side by side in one run.
 
-    python scripts/comm_benchmark.py [--B 4096] [--uavs 8] [--rounds 5] [--seconds 1.5]
+    OMP_NUM_THREADS=1 python scripts/comm_benchmark.py [--B 4096] [--uavs 8] [--rounds 5] [--seconds 1.5]
+                                                        [--old /tmp/main-export]
 
 Env-steps/s of :class:`formation_env.vector.FormationVectorEnv` on paper_passage (random actions,
 warm structure cache) with the defaults (no communication model) and with each named setting of
 :data:`formation_env.comm.COMM_PRESETS` plus all three at once; the contenders alternate over
 ``--rounds`` rounds (the machine is shared) and the median rates and the median and range of the
 per-round ratios are printed.  The target: with communication on, >= 75 % of the rate without.
+
+``--old``: another checkout (for example an export of main made with ``git archive``) measured in the
+same rounds; each checkout runs in its own worker process (``PYTHONPATH`` set to it), one measurement
+at a time, alternating, and each setting's ratio to ``off`` is printed for both, with new / old.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
 
-from sidebyside import compare, rate, vector_stepper
+from sidebyside import compare, rate, vector_stepper  # scripts/ is on sys.path: the script's own folder
 
-from formation_env.comm import COMM_PRESETS
+ROOT = Path(__file__).resolve().parents[1]
 
-SETTINGS = {"off": {}, **COMM_PRESETS, "all three": {k: v for p in COMM_PRESETS.values() for k, v in p.items()}}
+
+def settings() -> dict[str, dict]:
+    """The settings by name: ``off``, each preset, and all three at once."""
+    from formation_env.comm import COMM_PRESETS
+
+    return {"off": {}, **COMM_PRESETS, "all three": {k: v for p in COMM_PRESETS.values() for k, v in p.items()}}
+
+
+def build(B: int, uavs: int) -> dict[str, Callable[[], int]]:
+    runs = {name: vector_stepper(B, num_uavs=uavs, **kw) for name, kw in settings().items()}
+    for r in runs.values():
+        r()  # compile and warm
+    return runs
+
+
+def worker(B: int, uavs: int) -> None:
+    """Build every setting, then answer ``name seconds`` lines on stdin with one JSON rate each."""
+    import formation_env
+
+    runs = build(B, uavs)
+    print(json.dumps({"ready": formation_env.__file__}), flush=True)
+    for line in sys.stdin:
+        name, seconds = line.rsplit(" ", 1)
+        print(json.dumps({"rate": rate(runs[name], float(seconds))}), flush=True)
+
+
+class Worker:
+    """A worker process on one checkout."""
+
+    def __init__(self, checkout: Path, B: int, uavs: int) -> None:
+        env = {**os.environ, "PYTHONPATH": str(checkout), "OMP_NUM_THREADS": "1"}
+        self.proc = subprocess.Popen([sys.executable, __file__, "--worker", "--B", str(B), "--uavs", str(uavs)],
+                                     env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        self.info = self._read()
+
+    def _read(self) -> dict:
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"worker exited with {self.proc.wait()}")
+        return json.loads(line)
+
+    def rate(self, name: str, seconds: float) -> float:
+        self.proc.stdin.write(f"{name} {seconds}\n")
+        self.proc.stdin.flush()
+        return self._read()["rate"]
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait()
 
 
 def main() -> None:
@@ -28,19 +87,41 @@ def main() -> None:
     p.add_argument("--uavs", type=int, default=8)
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--seconds", type=float, default=1.5)
+    p.add_argument("--old", type=Path, help="a checkout to compare against, in worker processes")
+    p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args()
-    runs = {name: vector_stepper(a.B, num_uavs=a.uavs, **kw) for name, kw in SETTINGS.items()}
-    for r in runs.values():
-        r()  # compile and warm
-    rates: dict[str, list[float]] = {name: [] for name in runs}
-    for _ in range(a.rounds):
-        for name, r in runs.items():
-            rates[name].append(rate(r, a.seconds))
+    if a.worker:
+        worker(a.B, a.uavs)
+        return
+    names = list(settings())
     print(f"## FormationVectorEnv env-steps/s, paper_passage, B={a.B}, N={a.uavs}, {a.rounds} rounds")
-    for name in runs:
-        kw = SETTINGS[name]
-        print(f"  {name} {kw if kw else ''}: {statistics.median(rates[name]):.0f} env-steps/s; "
-              f"/ off: {compare(rates[name], rates['off']).line()}")
+    if a.old is None:
+        runs = build(a.B, a.uavs)
+        measure: dict[str, Callable[[str], float]] = {"": lambda name: rate(runs[name], a.seconds)}
+    else:
+        workers = {"new": Worker(ROOT, a.B, a.uavs), "old": Worker(a.old, a.B, a.uavs)}
+        for who, w in workers.items():
+            print(f"  {who}: {w.info['ready']}")
+        measure = {who: (lambda name, w=w: w.rate(name, a.seconds)) for who, w in workers.items()}
+    rates: dict[tuple[str, str], list[float]] = {(who, n): [] for who in measure for n in names}
+    for _ in range(a.rounds):
+        for name in names:
+            for who, m in measure.items():
+                rates[who, name].append(m(name))
+    for who in measure:
+        for name in names:
+            kw = settings()[name]
+            print(f"  {who + ' ' if who else ''}{name} {kw if kw else ''}: {statistics.median(rates[who, name]):.0f} "
+                  f"env-steps/s; / off: {compare(rates[who, name], rates[who, 'off']).line()}")
+    if a.old is not None:
+        for name in names[1:]:
+            new = [x / y for x, y in zip(rates["new", name], rates["new", "off"], strict=True)]
+            old = [x / y for x, y in zip(rates["old", name], rates["old", "off"], strict=True)]
+            print(f"  {name}: (new / off) / (old / off) {compare(new, old).line()}")
+        for name in names:
+            print(f"  {name}: new / old rate {compare(rates['new', name], rates['old', name]).line()}")
+        for w in workers.values():
+            w.close()
 
 
 if __name__ == "__main__":

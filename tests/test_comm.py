@@ -359,6 +359,16 @@ def test_rank_order_equals_nearest_first_with_ties() -> None:
             padded = np.concatenate([dist, rng.uniform(-1, 5, 8 - m)])  # what lies past m is ignored
             got8 = np.zeros(8, np.int64)
             assert comm._rank_order8(padded, m, got8) == m and np.array_equal(got8[:m], want[:m])
+            got8[:] = -1
+            assert comm._sort_order8(padded, m, got8) == m and np.array_equal(got8[:m], want[:m])
+    # The sorting network on every order of distinct keys' ties and infinities (the kernel's candidates).
+    for _ in range(300):
+        m = int(rng.integers(0, 9))
+        dist = rng.choice([0.0, 1.0, 2.5, np.inf], m) if rng.random() < 0.5 else rng.uniform(0, 1e4, m)
+        want, got = np.zeros(8, np.int64), np.full(8, -1, np.int64)
+        nearest_first(dist, m, m, want)
+        assert comm._sort_order8(np.concatenate([dist, np.full(8 - m, np.nan)]), m, got) == m
+        assert np.array_equal(got[:m], want[:m]), (dist, got, want)
 
 
 def test_age_margin_is_a_softer_tier_than_the_separation() -> None:

@@ -379,7 +379,7 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
             c, sn = cs[i], sns[i]
             if m > n_nb:
                 kept = nearest_first(dist, m, n_nb, order)
-            elif m <= 8 and not nan:  # fewer: the rank's loops are shorter
+            elif m <= 8 and not nan:  # the sorting network (no branch to mispredict); NaN: the rank count
                 kept = _sort_order8(dist, m, order)
             elif m <= 8:
                 kept = _rank_order8(dist, m, order)

@@ -355,11 +355,16 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
                     _counter_mix(s, pair_c, mixed[w])
                     mixed_s[w] = s
                 _loss_pass(key[b], mixed[w], thr, ok)
-            for i in range(N):
-                for j in range(i + 1, N):
-                    if _in_range(due, i, j, rng2):  # selects: a lost message is random
-                        ht[i, j] = s if ok[j * N + i] else ht[i, j]
-                        ht[j, i] = s if ok[i * N + j] else ht[j, i]
+                for i in range(N):
+                    for j in range(i + 1, N):
+                        if _in_range(due, i, j, rng2):  # selects: a lost message is random
+                            ht[i, j] = s if ok[j * N + i] else ht[i, j]
+                            ht[j, i] = s if ok[i * N + j] else ht[j, i]
+            else:  # lossless: every message in range arrives
+                for i in range(N):
+                    for j in range(i + 1, N):
+                        if _in_range(due, i, j, rng2):
+                            ht[i, j] = ht[j, i] = s
         for i in range(N):
             px, py, vx, vy = x[i, 0], x[i, 1], now[i, 2], now[i, 3]
             m, nan = 0, False

@@ -2,13 +2,16 @@
 """What the communication model costs the vector env, side by side in one run.
 
     OMP_NUM_THREADS=1 python scripts/comm_benchmark.py [--B 4096] [--uavs 8] [--rounds 5] [--seconds 1.5]
-                                                        [--old /tmp/main-export]
+                                                        [--clock cpu] [--old /tmp/main-export]
 
 Env-steps/s of :class:`formation_env.vector.FormationVectorEnv` on paper_passage (random actions,
 warm structure cache) with the defaults (no communication model) and with each named setting of
 :data:`formation_env.comm.COMM_PRESETS` plus all three at once; the contenders alternate over
 ``--rounds`` rounds (the machine is shared) and the median rates and the median and range of the
 per-round ratios are printed.  The target: with communication on, >= 75 % of the rate without.
+
+``--clock cpu``: rates per second of this thread's CPU time (``time.thread_time``) instead of wall time,
+steadier on a loaded machine (the env is single-threaded with ``OMP_NUM_THREADS=1``).
 
 ``--old``: another checkout (for example an export of main made with ``git archive``) measured in the
 same rounds; each checkout runs in its own worker process (``PYTHONPATH`` set to it), one measurement
@@ -23,6 +26,7 @@ import os
 import statistics
 import subprocess
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -45,24 +49,35 @@ def build(B: int, uavs: int) -> dict[str, Callable[[], int]]:
     return runs
 
 
-def worker(B: int, uavs: int) -> None:
+def cpu_rate(run: Callable[[], float], min_s: float) -> float:
+    """:func:`sidebyside.rate` on this thread's CPU time."""
+    n, t0 = 0.0, time.thread_time()
+    while True:
+        n += run()
+        dt = time.thread_time() - t0
+        if dt >= min_s:
+            return n / dt
+
+
+def worker(B: int, uavs: int, clock: str) -> None:
     """Build every setting, then answer ``name seconds`` lines on stdin with one JSON rate each."""
     import formation_env
 
     runs = build(B, uavs)
+    timed = cpu_rate if clock == "cpu" else rate
     print(json.dumps({"ready": formation_env.__file__}), flush=True)
     for line in sys.stdin:
         name, seconds = line.rsplit(" ", 1)
-        print(json.dumps({"rate": rate(runs[name], float(seconds))}), flush=True)
+        print(json.dumps({"rate": timed(runs[name], float(seconds))}), flush=True)
 
 
 class Worker:
     """A worker process on one checkout."""
 
-    def __init__(self, checkout: Path, B: int, uavs: int) -> None:
+    def __init__(self, checkout: Path, B: int, uavs: int, clock: str) -> None:
         env = {**os.environ, "PYTHONPATH": str(checkout), "OMP_NUM_THREADS": "1"}
-        self.proc = subprocess.Popen([sys.executable, __file__, "--worker", "--B", str(B), "--uavs", str(uavs)],
-                                     env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        cmd = [sys.executable, __file__, "--worker", "--B", str(B), "--uavs", str(uavs), "--clock", clock]
+        self.proc = subprocess.Popen(cmd, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         self.info = self._read()
 
     def _read(self) -> dict:
@@ -87,19 +102,21 @@ def main() -> None:
     p.add_argument("--uavs", type=int, default=8)
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--seconds", type=float, default=1.5)
+    p.add_argument("--clock", choices=("wall", "cpu"), default="wall", help="time rates by (default: wall)")
     p.add_argument("--old", type=Path, help="a checkout to compare against, in worker processes")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args()
     if a.worker:
-        worker(a.B, a.uavs)
+        worker(a.B, a.uavs, a.clock)
         return
     names = list(settings())
-    print(f"## FormationVectorEnv env-steps/s, paper_passage, B={a.B}, N={a.uavs}, {a.rounds} rounds")
+    print(f"## FormationVectorEnv env-steps/s ({a.clock} time), paper_passage, B={a.B}, N={a.uavs}, {a.rounds} rounds")
     if a.old is None:
         runs = build(a.B, a.uavs)
-        measure: dict[str, Callable[[str], float]] = {"": lambda name: rate(runs[name], a.seconds)}
+        timed = cpu_rate if a.clock == "cpu" else rate
+        measure: dict[str, Callable[[str], float]] = {"": lambda name: timed(runs[name], a.seconds)}
     else:
-        workers = {"new": Worker(ROOT, a.B, a.uavs), "old": Worker(a.old, a.B, a.uavs)}
+        workers = {"new": Worker(ROOT, a.B, a.uavs, a.clock), "old": Worker(a.old, a.B, a.uavs, a.clock)}
         for who, w in workers.items():
             print(f"  {who}: {w.info['ready']}")
         measure = {who: (lambda name, w=w: w.rate(name, a.seconds)) for who, w in workers.items()}

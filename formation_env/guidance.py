@@ -41,7 +41,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import FormationConfig
-from .primitives import polygon_closest, polygon_distance
+from .primitives import (
+    polygon_closest,
+    polygon_distance,
+    polygon_edge_table,
+    polygons_clearance,
+    polygons_clearance_at_least,
+)
 from .scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -705,18 +711,117 @@ class _Grid:
         return np.hypot(self.x - p[0], self.y - p[1])
 
     def clearance(self, obstacles: tuple[FloatArray, ...]) -> tuple[FloatArray, NDArray[np.intp]]:
-        """Distance [m] of each cell to the nearest obstacle (0 inside), and that obstacle."""
-        d = np.stack([polygon_distance(self.x, self.y, o) for o in obstacles])
-        return d.min(0), d.argmin(0)
+        """Distance [m] of each cell to the nearest obstacle (0 inside), and that obstacle (compiled:
+        :func:`_grid_clearance_reference` is its numpy form)."""
+        return polygons_clearance(self.x, self.y, *_edges(obstacles))
+
+
+def _grid_clearance_reference(grid: _Grid, obstacles: tuple[FloatArray, ...]) -> tuple[FloatArray, NDArray[np.intp]]:
+    """:meth:`_Grid.clearance` in numpy (the test's reference)."""
+    d = np.stack([polygon_distance(grid.x, grid.y, o) for o in obstacles])
+    return d.min(0), d.argmin(0)
 
 
 _MOVES = np.array([(di, dj) for di in range(-2, 3) for dj in range(-2, 3)
                    if (di, dj) != (0, 0) and math.gcd(abs(di), abs(dj)) == 1], dtype=np.int64)
 
 
+@numba.njit(cache=True, inline="always")
+def _before(c1, u1, c2, u2):  # pragma: no cover - compiled
+    """The order of the tuples ``(c1, u1) < (c2, u2)`` (heapq's; costs are never NaN)."""
+    return c1 < c2 or (c1 == c2 and u1 < u2)
+
+
+@numba.njit(cache=True, inline="always")
+def _sift_up(heap, pos, cost, i, v, c):  # pragma: no cover - compiled
+    """Move ``v`` (key ``(c, v)``) up from heap slot ``i`` to its place."""
+    while i > 0:
+        k = (i - 1) // 2
+        w = heap[k]
+        if not _before(c, v, cost[w], w):
+            break
+        heap[i] = w
+        pos[w] = i
+        i = k
+    heap[i] = v
+    pos[v] = i
+
+
 @numba.njit(cache=True)
 def _grid_search(cell, nx, ny, src, dst, moves, widest):  # pragma: no cover - compiled
     """Best-first search over the 16-connected grid from ``src`` until ``dst`` is settled: ``(cost, parent)``.
+
+    ``widest=False``: Dijkstra, ``cell`` the weight per metre (``inf``: blocked); a move costs its
+    length times the mean weight of its two cells.  ``widest=True``: the max-min route, ``cell`` the
+    value of each cell; ``-cost[v]`` is the largest smallest value over routes to ``v``.  A knight
+    move counts its two halves' shared cell: it must not jump a blocked (or narrow) corner.
+
+    :func:`_grid_search_heapq` (heapq's lazy heap of ``(cost, cell)`` tuples, stale entries skipped)
+    with an indexed heap holding each reached, unsettled cell once, keyed ``(cost[v], v)``: the cell
+    it pops is the smallest pair the lazy heap's next live entry holds, so the cells settle in the
+    same order and the costs and parents are the same (tests/test_p23_clearance.py).  Costs never
+    fall below a settled cell's (the moves cost > 0; the max-min route's costs only rise)."""
+    n = nx * ny
+    cost = np.full(n, np.inf)
+    parent = np.full(n, -1, np.int64)
+    pos = np.full(n, -1, np.int64)  # the cell's heap slot, -1 when not in the heap
+    heap = np.empty(n, np.int64)
+    nm = moves.shape[0]
+    mlen = np.empty(nm)
+    for m in range(nm):
+        mlen[m] = math.hypot(moves[m, 0], moves[m, 1])
+    cost[src] = -cell[src] if widest else 0.0
+    heap[0], pos[src], size = src, 0, 1
+    while size > 0:
+        u = heap[0]
+        c = cost[u]
+        pos[u] = -1
+        size -= 1
+        if size > 0:  # sift the last cell down from the root
+            last = heap[size]
+            lc = cost[last]
+            i = 0
+            while True:
+                k = 2 * i + 1
+                if k >= size:
+                    break
+                if k + 1 < size and _before(cost[heap[k + 1]], heap[k + 1], cost[heap[k]], heap[k]):
+                    k += 1
+                if not _before(cost[heap[k]], heap[k], lc, last):
+                    break
+                heap[i] = heap[k]
+                pos[heap[i]] = i
+                i = k
+            heap[i] = last
+            pos[last] = i
+        if u == dst:
+            break
+        ui, uj = u // ny, u % ny
+        for m in range(nm):
+            vi, vj = ui + moves[m, 0], uj + moves[m, 1]
+            if vi < 0 or vj < 0 or vi >= nx or vj >= ny:
+                continue
+            v = vi * ny + vj
+            corner = cell[(ui + moves[m, 0] // 2) * ny + uj + moves[m, 1] // 2]
+            if widest:
+                nc = max(c, -cell[v], -corner)
+            elif cell[v] == np.inf or corner == np.inf:
+                continue
+            else:
+                nc = c + mlen[m] * 0.5 * (cell[u] + cell[v])
+            if nc < cost[v]:
+                cost[v] = nc
+                parent[v] = u
+                if pos[v] < 0:
+                    pos[v] = size
+                    size += 1
+                _sift_up(heap, pos, cost, pos[v], v, nc)
+    return cost, parent
+
+
+@numba.njit(cache=True)
+def _grid_search_heapq(cell, nx, ny, src, dst, moves, widest):  # pragma: no cover - compiled
+    """:func:`_grid_search` with numba's heapq (its reference, as it was before the array heap).
 
     ``widest=False``: Dijkstra, ``cell`` the weight per metre (``inf``: blocked); a move costs its
     length times the mean weight of its two cells.  ``widest=True``: the max-min route, ``cell`` the
@@ -760,7 +865,34 @@ def _dijkstra(free: NDArray[np.bool_], weight: FloatArray, nx: int, ny: int,
     return _grid_search(cell, nx, ny, np.int64(src), np.int64(dst), _MOVES, False)
 
 
+_EDGES: OrderedDict[int, tuple[tuple[FloatArray, ...], tuple[FloatArray, NDArray[np.int64]]]] = OrderedDict()
+
+
+def _edges(obstacles: tuple[FloatArray, ...]) -> tuple[FloatArray, NDArray[np.int64]]:
+    """The obstacles' :func:`polygon_edge_table`, kept for the last few obstacle tuples: one plan
+    checks hundreds of points and segments against the same tuple (a scenario's ``obstacles``).
+    Keyed by identity, the tuple kept with its table (so its id is not reused while cached); only a
+    tuple of read-only arrays (a scenario's) is cached, since anything else may change in place."""
+    if not (isinstance(obstacles, tuple) and all(isinstance(o, np.ndarray) and not o.flags.writeable
+                                                 for o in obstacles)):
+        return polygon_edge_table(obstacles)
+    hit = _EDGES.get(id(obstacles))
+    if hit is not None and hit[0] is obstacles:
+        return hit[1]
+    table = polygon_edge_table(obstacles)
+    _EDGES[id(obstacles)] = (obstacles, table)
+    if len(_EDGES) > 8:
+        _EDGES.popitem(last=False)
+    return table
+
+
 def _clearance_at(p: FloatArray, obstacles: tuple[FloatArray, ...]) -> FloatArray:
+    """Distance [m] of the points ``p`` ``(n, 2)`` to the nearest obstacle (compiled, as
+    :func:`_clearance_at_reference`)."""
+    return polygons_clearance(p[:, 0], p[:, 1], *_edges(obstacles))[0]
+
+
+def _clearance_at_reference(p: FloatArray, obstacles: tuple[FloatArray, ...]) -> FloatArray:
     return np.min([polygon_distance(p[:, 0], p[:, 1], o) for o in obstacles], axis=0)
 
 
@@ -791,7 +923,8 @@ def _pull_string(pts: FloatArray, clear: FloatArray, obstacles: tuple[FloatArray
 def _segment_ok(p: FloatArray, q: FloatArray, need: float, obstacles: tuple[FloatArray, ...], h: float) -> bool:
     n = max(2, int(np.hypot(*(q - p)) / (0.5 * h)) + 1)
     t = np.linspace(0.0, 1.0, n)[:, None]
-    return bool(_clearance_at(p + t * (q - p), obstacles).min() >= need)
+    pts = p + t * (q - p)
+    return polygons_clearance_at_least(pts[:, 0], pts[:, 1], *_edges(obstacles), need)
 
 
 def _blocked_message(scenario: Scenario, grid: _Grid, free: NDArray[np.bool_], from_start: NDArray[np.bool_],

@@ -339,3 +339,176 @@ def polygon_closest(p: NDArray[np.float64], poly: NDArray[np.float64]) -> NDArra
 def polygon_contains(p: NDArray[np.float64], poly: NDArray[np.float64]) -> bool:
     """Whether ``p`` ``(2,)`` lies strictly inside the convex CCW polygon ``poly`` (its boundary excluded)."""
     return all(cross > 0 for _, _, _, cross, _ in polygon_edges(p[0], p[1], poly))
+
+
+# --------------------------------------------------------------------------
+# Clearance to many convex polygons, compiled (the guidance's grid, path and segment checks)
+# --------------------------------------------------------------------------
+
+def polygon_edge_table(polys: tuple[NDArray[np.float64], ...] | list[NDArray[np.float64]]
+                       ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Per edge of every convex CCW polygon: a row ``(v_x, v_y, e_x, e_y, max(e @ e, 1e-12))`` ``(E, 5)``
+    (the edge ``v -> v + e``), and the row where each polygon starts ``(L + 1,)``.  The same numpy
+    operations as :func:`polygon_edges` (numpy's ``e @ e``, not a recomputed sum), so that
+    :func:`polygons_clearance` is :func:`polygon_distance` bit for bit."""
+    rows: list[tuple[float, float, float, float, float]] = []
+    starts = [0]
+    for poly in polys:
+        poly = np.asarray(poly, np.float64)
+        if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 1:
+            raise ValueError(f"a polygon must be a (V, 2) array with V >= 1, got shape {poly.shape}")
+        for v, w in zip(poly, np.roll(poly, -1, 0), strict=True):
+            e = w - v
+            rows.append((float(v[0]), float(v[1]), float(e[0]), float(e[1]), float(max(e @ e, 1e-12))))
+        starts.append(len(rows))
+    return np.array(rows, np.float64).reshape(-1, 5), np.array(starts, np.int64)
+
+
+#: Squared distances within this relative margin of the smallest may round to the same (or a
+#: smaller) hypot: those candidates get their hypot computed; the rest cannot be the minimum
+#: (the squared sum is within 3 ulp, the hypot within 1 ulp of the exact value).
+_SQ_MARGIN = 1e-9
+
+
+@nb.njit(cache=True, inline="always")
+def _polygon_sq(px, py, table, j0, j1):  # pragma: no cover - compiled
+    """``(smallest squared edge distance, inside)`` of the point to one polygon's edges ``j0:j1``."""
+    ins = True
+    m = np.inf
+    for j in range(j0, j1):
+        vx, vy, ex, ey, den = table[j, 0], table[j, 1], table[j, 2], table[j, 3], table[j, 4]
+        rx, ry = px - vx, py - vy
+        t = min(max((rx * ex + ry * ey) / den, 0.0), 1.0)
+        if not ex * ry - ey * rx >= 0.0:
+            ins = False
+        dx, dy = rx - t * ex, ry - t * ey
+        m = min(m, dx * dx + dy * dy)
+    return m, ins
+
+
+@nb.njit(cache=True, inline="always")
+def _point_clearance(px, py, table, starts, box, scale, osq, inside):  # pragma: no cover - compiled
+    """``(distance, owner)`` of the point to the polygons of ``table, starts`` (the first nearest);
+    ``box`` ``(L, 4)`` their bounding boxes, ``scale`` the largest coordinate or edge component in
+    ``table``, ``osq`` ``(L,)`` and ``inside`` ``(L,)`` scratch.
+
+    The per-edge operations of :func:`polygon_edges`, with the hypot (the costly part) only where the
+    squared distance may give the minimum.  A polygon whose bounding box is farther than the nearest
+    polygon found so far, by ``_SQ_MARGIN`` relative and ``1e-12 * scale`` absolute (far beyond the
+    rounding of a computed distance, a few ulp of the coordinates), is skipped: its distance cannot
+    be the smallest, nor 0."""
+    L = starts.shape[0] - 1
+    slack = 1e-12 * (scale + abs(px) + abs(py))
+    first, lb_first = 0, np.inf
+    for o in range(L):  # the polygon with the nearest bounding box first: it prunes the most
+        dx = max(box[o, 0] - px, 0.0, px - box[o, 1])
+        dy = max(box[o, 2] - py, 0.0, py - box[o, 3])
+        osq[o] = dx * dx + dy * dy  # the lower bound, until the polygon is measured
+        if osq[o] < lb_first:
+            first, lb_first = o, osq[o]
+    m, ins = _polygon_sq(px, py, table, starts[first], starts[first + 1])
+    inside[first] = ins
+    best = 0.0 if ins else m
+    osq[first] = best
+    lim = (math.sqrt(best) * (1.0 + _SQ_MARGIN) + slack) ** 2
+    for o in range(L):
+        if o == first:
+            continue
+        if osq[o] > lim:
+            osq[o] = np.inf  # skipped: farther than the minimum
+            inside[o] = False
+            continue
+        m, ins = _polygon_sq(px, py, table, starts[o], starts[o + 1])
+        inside[o] = ins
+        osq[o] = 0.0 if ins else m
+        if osq[o] < best:
+            best = osq[o]
+            lim = (math.sqrt(best) * (1.0 + _SQ_MARGIN) + slack) ** 2
+    thr = best * (1.0 + _SQ_MARGIN)
+    dist, owner = np.inf, -1
+    for o in range(L):
+        if osq[o] > thr:
+            continue
+        if inside[o]:
+            d = 0.0
+        else:
+            d = np.inf
+            for j in range(starts[o], starts[o + 1]):
+                vx, vy, ex, ey, den = table[j, 0], table[j, 1], table[j, 2], table[j, 3], table[j, 4]
+                rx, ry = px - vx, py - vy
+                t = min(max((rx * ex + ry * ey) / den, 0.0), 1.0)
+                dx, dy = rx - t * ex, ry - t * ey
+                if dx * dx + dy * dy <= thr:
+                    d = min(d, math.hypot(dx, dy))
+        if d < dist or owner < 0:
+            dist, owner = d, o
+    return dist, owner
+
+
+@nb.njit(cache=True)
+def _boxes(table, starts):  # pragma: no cover - compiled
+    L = starts.shape[0] - 1
+    box = np.empty((L, 4))
+    for o in range(L):
+        box[o, 0], box[o, 1] = np.inf, -np.inf
+        box[o, 2], box[o, 3] = np.inf, -np.inf
+        for j in range(starts[o], starts[o + 1]):
+            box[o, 0], box[o, 1] = min(box[o, 0], table[j, 0]), max(box[o, 1], table[j, 0])
+            box[o, 2], box[o, 3] = min(box[o, 2], table[j, 1]), max(box[o, 3], table[j, 1])
+    return box
+
+
+@nb.njit(cache=True)
+def _clearance_kernel(x, y, table, starts, dist, owner):  # pragma: no cover - compiled
+    L = starts.shape[0] - 1
+    osq = np.empty(L)
+    inside = np.empty(L, np.bool_)
+    box = _boxes(table, starts)
+    scale = np.abs(table[:, :4]).max()
+    for k in range(x.shape[0]):
+        dist[k], owner[k] = _point_clearance(x[k], y[k], table, starts, box, scale, osq, inside)
+
+
+@nb.njit(cache=True)
+def _clearance_at_least_kernel(x, y, table, starts, need):  # pragma: no cover - compiled
+    L = starts.shape[0] - 1
+    osq = np.empty(L)
+    inside = np.empty(L, np.bool_)
+    box = _boxes(table, starts)
+    scale = np.abs(table[:, :4]).max()
+    for k in range(x.shape[0]):
+        d, _ = _point_clearance(x[k], y[k], table, starts, box, scale, osq, inside)
+        if not d >= need:
+            return False
+    return True
+
+
+def _edge_args(x, y, table: NDArray[np.float64], starts: NDArray[np.int64]) -> tuple:
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    if x.shape != y.shape:
+        raise ValueError(f"x and y must have one shape, got {x.shape} and {y.shape}")
+    if len(starts) < 2:
+        raise ValueError("polygons_clearance needs at least one polygon")
+    if not (np.isfinite(x).all() and np.isfinite(y).all()):
+        raise ValueError("polygons_clearance needs finite points")
+    return np.ascontiguousarray(x).ravel(), np.ascontiguousarray(y).ravel()
+
+
+def polygons_clearance(x, y, table: NDArray[np.float64], starts: NDArray[np.int64]
+                       ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Distance [m] of the finite points ``(x, y)`` (arrays of one shape) to the nearest of the polygons
+    of :func:`polygon_edge_table` (0 inside one), and the index of that polygon (the first of equally
+    near ones): ``np.min`` and ``np.argmin`` over the polygons of :func:`polygon_distance`, bit for bit
+    (its numpy reference, tests/test_guidance.py), compiled."""
+    shape = np.shape(x)
+    xf, yf = _edge_args(x, y, table, starts)
+    dist, owner = np.empty(xf.size), np.empty(xf.size, np.int64)
+    _clearance_kernel(xf, yf, table, starts, dist, owner)
+    return dist.reshape(shape), owner.reshape(shape)
+
+
+def polygons_clearance_at_least(x, y, table: NDArray[np.float64], starts: NDArray[np.int64], need: float) -> bool:
+    """Whether every point ``(x, y)`` keeps at least ``need`` [m] from the polygons (``need`` NaN: no);
+    ``polygons_clearance(x, y, ...)[0].min() >= need`` without the array, stopping at the first point short."""
+    xf, yf = _edge_args(x, y, table, starts)
+    return bool(_clearance_at_least_kernel(xf, yf, table, starts, float(need)))

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from formation_env import guidance as G
+from formation_env import guidance as gd
 from formation_env.config import FormationConfig
 from formation_env.layouts import random_layout
 from formation_env.primitives import (
@@ -85,13 +85,13 @@ def test_guidance_clearance_matches_reference(seed):
     """The grid, the path points and the segment checks of a drawn layout, as the planner calls them."""
     cfg = FormationConfig()
     scen = random_layout(seed)
-    grid = G._Grid(scen, margin=2 * cfg.a0 + G.pass_width(cfg) / 2)
+    grid = gd._Grid(scen, margin=2 * cfg.a0 + gd.pass_width(cfg) / 2)
     got = grid.clearance(scen.obstacles)
-    ref = G._grid_clearance_reference(grid, scen.obstacles)
+    ref = gd._grid_clearance_reference(grid, scen.obstacles)
     assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
-    path = G.reference_path(scen, cfg)
-    pts = G.ReferencePath(path).points_at(np.arange(0.0, G.ReferencePath(path).length, 3.0))
-    assert np.array_equal(G._clearance_at(pts, scen.obstacles), G._clearance_at_reference(pts, scen.obstacles))
+    path = gd.reference_path(scen, cfg)
+    pts = gd.ReferencePath(path).points_at(np.arange(0.0, gd.ReferencePath(path).length, 3.0))
+    assert np.array_equal(gd._clearance_at(pts, scen.obstacles), gd._clearance_at_reference(pts, scen.obstacles))
 
 
 @pytest.mark.parametrize("widest", [False, True])
@@ -106,7 +106,7 @@ def test_grid_search_matches_heapq(seed, widest):
         cell = np.where(np.isinf(cell), 0.0, cell)
     src, dst = np.int64(rng.integers(nx * ny)), np.int64(rng.integers(nx * ny))
     cell[[src, dst]] = 1.0
-    got = G._grid_search(cell, nx, ny, src, dst, G._MOVES, widest)
-    ref = G._grid_search_heapq(cell, nx, ny, src, dst, G._MOVES, widest)
+    got = gd._grid_search(cell, nx, ny, src, dst, gd._MOVES, widest)
+    ref = gd._grid_search_heapq(cell, nx, ny, src, dst, gd._MOVES, widest)
     assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
     assert np.isfinite(got[0]).sum() > 1

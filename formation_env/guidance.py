@@ -415,7 +415,7 @@ def _plan(scenario: Scenario, cfg: FormationConfig, width: float | None = None) 
     r_min = (pass_width(cfg) if width is None else width) / 2
     grid = _Grid(scenario, margin=2 * cfg.a0 + r_min)
     clear, owner = grid.clearance(scenario.obstacles)
-    near_ends = (grid.dist_to(start) <= r_min) | (grid.dist_to(target) <= r_min)
+    near_ends = grid.near(start, r_min) | grid.near(target, r_min)
     free = (clear >= r_min - grid.h / 2) | (near_ends & (clear > 0))
     weight = 1.0 + CLEARANCE_WEIGHT * np.maximum(0.0, 1.0 - clear / cfg.a0) ** 2
     i0, i1 = grid.index(start), grid.index(target)
@@ -710,10 +710,32 @@ class _Grid:
     def dist_to(self, p: FloatArray) -> FloatArray:
         return np.hypot(self.x - p[0], self.y - p[1])
 
+    def near(self, p: FloatArray, r: float) -> NDArray[np.bool_]:
+        """``dist_to(p) <= r`` (compiled: the hypot only where the squared distance is within
+        ``_NEAR_MARGIN`` of ``r^2``; elsewhere it cannot round across ``r``)."""
+        out = np.empty(self.x.shape, np.bool_)
+        _near(self.x.ravel(), self.y.ravel(), float(p[0]), float(p[1]), float(r), out.ravel())
+        return out
+
     def clearance(self, obstacles: tuple[FloatArray, ...]) -> tuple[FloatArray, NDArray[np.intp]]:
         """Distance [m] of each cell to the nearest obstacle (0 inside), and that obstacle (compiled:
         :func:`_grid_clearance_reference` is its numpy form)."""
         return polygons_clearance(self.x, self.y, *_edges(obstacles))
+
+
+_NEAR_MARGIN = 1e-9
+
+
+@numba.njit(cache=True)
+def _near(x, y, px, py, r, out):  # pragma: no cover - compiled
+    if r < 0.0:
+        out[:] = False
+        return
+    lo, hi = r * r * (1.0 - _NEAR_MARGIN), r * r * (1.0 + _NEAR_MARGIN)
+    for k in range(x.shape[0]):
+        dx, dy = x[k] - px, y[k] - py
+        q = dx * dx + dy * dy
+        out[k] = q <= lo or (q <= hi and math.hypot(dx, dy) <= r)
 
 
 def _grid_clearance_reference(grid: _Grid, obstacles: tuple[FloatArray, ...]) -> tuple[FloatArray, NDArray[np.intp]]:
@@ -730,21 +752,6 @@ _MOVES = np.array([(di, dj) for di in range(-2, 3) for dj in range(-2, 3)
 def _before(c1, u1, c2, u2):  # pragma: no cover - compiled
     """The order of the tuples ``(c1, u1) < (c2, u2)`` (heapq's; costs are never NaN)."""
     return c1 < c2 or (c1 == c2 and u1 < u2)
-
-
-@numba.njit(cache=True, inline="always")
-def _sift_up(heap, pos, cost, i, v, c):  # pragma: no cover - compiled
-    """Move ``v`` (key ``(c, v)``) up from heap slot ``i`` to its place."""
-    while i > 0:
-        k = (i - 1) // 2
-        w = heap[k]
-        if not _before(c, v, cost[w], w):
-            break
-        heap[i] = w
-        pos[w] = i
-        i = k
-    heap[i] = v
-    pos[v] = i
 
 
 @numba.njit(cache=True)
@@ -765,57 +772,71 @@ def _grid_search(cell, nx, ny, src, dst, moves, widest):  # pragma: no cover - c
     cost = np.full(n, np.inf)
     parent = np.full(n, -1, np.int64)
     pos = np.full(n, -1, np.int64)  # the cell's heap slot, -1 when not in the heap
-    heap = np.empty(n, np.int64)
+    hv = np.empty(n, np.int64)  # the heap's cells
+    hk = np.empty(n)  # and their costs (cost[hv[i]], kept beside them: no indirection)
     nm = moves.shape[0]
     mlen = np.empty(nm)
+    dv, dc = np.empty(nm, np.int64), np.empty(nm, np.int64)  # index offsets of the move's end and corner
     for m in range(nm):
         mlen[m] = math.hypot(moves[m, 0], moves[m, 1])
+        dv[m] = moves[m, 0] * ny + moves[m, 1]
+        dc[m] = (moves[m, 0] // 2) * ny + moves[m, 1] // 2
     cost[src] = -cell[src] if widest else 0.0
-    heap[0], pos[src], size = src, 0, 1
+    hv[0], hk[0], pos[src], size = src, cost[src], 0, 1
     while size > 0:
-        u = heap[0]
-        c = cost[u]
+        u, c = hv[0], hk[0]
         pos[u] = -1
         size -= 1
         if size > 0:  # sift the last cell down from the root
-            last = heap[size]
-            lc = cost[last]
+            lv, lk = hv[size], hk[size]
             i = 0
             while True:
                 k = 2 * i + 1
                 if k >= size:
                     break
-                if k + 1 < size and _before(cost[heap[k + 1]], heap[k + 1], cost[heap[k]], heap[k]):
+                if k + 1 < size and _before(hk[k + 1], hv[k + 1], hk[k], hv[k]):
                     k += 1
-                if not _before(cost[heap[k]], heap[k], lc, last):
+                if not _before(hk[k], hv[k], lk, lv):
                     break
-                heap[i] = heap[k]
-                pos[heap[i]] = i
+                hv[i], hk[i] = hv[k], hk[k]
+                pos[hv[i]] = i
                 i = k
-            heap[i] = last
-            pos[last] = i
+            hv[i], hk[i] = lv, lk
+            pos[lv] = i
         if u == dst:
             break
         ui, uj = u // ny, u % ny
+        cu = cell[u]
+        interior = ui >= 2 and uj >= 2 and ui < nx - 2 and uj < ny - 2  # every move stays on the grid
         for m in range(nm):
-            vi, vj = ui + moves[m, 0], uj + moves[m, 1]
-            if vi < 0 or vj < 0 or vi >= nx or vj >= ny:
-                continue
-            v = vi * ny + vj
-            corner = cell[(ui + moves[m, 0] // 2) * ny + uj + moves[m, 1] // 2]
+            if not interior:
+                vi, vj = ui + moves[m, 0], uj + moves[m, 1]
+                if vi < 0 or vj < 0 or vi >= nx or vj >= ny:
+                    continue
+            v = u + dv[m]
+            corner = cell[u + dc[m]]
             if widest:
                 nc = max(c, -cell[v], -corner)
             elif cell[v] == np.inf or corner == np.inf:
                 continue
             else:
-                nc = c + mlen[m] * 0.5 * (cell[u] + cell[v])
+                nc = c + mlen[m] * 0.5 * (cu + cell[v])
             if nc < cost[v]:
                 cost[v] = nc
                 parent[v] = u
-                if pos[v] < 0:
-                    pos[v] = size
+                i = pos[v]
+                if i < 0:
+                    i = size
                     size += 1
-                _sift_up(heap, pos, cost, pos[v], v, nc)
+                while i > 0:  # sift up: the key only fell
+                    k = (i - 1) // 2
+                    if not _before(nc, v, hk[k], hv[k]):
+                        break
+                    hv[i], hk[i] = hv[k], hk[k]
+                    pos[hv[i]] = i
+                    i = k
+                hv[i], hk[i] = v, nc
+                pos[v] = i
     return cost, parent
 
 

@@ -75,13 +75,14 @@ class Progress:
 
 
 def _plan_one(scen: Scenario, cfg: FormationConfig, settings: SamplingSettings, key: str,
-              root: Path | None) -> tuple[str, StructurePlan]:
-    """Worker: plan one layout (no cache lookups: the caller found it missing) and store it."""
+              root: Path | None, send: bool = True) -> tuple[str, StructurePlan | None]:
+    """Worker: plan one layout (no cache lookups: the caller found it missing) and store it; the plan
+    goes back with its key when ``send`` (else None: about 1 MB of pickle less per plan)."""
     from .structure_mpc import plan_structure
 
     plan = plan_structure(scen, cfg, settings, use_cache=False)
     _disk_store(key, plan, root)
-    return key, plan
+    return key, plan if send else None
 
 
 def _context() -> multiprocessing.context.BaseContext:
@@ -108,10 +109,10 @@ def _run_job(job: Job, cfg: FormationConfig, settings: SamplingSettings, root: P
 
 
 def _submit(ex: ProcessPoolExecutor, job: Job, cfg: FormationConfig, settings: SamplingSettings,
-            root: Path | None) -> Future:
+            root: Path | None, send: bool = True) -> Future:
     if callable(job):
         return ex.submit(job)
-    return ex.submit(_plan_one, job[0], cfg, settings, job[1], root)
+    return ex.submit(_plan_one, job[0], cfg, settings, job[1], root, send)
 
 
 def plan_many(jobs: Iterable[Job | None], total: int, cfg: FormationConfig,
@@ -179,7 +180,7 @@ def plan_many(jobs: Iterable[Job | None], total: int, cfg: FormationConfig,
             submitted = 0
             try:
                 for j in pending:
-                    running[_submit(ex, j, cfg, settings, root)] = j
+                    running[_submit(ex, j, cfg, settings, root, on_plan is not None)] = j
                     submitted += 1
             except BrokenProcessPool:
                 serial = True

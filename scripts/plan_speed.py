@@ -5,7 +5,9 @@ cache, timed in CPU seconds (``time.process_time``) after one short warm-up plan
 the compiled kernel; the two sides alternate layout by layout, so that load hits both alike.
 Prints, per set (paper_passage, paper_gathering, three_gates and the random layouts of seeds
 1000..1029, as scripts/calibrate_structure.py draws them), the median ratio old/new of the
-per-layout times, and whether the plans are identical (states, inputs and costs arrays equal)::
+per-layout times, and whether the plans are identical (states, inputs and costs arrays equal).
+Each timed plan includes its reference path (the guidance's path cache is cleared first: drawing
+a random layout plans and caches it; ``--cached-paths`` times the plans without it)::
 
     git -C /work/main archive fa0347c | tar -x -C /tmp/main-export   # the old side
     python scripts/plan_speed.py --old /tmp/main-export [--seeds 1000:1030] [--rounds 1]
@@ -55,10 +57,11 @@ def _layouts(seeds: range) -> list[tuple[str, str, Any]]:
     return rows
 
 
-def worker(seeds: range, settings: dict[str, Any], out_dir: Path) -> None:
+def worker(seeds: range, settings: dict[str, Any], out_dir: Path, fresh_paths: bool = True) -> None:
     """Plan the layouts named on stdin, one a line; per layout write its arrays to ``out_dir``
-    and a JSON line (name, CPU seconds) to stdout.  ``ready`` once the kernel is loaded."""
-    from formation_env import FormationConfig
+    and a JSON line (name, CPU seconds) to stdout.  ``ready`` once the kernel is loaded.
+    ``fresh_paths``: the reference path is planned within the timed plan (its cache cleared)."""
+    from formation_env import FormationConfig, guidance
     from formation_env.structure_mpc import StructureMPCSettings, plan_structure
 
     cfg, st = FormationConfig(), StructureMPCSettings(**settings)
@@ -67,6 +70,8 @@ def worker(seeds: range, settings: dict[str, Any], out_dir: Path) -> None:
     print("ready", flush=True)
     for line in sys.stdin:
         name = line.strip()
+        if fresh_paths:  # drawing a random layout planned (and cached) its path: plan it again, as for a new layout
+            getattr(guidance, "_PATHS", {}).clear()
         t0 = time.process_time()
         plan = plan_structure(rows[name], cfg, st, use_cache=False)
         dt = time.process_time() - t0
@@ -77,12 +82,12 @@ def worker(seeds: range, settings: dict[str, Any], out_dir: Path) -> None:
 class _Side:
     """One checkout's worker process."""
 
-    def __init__(self, checkout: Path, seeds: range, settings: str, out_dir: Path) -> None:
+    def __init__(self, checkout: Path, seeds: range, settings: str, out_dir: Path, cached_paths: bool) -> None:
         out_dir.mkdir(parents=True, exist_ok=True)
         env = {**os.environ, "PYTHONPATH": str(checkout), "OMP_NUM_THREADS": "1",
                "FORMATION_ENV_PLAN_CACHE": str(out_dir / "cache"), "PYTHONWARNINGS": "ignore"}
         cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--seeds", f"{seeds.start}:{seeds.stop}",
-               "--settings", settings, "--out", str(out_dir)]
+               "--settings", settings, "--out", str(out_dir)] + (["--cached-paths"] if cached_paths else [])
         self.proc = subprocess.Popen(cmd, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         self._read()
 
@@ -145,6 +150,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--settings", default="", help="optimizer settings of the new side, name=value,...")
     p.add_argument("--gap-stride", type=int, default=10, help="every n-th state for the gap (with --settings)")
     p.add_argument("--gap", action="store_true", help="also print the gap of the new side's settings")
+    p.add_argument("--cached-paths", action="store_true",
+                   help="time the plans without their reference paths (as drawing the layouts cached them)")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--out", default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -152,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = range(int(start), int(stop))
     settings = _parse_settings(args.settings)
     if args.worker:
-        worker(seeds, settings, Path(args.out))
+        worker(seeds, settings, Path(args.out), not args.cached_paths)
         return 0
     old = Path(args.old)
     if not (old / "formation_env").is_dir():
@@ -161,8 +168,8 @@ def main(argv: list[str] | None = None) -> int:
     t_old: dict[str, list[float]] = {n: [] for n in names}
     t_new: dict[str, list[float]] = {n: [] for n in names}
     with tempfile.TemporaryDirectory() as tmp:
-        old_side = _Side(old, seeds, "", Path(tmp) / "old")
-        new_side = _Side(ROOT, seeds, args.settings, Path(tmp) / "new")
+        old_side = _Side(old, seeds, "", Path(tmp) / "old", args.cached_paths)
+        new_side = _Side(ROOT, seeds, args.settings, Path(tmp) / "new", args.cached_paths)
         for r in range(args.rounds):
             for i, n in enumerate(names):  # alternating per layout, the first side too, so load hits both alike
                 first, second = ((old_side, t_old), (new_side, t_new))[:: 1 if (i + r) % 2 == 0 else -1]

@@ -110,3 +110,15 @@ def test_grid_search_matches_heapq(seed, widest):
     ref = gd._grid_search_heapq(cell, nx, ny, src, dst, gd._MOVES, widest)
     assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
     assert np.isfinite(got[0]).sum() > 1
+
+
+def test_grid_near_matches_dist_to():
+    """_Grid.near is dist_to(p) <= r, at radii on the grid's own distances (ties) and negative ones."""
+    cfg = FormationConfig()
+    scen = random_layout(5)
+    grid = gd._Grid(scen, margin=2 * cfg.a0 + gd.pass_width(cfg) / 2)
+    p = np.asarray(scen.start)
+    d = grid.dist_to(p)
+    for r in (0.0, 95.0, float(d.ravel()[1234]), float(np.nextafter(d.ravel()[777], 0.0)), -1.0, np.inf):
+        assert np.array_equal(grid.near(p, r), d <= r)
+    assert grid.near(p, 95.0).any() and not grid.near(p, 95.0).all()

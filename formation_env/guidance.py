@@ -47,6 +47,7 @@ from .primitives import (
     polygon_edge_table,
     polygons_clearance,
     polygons_clearance_at_least,
+    polygons_distances,
 )
 from .scenario import Scenario
 
@@ -327,8 +328,8 @@ def _check_ends(scenario: Scenario, cfg: FormationConfig) -> None:
             f"{100 * AREA_KEPT:.0f} % of its area) meets it before it can turn away or deform "
             f"(turn radius v_c0 / u_alpha_max = {sweep:.0f} m); move it, the start or the heading")
     # At the target: semi-axes of at least l1 (J_abmin's floor) and at least AREA_KEPT of the area.
-    d = np.array([polygon_distance(np.array(scenario.target[:1]), np.array(scenario.target[1:]), o)[0]
-                  for o in scenario.obstacles])
+    d = polygons_distances(np.array(scenario.target[:1]), np.array(scenario.target[1:]),
+                           *_edges(scenario.obstacles))[:, 0]
     i = int(np.argmin(d))
     if d[i] < cfg.l1:
         raise ValueError(
@@ -371,7 +372,7 @@ def _check_corridors(scenario: Scenario, cfg: FormationConfig, path: FloatArray)
     p = ref.points_at(s)
     if len(scenario.obstacles) < 2:
         return
-    d_all = np.sort(np.stack([polygon_distance(p[:, 0], p[:, 1], o) for o in scenario.obstacles]), 0)
+    d_all = np.sort(polygons_distances(p[:, 0], p[:, 1], *_edges(scenario.obstacles)), 0)
     c, c2 = d_all[0], d_all[1]  # a corridor has walls on both sides: the two nearest obstacles
     heading = np.arctan2(*np.diff(ref.points_at(np.append(s, s[-1] + SPEED_STEP)), axis=0)[:, ::-1].T)
     theta = scenario.structure_state0(cfg)[4]
@@ -386,7 +387,7 @@ def _check_corridors(scenario: Scenario, cfg: FormationConfig, path: FloatArray)
     if not len(hit):
         return
     k = int(hit[np.argmax(need[hit] - c2[hit])])
-    d = np.array([polygon_distance(p[k : k + 1, 0], p[k : k + 1, 1], o)[0] for o in scenario.obstacles])
+    d = polygons_distances(p[k : k + 1, 0], p[k : k + 1, 1], *_edges(scenario.obstacles))[:, 0]
     i, j = sorted(int(m) for m in np.argsort(d)[:2]) if len(d) > 1 else (0, 0)
     raise ValueError(
         f"scenario {scenario.name!r}: the passage between obstacle {i} and obstacle {j} is about "
@@ -991,7 +992,7 @@ def _narrowest_pair(scenario: Scenario, grid: _Grid, clear: FloatArray, near_end
     if len(scenario.obstacles) < 2:
         return None
     p = grid.centre(low)
-    d = np.stack([polygon_distance(p[:, 0], p[:, 1], o) for o in scenario.obstacles], 1)  # (cells, L)
+    d = polygons_distances(p[:, 0], p[:, 1], *_edges(scenario.obstacles)).T  # (cells, L)
     two = np.sort(d, 1)[:, :2]
     k = int(np.argmin(two[:, 1] - two[:, 0]))  # the cell most nearly between two obstacles
     if two[k, 1] > two[k, 0] + 2 * grid.h:

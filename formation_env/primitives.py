@@ -512,3 +512,29 @@ def polygons_clearance_at_least(x, y, table: NDArray[np.float64], starts: NDArra
     ``polygons_clearance(x, y, ...)[0].min() >= need`` without the array, stopping at the first point short."""
     xf, yf = _edge_args(x, y, table, starts)
     return bool(_clearance_at_least_kernel(xf, yf, table, starts, float(need)))
+
+
+@nb.njit(cache=True)
+def _distances_kernel(x, y, table, starts, out):  # pragma: no cover - compiled
+    for o in range(starts.shape[0] - 1):
+        for k in range(x.shape[0]):
+            ins = True
+            d = np.inf
+            for j in range(starts[o], starts[o + 1]):
+                vx, vy, ex, ey, den = table[j, 0], table[j, 1], table[j, 2], table[j, 3], table[j, 4]
+                rx, ry = x[k] - vx, y[k] - vy
+                t = min(max((rx * ex + ry * ey) / den, 0.0), 1.0)
+                if not ex * ry - ey * rx >= 0.0:
+                    ins = False
+                d = min(d, math.hypot(rx - t * ex, ry - t * ey))
+            out[o, k] = 0.0 if ins else d
+
+
+def polygons_distances(x, y, table: NDArray[np.float64], starts: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Distances [m] ``(L, n)`` of the finite points ``(x, y)`` (``n`` of them, any shape, flattened) to
+    each polygon of :func:`polygon_edge_table`: ``np.stack([polygon_distance(x, y, o) for o in polys])``
+    bit for bit (tests/test_p23_clearance.py), compiled."""
+    xf, yf = _edge_args(x, y, table, starts)
+    out = np.empty((len(starts) - 1, xf.size))
+    _distances_kernel(xf, yf, table, starts, out)
+    return out

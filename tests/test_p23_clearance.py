@@ -16,6 +16,7 @@ from formation_env.primitives import (
     polygon_edge_table,
     polygons_clearance,
     polygons_clearance_at_least,
+    polygons_distances,
 )
 
 
@@ -122,3 +123,14 @@ def test_grid_near_matches_dist_to():
     for r in (0.0, 95.0, float(d.ravel()[1234]), float(np.nextafter(d.ravel()[777], 0.0)), -1.0, np.inf):
         assert np.array_equal(grid.near(p, r), d <= r)
     assert grid.near(p, 95.0).any() and not grid.near(p, 95.0).all()
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_polygons_distances_bit_identical(seed):
+    rng = np.random.default_rng(100 + seed)
+    polys = [_convex(rng, rng.uniform(-300, 300, 2), rng.uniform(5, 150), int(rng.integers(3, 9)))
+             for _ in range(int(rng.integers(1, 7)))]
+    p = _hard_points(rng, polys, 500)
+    got = polygons_distances(p[:, 0], p[:, 1], *polygon_edge_table(polys))
+    assert np.array_equal(got, np.stack([polygon_distance(p[:, 0], p[:, 1], o) for o in polys]))
+    assert (got == 0).any() and (got > 0).any()

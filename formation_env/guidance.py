@@ -41,7 +41,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import FormationConfig
-from .primitives import polygon_closest, polygon_distance
+from .primitives import (
+    polygon_closest,
+    polygon_distance,
+    polygon_edge_table,
+    polygons_clearance,
+    polygons_clearance_at_least,
+    polygons_distances,
+)
 from .scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -321,8 +328,8 @@ def _check_ends(scenario: Scenario, cfg: FormationConfig) -> None:
             f"{100 * AREA_KEPT:.0f} % of its area) meets it before it can turn away or deform "
             f"(turn radius v_c0 / u_alpha_max = {sweep:.0f} m); move it, the start or the heading")
     # At the target: semi-axes of at least l1 (J_abmin's floor) and at least AREA_KEPT of the area.
-    d = np.array([polygon_distance(np.array(scenario.target[:1]), np.array(scenario.target[1:]), o)[0]
-                  for o in scenario.obstacles])
+    d = polygons_distances(np.array(scenario.target[:1]), np.array(scenario.target[1:]),
+                           *_edges(scenario.obstacles))[:, 0]
     i = int(np.argmin(d))
     if d[i] < cfg.l1:
         raise ValueError(
@@ -365,7 +372,7 @@ def _check_corridors(scenario: Scenario, cfg: FormationConfig, path: FloatArray)
     p = ref.points_at(s)
     if len(scenario.obstacles) < 2:
         return
-    d_all = np.sort(np.stack([polygon_distance(p[:, 0], p[:, 1], o) for o in scenario.obstacles]), 0)
+    d_all = np.sort(polygons_distances(p[:, 0], p[:, 1], *_edges(scenario.obstacles)), 0)
     c, c2 = d_all[0], d_all[1]  # a corridor has walls on both sides: the two nearest obstacles
     heading = np.arctan2(*np.diff(ref.points_at(np.append(s, s[-1] + SPEED_STEP)), axis=0)[:, ::-1].T)
     theta = scenario.structure_state0(cfg)[4]
@@ -380,7 +387,7 @@ def _check_corridors(scenario: Scenario, cfg: FormationConfig, path: FloatArray)
     if not len(hit):
         return
     k = int(hit[np.argmax(need[hit] - c2[hit])])
-    d = np.array([polygon_distance(p[k : k + 1, 0], p[k : k + 1, 1], o)[0] for o in scenario.obstacles])
+    d = polygons_distances(p[k : k + 1, 0], p[k : k + 1, 1], *_edges(scenario.obstacles))[:, 0]
     i, j = sorted(int(m) for m in np.argsort(d)[:2]) if len(d) > 1 else (0, 0)
     raise ValueError(
         f"scenario {scenario.name!r}: the passage between obstacle {i} and obstacle {j} is about "
@@ -409,7 +416,7 @@ def _plan(scenario: Scenario, cfg: FormationConfig, width: float | None = None) 
     r_min = (pass_width(cfg) if width is None else width) / 2
     grid = _Grid(scenario, margin=2 * cfg.a0 + r_min)
     clear, owner = grid.clearance(scenario.obstacles)
-    near_ends = (grid.dist_to(start) <= r_min) | (grid.dist_to(target) <= r_min)
+    near_ends = grid.near(start, r_min) | grid.near(target, r_min)
     free = (clear >= r_min - grid.h / 2) | (near_ends & (clear > 0))
     weight = 1.0 + CLEARANCE_WEIGHT * np.maximum(0.0, 1.0 - clear / cfg.a0) ** 2
     i0, i1 = grid.index(start), grid.index(target)
@@ -704,19 +711,139 @@ class _Grid:
     def dist_to(self, p: FloatArray) -> FloatArray:
         return np.hypot(self.x - p[0], self.y - p[1])
 
+    def near(self, p: FloatArray, r: float) -> NDArray[np.bool_]:
+        """``dist_to(p) <= r`` (compiled: the hypot only where the squared distance is within
+        ``_NEAR_MARGIN`` of ``r^2``; elsewhere it cannot round across ``r``)."""
+        out = np.empty(self.x.shape, np.bool_)
+        _near(self.x.ravel(), self.y.ravel(), float(p[0]), float(p[1]), float(r), out.ravel())
+        return out
+
     def clearance(self, obstacles: tuple[FloatArray, ...]) -> tuple[FloatArray, NDArray[np.intp]]:
-        """Distance [m] of each cell to the nearest obstacle (0 inside), and that obstacle."""
-        d = np.stack([polygon_distance(self.x, self.y, o) for o in obstacles])
-        return d.min(0), d.argmin(0)
+        """Distance [m] of each cell to the nearest obstacle (0 inside), and that obstacle (compiled:
+        :func:`_grid_clearance_reference` is its numpy form)."""
+        return polygons_clearance(self.x, self.y, *_edges(obstacles))
+
+
+_NEAR_MARGIN = 1e-9
+
+
+@numba.njit(cache=True)
+def _near(x, y, px, py, r, out):  # pragma: no cover - compiled
+    if r < 0.0:
+        out[:] = False
+        return
+    lo, hi = r * r * (1.0 - _NEAR_MARGIN), r * r * (1.0 + _NEAR_MARGIN)
+    for k in range(x.shape[0]):
+        dx, dy = x[k] - px, y[k] - py
+        q = dx * dx + dy * dy
+        out[k] = q <= lo or (q <= hi and math.hypot(dx, dy) <= r)
+
+
+def _grid_clearance_reference(grid: _Grid, obstacles: tuple[FloatArray, ...]) -> tuple[FloatArray, NDArray[np.intp]]:
+    """:meth:`_Grid.clearance` in numpy (the test's reference)."""
+    d = np.stack([polygon_distance(grid.x, grid.y, o) for o in obstacles])
+    return d.min(0), d.argmin(0)
 
 
 _MOVES = np.array([(di, dj) for di in range(-2, 3) for dj in range(-2, 3)
                    if (di, dj) != (0, 0) and math.gcd(abs(di), abs(dj)) == 1], dtype=np.int64)
 
 
+@numba.njit(cache=True, inline="always")
+def _before(c1, u1, c2, u2):  # pragma: no cover - compiled
+    """The order of the tuples ``(c1, u1) < (c2, u2)`` (heapq's; costs are never NaN)."""
+    return c1 < c2 or (c1 == c2 and u1 < u2)
+
+
 @numba.njit(cache=True)
 def _grid_search(cell, nx, ny, src, dst, moves, widest):  # pragma: no cover - compiled
     """Best-first search over the 16-connected grid from ``src`` until ``dst`` is settled: ``(cost, parent)``.
+
+    ``widest=False``: Dijkstra, ``cell`` the weight per metre (``inf``: blocked); a move costs its
+    length times the mean weight of its two cells.  ``widest=True``: the max-min route, ``cell`` the
+    value of each cell; ``-cost[v]`` is the largest smallest value over routes to ``v``.  A knight
+    move counts its two halves' shared cell: it must not jump a blocked (or narrow) corner.
+
+    :func:`_grid_search_heapq` (heapq's lazy heap of ``(cost, cell)`` tuples, stale entries skipped)
+    with an indexed heap holding each reached, unsettled cell once, keyed ``(cost[v], v)``: the cell
+    it pops is the smallest pair the lazy heap's next live entry holds, so the cells settle in the
+    same order and the costs and parents are the same (tests/test_p23_clearance.py).  Costs never
+    fall below a settled cell's (the moves cost > 0; the max-min route's costs only rise)."""
+    n = nx * ny
+    cost = np.full(n, np.inf)
+    parent = np.full(n, -1, np.int64)
+    pos = np.full(n, -1, np.int64)  # the cell's heap slot, -1 when not in the heap
+    hv = np.empty(n, np.int64)  # the heap's cells
+    hk = np.empty(n)  # and their costs (cost[hv[i]], kept beside them: no indirection)
+    nm = moves.shape[0]
+    mlen = np.empty(nm)
+    dv, dc = np.empty(nm, np.int64), np.empty(nm, np.int64)  # index offsets of the move's end and corner
+    for m in range(nm):
+        mlen[m] = math.hypot(moves[m, 0], moves[m, 1])
+        dv[m] = moves[m, 0] * ny + moves[m, 1]
+        dc[m] = (moves[m, 0] // 2) * ny + moves[m, 1] // 2
+    cost[src] = -cell[src] if widest else 0.0
+    hv[0], hk[0], pos[src], size = src, cost[src], 0, 1
+    while size > 0:
+        u, c = hv[0], hk[0]
+        pos[u] = -1
+        size -= 1
+        if size > 0:  # sift the last cell down from the root
+            lv, lk = hv[size], hk[size]
+            i = 0
+            while True:
+                k = 2 * i + 1
+                if k >= size:
+                    break
+                if k + 1 < size and _before(hk[k + 1], hv[k + 1], hk[k], hv[k]):
+                    k += 1
+                if not _before(hk[k], hv[k], lk, lv):
+                    break
+                hv[i], hk[i] = hv[k], hk[k]
+                pos[hv[i]] = i
+                i = k
+            hv[i], hk[i] = lv, lk
+            pos[lv] = i
+        if u == dst:
+            break
+        ui, uj = u // ny, u % ny
+        cu = cell[u]
+        interior = ui >= 2 and uj >= 2 and ui < nx - 2 and uj < ny - 2  # every move stays on the grid
+        for m in range(nm):
+            if not interior:
+                vi, vj = ui + moves[m, 0], uj + moves[m, 1]
+                if vi < 0 or vj < 0 or vi >= nx or vj >= ny:
+                    continue
+            v = u + dv[m]
+            corner = cell[u + dc[m]]
+            if widest:
+                nc = max(c, -cell[v], -corner)
+            elif cell[v] == np.inf or corner == np.inf:
+                continue
+            else:
+                nc = c + mlen[m] * 0.5 * (cu + cell[v])
+            if nc < cost[v]:
+                cost[v] = nc
+                parent[v] = u
+                i = pos[v]
+                if i < 0:
+                    i = size
+                    size += 1
+                while i > 0:  # sift up: the key only fell
+                    k = (i - 1) // 2
+                    if not _before(nc, v, hk[k], hv[k]):
+                        break
+                    hv[i], hk[i] = hv[k], hk[k]
+                    pos[hv[i]] = i
+                    i = k
+                hv[i], hk[i] = v, nc
+                pos[v] = i
+    return cost, parent
+
+
+@numba.njit(cache=True)
+def _grid_search_heapq(cell, nx, ny, src, dst, moves, widest):  # pragma: no cover - compiled
+    """:func:`_grid_search` with numba's heapq (its reference, as it was before the array heap).
 
     ``widest=False``: Dijkstra, ``cell`` the weight per metre (``inf``: blocked); a move costs its
     length times the mean weight of its two cells.  ``widest=True``: the max-min route, ``cell`` the
@@ -760,7 +887,34 @@ def _dijkstra(free: NDArray[np.bool_], weight: FloatArray, nx: int, ny: int,
     return _grid_search(cell, nx, ny, np.int64(src), np.int64(dst), _MOVES, False)
 
 
+_EDGES: OrderedDict[int, tuple[tuple[FloatArray, ...], tuple[FloatArray, NDArray[np.int64]]]] = OrderedDict()
+
+
+def _edges(obstacles: tuple[FloatArray, ...]) -> tuple[FloatArray, NDArray[np.int64]]:
+    """The obstacles' :func:`polygon_edge_table`, kept for the last few obstacle tuples: one plan
+    checks hundreds of points and segments against the same tuple (a scenario's ``obstacles``).
+    Keyed by identity, the tuple kept with its table (so its id is not reused while cached); only a
+    tuple of read-only arrays (a scenario's) is cached, since anything else may change in place."""
+    if not (isinstance(obstacles, tuple) and all(isinstance(o, np.ndarray) and not o.flags.writeable
+                                                 for o in obstacles)):
+        return polygon_edge_table(obstacles)
+    hit = _EDGES.get(id(obstacles))
+    if hit is not None and hit[0] is obstacles:
+        return hit[1]
+    table = polygon_edge_table(obstacles)
+    _EDGES[id(obstacles)] = (obstacles, table)
+    if len(_EDGES) > 8:
+        _EDGES.popitem(last=False)
+    return table
+
+
 def _clearance_at(p: FloatArray, obstacles: tuple[FloatArray, ...]) -> FloatArray:
+    """Distance [m] of the points ``p`` ``(n, 2)`` to the nearest obstacle (compiled, as
+    :func:`_clearance_at_reference`)."""
+    return polygons_clearance(p[:, 0], p[:, 1], *_edges(obstacles))[0]
+
+
+def _clearance_at_reference(p: FloatArray, obstacles: tuple[FloatArray, ...]) -> FloatArray:
     return np.min([polygon_distance(p[:, 0], p[:, 1], o) for o in obstacles], axis=0)
 
 
@@ -791,7 +945,8 @@ def _pull_string(pts: FloatArray, clear: FloatArray, obstacles: tuple[FloatArray
 def _segment_ok(p: FloatArray, q: FloatArray, need: float, obstacles: tuple[FloatArray, ...], h: float) -> bool:
     n = max(2, int(np.hypot(*(q - p)) / (0.5 * h)) + 1)
     t = np.linspace(0.0, 1.0, n)[:, None]
-    return bool(_clearance_at(p + t * (q - p), obstacles).min() >= need)
+    pts = p + t * (q - p)
+    return polygons_clearance_at_least(pts[:, 0], pts[:, 1], *_edges(obstacles), need)
 
 
 def _blocked_message(scenario: Scenario, grid: _Grid, free: NDArray[np.bool_], from_start: NDArray[np.bool_],
@@ -837,7 +992,7 @@ def _narrowest_pair(scenario: Scenario, grid: _Grid, clear: FloatArray, near_end
     if len(scenario.obstacles) < 2:
         return None
     p = grid.centre(low)
-    d = np.stack([polygon_distance(p[:, 0], p[:, 1], o) for o in scenario.obstacles], 1)  # (cells, L)
+    d = polygons_distances(p[:, 0], p[:, 1], *_edges(scenario.obstacles)).T  # (cells, L)
     two = np.sort(d, 1)[:, :2]
     k = int(np.argmin(two[:, 1] - two[:, 0]))  # the cell most nearly between two obstacles
     if two[k, 1] > two[k, 0] + 2 * grid.h:

@@ -222,7 +222,7 @@ def _closest_points(px, py, verts, nverts, first, count, dist, qx, qy):
     return inside_any
 
 
-@nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+@nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
 def _nearest_obstacles(px, py, verts, nverts, circ, first, count, k, dist, qx, qy, order):
     """What :func:`_closest_points` then ``nearest_first(dist, count, k, order)`` give (the same kept
     obstacles in the same order, the same closest points and whether ``(px, py)`` is inside any), with
@@ -262,7 +262,10 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ,
     if layout[5] != _Z_S or layout[8] != _Z_O or layout[11] != _Z_W:
         raise ValueError("the observation blocks' sizes differ from the ones this step was compiled with "
                          "(a stale numba cache after a change to observation.py: touch formation_env/simulator.py)")
-    o_own, o_s, o_nb, n_nb, o_ob, n_ob = layout[0], layout[3], layout[6], layout[7], layout[9], layout[10]
+    # Indices clamped at 0 (they are never negative): numba then drops the negative-index wraparound from
+    # every array access they reach (a compare and a select per observation entry written).
+    o_own, o_s, o_nb, o_ob = max(layout[0], 0), max(layout[3], 0), max(layout[6], 0), max(layout[9], 0)
+    n_nb, n_ob = layout[7], layout[10]
     z_s, z_nb, z_ob = _Z_S, _Z_O, _Z_W
     ua = np.zeros((N, 2))
     cs = np.empty((N, 2))
@@ -283,7 +286,7 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ,
         stepping = mode[b] == 1
         if stepping:
             _advance(x, actions[b], p, ua, trig[b])
-        r = rows[b]
+        r = max(rows[b], 0)
         sx, sy, salpha, sa, sb = struct[r, 0], struct[r, 1], struct[r, 3], struct[r, 5], struct[r, 6]
         ct, st = feats[r, 0, 2], feats[r, 0, 3]
         for i in range(N):
@@ -329,7 +332,8 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ,
             for j in range(n_nb):
                 q = o_nb + z_nb * j
                 if j < kept:
-                    oj = order[j] if order[j] < i else order[j] + 1  # slot index -> agent index
+                    oj = max(order[j], 0)
+                    oj = oj if oj < i else oj + 1  # slot index -> agent index
                     ddx, ddy = x[oj, 0] - px, x[oj, 1] - py
                     dvx, dvy = vel[oj, 0] - vel[i, 0], vel[oj, 1] - vel[i, 1]
                     ob[q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
@@ -340,17 +344,18 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ,
                 else:
                     for z in range(z_nb):
                         ob[q + z] = 0.0
-            n_poly = poly_idx[b, 1]
+            n_poly, first_poly = poly_idx[b, 1], max(poly_idx[b, 0], 0)
             if cull:
-                in_obs, kept = _nearest_obstacles(px, py, verts, nverts, circ, poly_idx[b, 0], n_poly, n_ob,
+                in_obs, kept = _nearest_obstacles(px, py, verts, nverts, circ, first_poly, n_poly, n_ob,
                                                   odist, oqx, oqy, order)
             else:
-                in_obs = _closest_points(px, py, verts, nverts, poly_idx[b, 0], n_poly, odist, oqx, oqy)
+                in_obs = _closest_points(px, py, verts, nverts, first_poly, n_poly, odist, oqx, oqy)
                 kept = nearest_first(odist, n_poly, n_ob, order)
             for j in range(n_ob):
                 q = o_ob + z_ob * j
                 if j < kept:
-                    ddx, ddy = oqx[order[j]] - px, oqy[order[j]] - py
+                    oj = max(order[j], 0)
+                    ddx, ddy = oqx[oj] - px, oqy[oj] - py
                     ob[q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
                     ob[q + 1] = clip((c * ddy - s * ddx) * inv_L, -lim, lim)
                     ob[q + 2] = 1.0

@@ -303,7 +303,6 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ,
         for i in range(N):
             px, py, v = x[i, 0], x[i, 1], x[i, 2]
             c, s = cs[i, 0], cs[i, 1]
-            ob = obs[b, i]
             # Facts: Mahalanobis distance (eq. 16), the others (squared distances for the order).
             d_M = mahalanobis(px, py, sx, sy, ct, st, sa, sb)
             m = 0
@@ -316,18 +315,18 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ,
                     col += pf[i, j]
             nearest = np.sqrt(near2)
             # Observation: own speed, structure blocks, neighbours, obstacles.
-            ob[o_own] = clip(v * inv_v, 0.0, 1.0)
+            obs[b, i, o_own] = clip(v * inv_v, 0.0, 1.0)
             for k in range(K):
                 ddx, ddy = feats[r, k, 0] - px, feats[r, k, 1] - py
                 q = o_s + z_s * k
-                ob[q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
-                ob[q + 1] = clip((c * ddy - s * ddx) * inv_L, -lim, lim)
-                ob[q + 2] = feats[r, k, 2] * c + feats[r, k, 3] * s
-                ob[q + 3] = feats[r, k, 3] * c - feats[r, k, 2] * s
-                ob[q + 4] = feats[r, k, 4]
-                ob[q + 5] = feats[r, k, 5]
-                ob[q + 6] = feats[r, k, 6] * c + feats[r, k, 7] * s
-                ob[q + 7] = feats[r, k, 7] * c - feats[r, k, 6] * s
+                obs[b, i, q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
+                obs[b, i, q + 1] = clip((c * ddy - s * ddx) * inv_L, -lim, lim)
+                obs[b, i, q + 2] = feats[r, k, 2] * c + feats[r, k, 3] * s
+                obs[b, i, q + 3] = feats[r, k, 3] * c - feats[r, k, 2] * s
+                obs[b, i, q + 4] = feats[r, k, 4]
+                obs[b, i, q + 5] = feats[r, k, 5]
+                obs[b, i, q + 6] = feats[r, k, 6] * c + feats[r, k, 7] * s
+                obs[b, i, q + 7] = feats[r, k, 7] * c - feats[r, k, 6] * s
             kept = rank_first(dist, N - 1, n_nb, order)
             for j in range(n_nb):
                 q = o_nb + z_nb * j
@@ -336,14 +335,14 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ,
                     oj = oj if oj < i else oj + 1  # slot index -> agent index
                     ddx, ddy = x[oj, 0] - px, x[oj, 1] - py
                     dvx, dvy = vel[oj, 0] - vel[i, 0], vel[oj, 1] - vel[i, 1]
-                    ob[q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
-                    ob[q + 1] = clip((c * ddy - s * ddx) * inv_L, -lim, lim)
-                    ob[q + 2] = clip((c * dvx + s * dvy) * inv_v, -vlim, vlim)
-                    ob[q + 3] = clip((c * dvy - s * dvx) * inv_v, -vlim, vlim)
-                    ob[q + 4] = 1.0
+                    obs[b, i, q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
+                    obs[b, i, q + 1] = clip((c * ddy - s * ddx) * inv_L, -lim, lim)
+                    obs[b, i, q + 2] = clip((c * dvx + s * dvy) * inv_v, -vlim, vlim)
+                    obs[b, i, q + 3] = clip((c * dvy - s * dvx) * inv_v, -vlim, vlim)
+                    obs[b, i, q + 4] = 1.0
                 else:
                     for z in range(z_nb):
-                        ob[q + z] = 0.0
+                        obs[b, i, q + z] = 0.0
             n_poly, first_poly = poly_idx[b, 1], max(poly_idx[b, 0], 0)
             if cull:
                 in_obs, kept = _nearest_obstacles(px, py, verts, nverts, circ, first_poly, n_poly, n_ob,
@@ -356,12 +355,12 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ,
                 if j < kept:
                     oj = max(order[j], 0)
                     ddx, ddy = oqx[oj] - px, oqy[oj] - py
-                    ob[q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
-                    ob[q + 1] = clip((c * ddy - s * ddx) * inv_L, -lim, lim)
-                    ob[q + 2] = 1.0
+                    obs[b, i, q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
+                    obs[b, i, q + 1] = clip((c * ddy - s * ddx) * inv_L, -lim, lim)
+                    obs[b, i, q + 2] = 1.0
                 else:
                     for z in range(z_ob):
-                        ob[q + z] = 0.0
+                        obs[b, i, q + z] = 0.0
             # J_d terms (eq. 17 to 24 with H = 1 and unit time weights), cost, reward.
             if stepping:
                 j_t = p[_P_WT] * g(d_M)

@@ -193,7 +193,7 @@ def kernel_params(cfg: FormationConfig) -> FloatArray:
     return np.array([f(cfg) for f in KERNEL_PARAMS.values()], dtype=np.float64)
 
 
-@nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+@nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
 def _advance(x, u, p, ua, trig):
     """Clip the actions of one env (N, 2) into ``ua`` and advance its UAVs ``x`` (N, 4) by eq. (13)
     (:func:`formation_env.primitives.uav_step`, with the heading's cosine and sine from ``trig`` (N, 3)

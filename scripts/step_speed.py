@@ -1,7 +1,8 @@
 #!/usr/bin/env python
 """The vector env's step rate on ``random`` in steady state, this checkout against another, side by side.
 
-    OMP_NUM_THREADS=1 python scripts/step_speed.py --old /tmp/main-export [--B 4096] [--rounds 3] [--seconds 1.0]
+    OMP_NUM_THREADS=1 python scripts/step_speed.py --old /tmp/main-export [--B 4096] [--rounds 3] [--seconds 1.0] \
+        [--clock wall|cpu]
 
 Env-steps/s of :class:`formation_env.vector.FormationVectorEnv` at ``--B`` sub-envs:
 
@@ -13,7 +14,9 @@ Env-steps/s of :class:`formation_env.vector.FormationVectorEnv` at ``--B`` sub-e
 Each checkout runs in its own worker process (``PYTHONPATH`` set to it: ``--old`` is, for example, an
 export of main made with ``git archive``); the parent alternates the contenders over ``--rounds`` rounds,
 one measurement at a time (the machine is shared), and prints the median rates and the median and range
-of the per-round ratios.
+of the per-round ratios.  ``--clock cpu`` times each measurement by its process's CPU time
+(``time.process_time``: on a shared machine, what the other loads steal from it is not counted) instead of
+the wall clock.
 """
 
 from __future__ import annotations
@@ -28,13 +31,25 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from sidebyside import RandomVector, compare, rate  # scripts/ is on sys.path: the script's own folder
+from sidebyside import RandomVector, compare  # scripts/ is on sys.path: the script's own folder
 
 N_UAVS = 8
 ROOT = Path(__file__).resolve().parents[1]
+CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.process_time}
 
 
-def worker(B: int) -> None:
+def rate(run: Callable[[], float], min_s: float, clock: Callable[[], float] = time.perf_counter) -> float:
+    """Units per second of ``run()`` (it returns the units it did) repeated for at least ``min_s`` seconds of
+    ``clock`` (sidebyside.rate's loop, on a choice of clock)."""
+    n, t0 = 0.0, clock()
+    while True:
+        n += run()
+        dt = clock() - t0
+        if dt >= min_s:
+            return n / dt
+
+
+def worker(B: int, clock: Callable[[], float]) -> None:
     """Build both contenders, then answer ``name seconds`` lines on stdin with one JSON rate each."""
     from sidebyside import vector_stepper
 
@@ -51,15 +66,15 @@ def worker(B: int) -> None:
     for line in sys.stdin:
         name, seconds = line.split()
         rnd.ends = 0
-        print(json.dumps({"rate": rate(runs[name], float(seconds)), "ends": rnd.ends}), flush=True)
+        print(json.dumps({"rate": rate(runs[name], float(seconds), clock), "ends": rnd.ends}), flush=True)
 
 
 class Worker:
     """A worker process on one checkout."""
 
-    def __init__(self, checkout: Path, B: int) -> None:
+    def __init__(self, checkout: Path, B: int, clock: str = "wall") -> None:
         env = {**os.environ, "PYTHONPATH": str(checkout), "OMP_NUM_THREADS": "1"}
-        self.proc = subprocess.Popen([sys.executable, __file__, "--worker", "--B", str(B)], env=env,
+        self.proc = subprocess.Popen([sys.executable, __file__, "--worker", "--B", str(B), "--clock", clock], env=env,
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         self.info = self._read()
 
@@ -106,16 +121,18 @@ def main() -> None:
     p.add_argument("--B", type=int, default=4096)
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--seconds", type=float, default=1.0)
+    p.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
+                   help="wall: elapsed time; cpu: each process's CPU time (a shared machine's other loads not counted)")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args()
     if a.worker:
-        worker(a.B)
+        worker(a.B, CLOCKS[a.clock])
         return
     if a.B < 1 or a.rounds < 1 or a.seconds <= 0:
         raise ValueError(f"--B and --rounds must be >= 1 and --seconds > 0, got {a.B}, {a.rounds}, {a.seconds}")
-    workers = {"new": Worker(ROOT, a.B)}
+    workers = {"new": Worker(ROOT, a.B, a.clock)}
     if a.old is not None:
-        workers["old"] = Worker(a.old, a.B)
+        workers["old"] = Worker(a.old, a.B, a.clock)
     for name, w in workers.items():
         print(f"# {name}: {w.info['ready']} (steady state after {w.info['settle_s']:.0f} s)")
     ref = vmas_stepper(a.B)
@@ -127,10 +144,11 @@ def main() -> None:
             for scen in ("random", "paper_passage"):
                 rates.setdefault(f"{name} {scen}", []).append(w.rate(scen, a.seconds))
         if ref is not None:
-            rates.setdefault("VMAS", []).append(rate(ref, a.seconds))
+            rates.setdefault("VMAS", []).append(rate(ref, a.seconds, CLOCKS[a.clock]))
     for w in workers.values():
         w.close()
-    print(f"## FormationVectorEnv env-steps/s, B={a.B}, N={N_UAVS}, 1 thread, {a.rounds} rounds of {a.seconds} s")
+    print(f"## FormationVectorEnv env-steps/s, B={a.B}, N={N_UAVS}, 1 thread, {a.rounds} rounds of {a.seconds} s "
+          f"({a.clock} clock)")
     for name, xs in rates.items():
         print(f"  {name}: {np.median(xs):.0f}")
     for name in rates:

@@ -194,21 +194,23 @@ def kernel_params(cfg: FormationConfig) -> FloatArray:
 
 
 @nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
-def _advance(x, u, p, ua, trig):
-    """Clip the actions of one env (N, 2) into ``ua`` and advance its UAVs ``x`` (N, 4) by eq. (13)
-    (:func:`formation_env.primitives.uav_step`, with the heading's cosine and sine from ``trig`` (N, 3)
-    where its heading is the one cached there: the same values, two trig calls fewer per UAV)."""
-    for i in range(x.shape[0]):
-        u1 = clip(u[i, 0], -p[_P_U1], p[_P_U1])
-        u2 = clip(u[i, 1], -p[_P_U2], p[_P_U2])
+def _advance(states, actions, b, p, ua, trig):
+    """Clip the actions of env ``b`` (N, 2) into ``ua`` and advance its UAVs ``states[b]`` (N, 4) by eq. (13)
+    (:func:`formation_env.primitives.uav_step`, with the heading's cosine and sine from ``trig[b]`` (N, 3)
+    where its heading is the one cached there: the same values, two trig calls fewer per UAV; indexed, not
+    sliced: a view per env costs two atomic reference counts)."""
+    for i in range(states.shape[1]):
+        u1 = clip(actions[b, i, 0], -p[_P_U1], p[_P_U1])
+        u2 = clip(actions[b, i, 1], -p[_P_U2], p[_P_U2])
         ua[i, 0], ua[i, 1] = u1, u2
-        alpha = x[i, 3]
-        if trig[i, 0] == alpha:
-            c, s = trig[i, 1], trig[i, 2]
+        alpha = states[b, i, 3]
+        if trig[b, i, 0] == alpha:
+            c, s = trig[b, i, 1], trig[b, i, 2]
         else:
             c, s = math.cos(alpha), math.sin(alpha)
-        x[i, 0], x[i, 1], x[i, 2] = uav_move(x[i, 0], x[i, 1], x[i, 2], c, s, u1, p[_P_DT], p[_P_VMIN], p[_P_VMAX])
-        x[i, 3] = wrap_angle(alpha + p[_P_DT] * u2)
+        states[b, i, 0], states[b, i, 1], states[b, i, 2] = uav_move(
+            states[b, i, 0], states[b, i, 1], states[b, i, 2], c, s, u1, p[_P_DT], p[_P_VMIN], p[_P_VMAX])
+        states[b, i, 3] = wrap_angle(alpha + p[_P_DT] * u2)
 
 
 @nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
@@ -282,26 +284,25 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ,
     for b in range(n_env):
         if mode[b] == 0:
             continue
-        x = states[b]
         stepping = mode[b] == 1
         if stepping:
-            _advance(x, actions[b], p, ua, trig[b])
+            _advance(states, actions, b, p, ua, trig)
         r = max(rows[b], 0)
         sx, sy, salpha, sa, sb = struct[r, 0], struct[r, 1], struct[r, 3], struct[r, 5], struct[r, 6]
         ct, st = feats[r, 0, 2], feats[r, 0, 3]
         for i in range(N):
-            alpha = x[i, 3]
+            alpha = states[b, i, 3]
             cs[i, 0], cs[i, 1] = np.cos(alpha), np.sin(alpha)
             trig[b, i, 0], trig[b, i, 1], trig[b, i, 2] = alpha, cs[i, 0], cs[i, 1]
-            vel[i, 0], vel[i, 1] = x[i, 2] * cs[i, 0], x[i, 2] * cs[i, 1]
+            vel[i, 0], vel[i, 1] = states[b, i, 2] * cs[i, 0], states[b, i, 2] * cs[i, 1]
         # Each pair once: squared distance (exactly symmetric) and its blend f(d, d1, d2).
         for i in range(N):
             for j in range(i + 1, N):
-                d2j = (x[j, 0] - x[i, 0]) ** 2 + (x[j, 1] - x[i, 1]) ** 2
+                d2j = (states[b, j, 0] - states[b, i, 0]) ** 2 + (states[b, j, 1] - states[b, i, 1]) ** 2
                 pd2[i, j] = pd2[j, i] = d2j
                 pf[i, j] = pf[j, i] = 0.0 if d2j >= far2 else blend(np.sqrt(d2j), d1, d2)
         for i in range(N):
-            px, py, v = x[i, 0], x[i, 1], x[i, 2]
+            px, py, v = states[b, i, 0], states[b, i, 1], states[b, i, 2]
             c, s = cs[i, 0], cs[i, 1]
             # Facts: Mahalanobis distance (eq. 16), the others (squared distances for the order).
             d_M = mahalanobis(px, py, sx, sy, ct, st, sa, sb)
@@ -333,7 +334,7 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ,
                 if j < kept:
                     oj = max(order[j], 0)
                     oj = oj if oj < i else oj + 1  # slot index -> agent index
-                    ddx, ddy = x[oj, 0] - px, x[oj, 1] - py
+                    ddx, ddy = states[b, oj, 0] - px, states[b, oj, 1] - py
                     dvx, dvy = vel[oj, 0] - vel[i, 0], vel[oj, 1] - vel[i, 1]
                     obs[b, i, q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
                     obs[b, i, q + 1] = clip((c * ddy - s * ddx) * inv_L, -lim, lim)
@@ -344,9 +345,22 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ,
                     for z in range(z_nb):
                         obs[b, i, q + z] = 0.0
             n_poly, first_poly = poly_idx[b, 1], max(poly_idx[b, 0], 0)
-            if cull:
-                in_obs, kept = _nearest_obstacles(px, py, verts, nverts, circ, first_poly, n_poly, n_ob,
-                                                  odist, oqx, oqy, order)
+            if cull:  # _nearest_obstacles, written out here: inlined, it counted references to two arrays per UAV
+                in_obs, kept = False, 0
+                for m in range(n_poly):
+                    j = first_poly + m
+                    if kept == n_ob:
+                        dx, dy = px - circ[j, 0], py - circ[j, 1]
+                        dc2, R = dx * dx + dy * dy, circ[j, 2]
+                        if dc2 > R * R:  # outside the circle, hence outside the obstacle
+                            if n_ob == 0:
+                                continue
+                            lb = math.sqrt(dc2) - R  # a lower bound of its distance [m]
+                            if lb * lb > odist[order[n_ob - 1]]:
+                                continue
+                    inside, odist[m], oqx[m], oqy[m] = closest_point_convex(px, py, verts, j, nverts[j])
+                    in_obs = in_obs or inside
+                    kept = nearest_insert(odist, m, n_ob, order, kept)
             else:
                 in_obs = _closest_points(px, py, verts, nverts, first_poly, n_poly, odist, oqx, oqy)
                 kept = nearest_first(odist, n_poly, n_ob, order)
@@ -366,7 +380,7 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ,
                 j_t = p[_P_WT] * g(d_M)
                 j_col = p[_P_WCOL] * col
                 j_n1 = p[_P_WN1] * j_n1_step(v, p[_P_V0])
-                j_n2 = p[_P_WN2] * j_n2_step(d_M, x[i, 3] - salpha, p[_P_L3], p[_P_L4])
+                j_n2 = p[_P_WN2] * j_n2_step(d_M, states[b, i, 3] - salpha, p[_P_L3], p[_P_L4])
                 j_u = j_u_step(ua[i, 0], ua[i, 1]) / p[_P_HC]
                 out[_O_COST, b, i] = (1.0 if nearest < d1 else 0.0) + (1.0 if in_obs else 0.0)
                 out[_O_REWARD, b, i] = -(p[_P_SCALE] * ((((j_t + j_col) + j_n1) + j_n2) + j_u))

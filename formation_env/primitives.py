@@ -297,6 +297,29 @@ def rank_first(dist, n: int, k: int, order) -> int:
     return min(n, k)
 
 
+@_inline
+def rank_first_padded(dist, n: int, w: int, k: int, order) -> int:
+    """What :func:`rank_first` gives for ``dist[:n]``, where ``dist[n:w]`` hold ``+inf``: the compare loop
+    runs over all ``w`` entries (``w`` a multiple of the vector width, so no scalar remainder loop; an
+    infinite entry past ``n`` is neither nearer than a distance nor before it in index, so it adds nothing
+    to a rank).  A NaN distance falls back on :func:`nearest_first`, as there."""
+    if k <= 0:
+        return 0
+    nan = False
+    for j in range(n):
+        nan = nan | (not dist[j] == dist[j])
+    if nan:
+        return nearest_first(dist, n, k, order)
+    for j in range(n):
+        d = dist[j]
+        r = 0
+        for m in range(w):
+            r += (dist[m] < d) | ((dist[m] == d) & (m < j))
+        if r < k:
+            order[r] = j
+    return min(n, k)
+
+
 # --------------------------------------------------------------------------
 # Convex polygons in numpy, vectorised over points (the planners and the validation)
 # --------------------------------------------------------------------------

@@ -52,7 +52,7 @@ from .primitives import (
     mahalanobis,
     nearest_first,
     nearest_insert,
-    rank_first,
+    rank_first_padded,
     uav_move,
     wrap_angle,
 )
@@ -272,7 +272,8 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ,
     ua = np.zeros((N, 2))
     cs = np.empty((N, 2))
     vel = np.empty((N, 2))
-    dist = np.empty(max(N, 1))
+    n_pad = (N + 2) // 4 * 4  # N - 1 neighbour distances, padded with +inf to whole vectors (rank_first_padded)
+    dist = np.full(max(n_pad, 1), np.inf)
     pd2, pf = np.empty((N, N)), np.empty((N, N))
     order = np.empty(max(n_nb, n_ob, 1), np.int64)
     npoly = max(verts.shape[0], 1)
@@ -328,7 +329,7 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ,
                 obs[b, i, q + 5] = feats[r, k, 5]
                 obs[b, i, q + 6] = feats[r, k, 6] * c + feats[r, k, 7] * s
                 obs[b, i, q + 7] = feats[r, k, 7] * c - feats[r, k, 6] * s
-            kept = rank_first(dist, N - 1, n_nb, order)
+            kept = rank_first_padded(dist, N - 1, n_pad, n_nb, order)
             for j in range(n_nb):
                 q = o_nb + z_nb * j
                 if j < kept:

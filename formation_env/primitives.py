@@ -178,6 +178,29 @@ def closest_point_convex(px: float, py: float, polys, j: int, nv: int):
 
 
 @_inline
+def closest_point_edges(px: float, py: float, edges, j: int, nv: int):
+    """What :func:`closest_point_convex` gives for polygon ``j``, from its edge table ``edges[j, :nv]``
+    (packed ``(P, V, 4)``: per edge ``v -> w`` the row ``v_x, v_y, e_x, e_y`` with ``e = w - v``, as
+    :func:`formation_env.simulator.edge_table` computes it): the same operations on the same values, less
+    the edge vector's two subtractions and the next vertex's wrapped index per edge."""
+    inside, best = True, math.inf
+    bx, by = px, py
+    for k in range(nv):
+        vx, vy, ex, ey = edges[j, k, 0], edges[j, k, 1], edges[j, k, 2], edges[j, k, 3]
+        cross = ex * (py - vy) - ey * (px - vx)  # edge_cross
+        if cross <= 0.0:  # as closest_point_convex: only the edges the point is outside of (or on the line of)
+            if cross < 0.0:
+                inside = False
+            cx, cy = segment_closest(px, py, vx, vy, ex, ey)
+            d = (px - cx) ** 2 + (py - cy) ** 2
+            if d < best:
+                best, bx, by = d, cx, cy
+    if inside:
+        return True, 0.0, px, py
+    return False, best, bx, by
+
+
+@_inline
 def disc_segment(ax: float, ay: float, dx: float, dy: float):
     """Where the segment ``a + t d``, ``t`` in [0, 1], lies in the unit disc: ``(t1, t2)`` clipped to
     [0, 1] (the piece inside is ``t1 < t < t2``), ``(0, 0)`` when its line misses the circle or

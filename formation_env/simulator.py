@@ -45,6 +45,7 @@ from .primitives import (
     blend,
     clip,
     closest_point_convex,
+    closest_point_edges,
     g,
     j_n1_step,
     j_n2_step,
@@ -134,7 +135,8 @@ def step_cost_terms(
 # The structure comes from per-row tables (one row per plan step, several plans stacked):
 # ``struct`` (R, 7) the state, ``feats`` (R, K, 8) per observed block ``x_c, y_c, cos theta,
 # sin theta, a / L, b / L, cos alpha_c, sin alpha_c``.  Obstacles: ``verts`` (P, V, 2) with
-# ``nverts`` (P,) true vertex counts and ``circ`` (P, 3) a bounding circle each (centre, radius, see
+# ``nverts`` (P,) true vertex counts, ``edges`` (P, V, 4) their edges (:func:`edge_table`) and ``circ`` (P, 3)
+# a bounding circle each (centre, radius, see
 # :func:`bounding_circles`); env b owns polygons ``poly_idx[b, 0] .. + poly_idx[b, 1]``.  ``trig`` (B, N, 3)
 # caches each UAV's heading with its cosine and sine from the last run, so that eq. (13) does not
 # recompute them (used only where the heading is still the cached one: a state set from outside is
@@ -252,7 +254,7 @@ def _nearest_obstacles(px, py, verts, nverts, circ, first, count, k, dist, qx, q
 
 
 @nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ, poly_idx, p, layout,
+def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, edges, circ, poly_idx, p, layout,
                 obs, out, flags, trig, cull):
     """The batched step (see the comment above); fills ``obs`` (B, N, D), ``out`` (len(OUT_COLUMNS), B, N)
     and ``flags`` (len(FLAG_COLUMNS), B, N) of the envs whose mode is not 0.  ``layout``:
@@ -359,7 +361,7 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ,
                             lb = math.sqrt(dc2) - R  # a lower bound of its distance [m]
                             if lb * lb > odist[order[n_ob - 1]]:
                                 continue
-                    inside, odist[m], oqx[m], oqy[m] = closest_point_convex(px, py, verts, j, nverts[j])
+                    inside, odist[m], oqx[m], oqy[m] = closest_point_edges(px, py, edges, j, nverts[j])
                     in_obs = in_obs or inside
                     kept = nearest_insert(odist, m, n_ob, order, kept)
             else:
@@ -422,6 +424,17 @@ def bounding_circles(polys: Sequence[FloatArray]) -> FloatArray:
     return out
 
 
+def edge_table(verts: FloatArray, nverts: NDArray[np.int64]) -> FloatArray:
+    """``(P, V, 4)``: per packed polygon (``verts`` ``(P, V, 2)``, ``nverts`` true vertex counts) and edge
+    ``v -> w`` (``w`` the next vertex, the first after the last) the row ``v_x, v_y, e_x, e_y`` with
+    ``e = w - v`` (the step kernel's edges, :func:`formation_env.primitives.closest_point_edges`; rows
+    past a polygon's count are never read)."""
+    V = verts.shape[1]
+    nxt = (np.arange(V)[None] + 1) % np.maximum(nverts, 1)[:, None]
+    w = np.take_along_axis(verts, nxt[..., None], 1)
+    return np.concatenate([verts, w - verts], -1)
+
+
 def block_features(blocks: FloatArray, cfg: FormationConfig) -> FloatArray:
     """``(..., K, 8)`` per block ``x_c, y_c, cos theta, sin theta, a / L, b / L, cos alpha_c, sin alpha_c``
     (the semi-axes already clipped to their observation bounds: they are the same for every agent)."""
@@ -450,6 +463,7 @@ class PlanTable:
         self.verts = np.zeros((0, 3, 2))
         self.nverts = np.zeros(0, np.int64)
         self.circ = np.zeros((0, 3))  # bounding_circles of the polygons
+        self.edges = np.zeros((0, 3, 4))  # edge_table of verts
         self._entries: dict[tuple, _Entry] = {}
 
     def __len__(self) -> int:
@@ -474,6 +488,7 @@ class PlanTable:
             self.verts = np.concatenate([_pad(self.verts, vmax), np.stack([_pad(q[None], vmax)[0] for q in polys])])
             self.nverts = np.concatenate([self.nverts, [len(q) for q in polys]]).astype(np.int64)
             self.circ = np.concatenate([self.circ, bounding_circles(polys)])
+            self.edges = edge_table(self.verts, self.nverts)
         self._entries[key] = e
         return e
 
@@ -486,7 +501,7 @@ class PlanTable:
         r = np.concatenate(rows) if rows else np.zeros(0, np.int64)
         q = np.concatenate(polys) if polys else np.zeros(0, np.int64)
         self.struct, self.feats = self.struct[r], self.feats[r]
-        self.verts, self.nverts, self.circ = self.verts[q], self.nverts[q], self.circ[q]
+        self.verts, self.nverts, self.circ, self.edges = self.verts[q], self.nverts[q], self.circ[q], self.edges[q]
         self._entries, first, first_poly = {}, 0, 0
         for k, e in kept:
             self._entries[k] = _Entry(e.plan, first, first_poly, e.num_polys)
@@ -628,7 +643,8 @@ class Simulator:
             self.obs, self.out, self.flags = (self._fresh(a, idle) for a in (self.obs, self.out, self.flags))
         tab = self.table
         step_kernel(self.states, self._no_actions if actions is None else actions, self.mode, self.rows,
-                    tab.struct, tab.feats, tab.verts, tab.nverts, tab.circ, self.poly_idx, self.params, self.layout,
+                    tab.struct, tab.feats, tab.verts, tab.nverts, tab.edges, tab.circ, self.poly_idx, self.params,
+                    self.layout,
                     self.obs, self.out, self.flags, self._trig, self.cull)
         if self.comm is not None:  # the neighbour slots from the messages heard (docs/model.md §Communication)
             self.comm.run(self.states, self.mode, self.t, self.obs, self._trig)

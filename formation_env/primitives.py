@@ -193,7 +193,7 @@ def closest_point_edges(px: float, py: float, edges, j: int, nv: int):
                 inside = False
             cx, cy = segment_closest(px, py, vx, vy, ex, ey)
             d = (px - cx) ** 2 + (py - cy) ** 2
-            if d < best:
+            if d < best:  # strictly: the first of equally close edges wins
                 best, bx, by = d, cx, cy
     if inside:
         return True, 0.0, px, py

@@ -226,40 +226,13 @@ def _closest_points(px, py, verts, nverts, first, count, dist, qx, qy):
     return inside_any
 
 
-@nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
-def _nearest_obstacles(px, py, verts, nverts, circ, first, count, k, dist, qx, qy, order):
-    """What :func:`_closest_points` then ``nearest_first(dist, count, k, order)`` give (the same kept
-    obstacles in the same order, the same closest points and whether ``(px, py)`` is inside any), with
-    the exact closest point only for the obstacles that can matter: once ``k`` are kept, an obstacle
-    whose bounding circle is farther than the k-th kept distance can neither be kept (its distance is
-    at least the circle's, and a tie keeps the lower index, already kept) nor contain the point.
-    Returns ``(inside any, kept)``."""
-    inside_any = False
-    kept = 0
-    for m in range(count):
-        j = first + m
-        if kept == k:
-            dx, dy = px - circ[j, 0], py - circ[j, 1]
-            dc2, R = dx * dx + dy * dy, circ[j, 2]
-            if dc2 > R * R:  # outside the circle, hence outside the obstacle
-                if k == 0:
-                    continue
-                lb = math.sqrt(dc2) - R  # a lower bound of its distance [m]
-                if lb * lb > dist[order[k - 1]]:
-                    continue
-        inside, dist[m], qx[m], qy[m] = closest_point_convex(px, py, verts, j, nverts[j])
-        inside_any = inside_any or inside
-        kept = nearest_insert(dist, m, k, order, kept)
-    return inside_any, kept
-
-
 @nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
 def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, edges, circ, poly_idx, p, layout,
                 obs, out, flags, trig, cull):
     """The batched step (see the comment above); fills ``obs`` (B, N, D), ``out`` (len(OUT_COLUMNS), B, N)
     and ``flags`` (len(FLAG_COLUMNS), B, N) of the envs whose mode is not 0.  ``layout``:
     :func:`formation_env.observation.layout_array` (start, count, size of each observation block).
-    ``cull``: skip the obstacles that cannot be observed (:func:`_nearest_obstacles`); False computes
+    ``cull``: skip the obstacles that cannot be observed (see the obstacle loop); False computes
     every closest point (the same results: the tests compare the two)."""
     n_env, N = states.shape[0], states.shape[1]
     K = feats.shape[1]
@@ -348,7 +321,13 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, edges
                     for z in range(z_nb):
                         obs[b, i, q + z] = 0.0
             n_poly, first_poly = poly_idx[b, 1], max(poly_idx[b, 0], 0)
-            if cull:  # _nearest_obstacles, written out here: inlined, it counted references to two arrays per UAV
+            if cull:
+                # What _closest_points then nearest_first give (the same kept obstacles in the same order, the
+                # same closest points, whether the point is inside any), with the exact closest point only for
+                # the obstacles that can matter: once the slots are full, an obstacle whose bounding circle is
+                # farther than the last kept distance can neither be kept (its distance is at least the
+                # circle's, and a tie keeps the lower index, already kept) nor contain the point.  Written out
+                # here: as an inlined function it counted references to two arrays per UAV.
                 in_obs, kept = False, 0
                 for m in range(n_poly):
                     j = first_poly + m

@@ -45,6 +45,7 @@ from .primitives import (
     blend,
     clip,
     closest_point_convex,
+    closest_point_edges,
     g,
     j_n1_step,
     j_n2_step,
@@ -52,7 +53,7 @@ from .primitives import (
     mahalanobis,
     nearest_first,
     nearest_insert,
-    rank_first,
+    rank_first_padded,
     uav_move,
     wrap_angle,
 )
@@ -134,7 +135,8 @@ def step_cost_terms(
 # The structure comes from per-row tables (one row per plan step, several plans stacked):
 # ``struct`` (R, 7) the state, ``feats`` (R, K, 8) per observed block ``x_c, y_c, cos theta,
 # sin theta, a / L, b / L, cos alpha_c, sin alpha_c``.  Obstacles: ``verts`` (P, V, 2) with
-# ``nverts`` (P,) true vertex counts and ``circ`` (P, 3) a bounding circle each (centre, radius, see
+# ``nverts`` (P,) true vertex counts, ``edges`` (P, V, 4) their edges (:func:`edge_table`) and ``circ`` (P, 3)
+# a bounding circle each (centre, radius, see
 # :func:`bounding_circles`); env b owns polygons ``poly_idx[b, 0] .. + poly_idx[b, 1]``.  ``trig`` (B, N, 3)
 # caches each UAV's heading with its cosine and sine from the last run, so that eq. (13) does not
 # recompute them (used only where the heading is still the cached one: a state set from outside is
@@ -193,22 +195,24 @@ def kernel_params(cfg: FormationConfig) -> FloatArray:
     return np.array([f(cfg) for f in KERNEL_PARAMS.values()], dtype=np.float64)
 
 
-@nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def _advance(x, u, p, ua, trig):
-    """Clip the actions of one env (N, 2) into ``ua`` and advance its UAVs ``x`` (N, 4) by eq. (13)
-    (:func:`formation_env.primitives.uav_step`, with the heading's cosine and sine from ``trig`` (N, 3)
-    where its heading is the one cached there: the same values, two trig calls fewer per UAV)."""
-    for i in range(x.shape[0]):
-        u1 = clip(u[i, 0], -p[_P_U1], p[_P_U1])
-        u2 = clip(u[i, 1], -p[_P_U2], p[_P_U2])
+@nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
+def _advance(states, actions, b, p, ua, trig):
+    """Clip the actions of env ``b`` (N, 2) into ``ua`` and advance its UAVs ``states[b]`` (N, 4) by eq. (13)
+    (:func:`formation_env.primitives.uav_step`, with the heading's cosine and sine from ``trig[b]`` (N, 3)
+    where its heading is the one cached there: the same values, two trig calls fewer per UAV; indexed, not
+    sliced: a view per env costs two atomic reference counts)."""
+    for i in range(states.shape[1]):
+        u1 = clip(actions[b, i, 0], -p[_P_U1], p[_P_U1])
+        u2 = clip(actions[b, i, 1], -p[_P_U2], p[_P_U2])
         ua[i, 0], ua[i, 1] = u1, u2
-        alpha = x[i, 3]
-        if trig[i, 0] == alpha:
-            c, s = trig[i, 1], trig[i, 2]
+        alpha = states[b, i, 3]
+        if trig[b, i, 0] == alpha:
+            c, s = trig[b, i, 1], trig[b, i, 2]
         else:
             c, s = math.cos(alpha), math.sin(alpha)
-        x[i, 0], x[i, 1], x[i, 2] = uav_move(x[i, 0], x[i, 1], x[i, 2], c, s, u1, p[_P_DT], p[_P_VMIN], p[_P_VMAX])
-        x[i, 3] = wrap_angle(alpha + p[_P_DT] * u2)
+        states[b, i, 0], states[b, i, 1], states[b, i, 2] = uav_move(
+            states[b, i, 0], states[b, i, 1], states[b, i, 2], c, s, u1, p[_P_DT], p[_P_VMIN], p[_P_VMAX])
+        states[b, i, 3] = wrap_angle(alpha + p[_P_DT] * u2)
 
 
 @nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
@@ -223,51 +227,28 @@ def _closest_points(px, py, verts, nverts, first, count, dist, qx, qy):
 
 
 @nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def _nearest_obstacles(px, py, verts, nverts, circ, first, count, k, dist, qx, qy, order):
-    """What :func:`_closest_points` then ``nearest_first(dist, count, k, order)`` give (the same kept
-    obstacles in the same order, the same closest points and whether ``(px, py)`` is inside any), with
-    the exact closest point only for the obstacles that can matter: once ``k`` are kept, an obstacle
-    whose bounding circle is farther than the k-th kept distance can neither be kept (its distance is
-    at least the circle's, and a tie keeps the lower index, already kept) nor contain the point.
-    Returns ``(inside any, kept)``."""
-    inside_any = False
-    kept = 0
-    for m in range(count):
-        j = first + m
-        if kept == k:
-            dx, dy = px - circ[j, 0], py - circ[j, 1]
-            dc2, R = dx * dx + dy * dy, circ[j, 2]
-            if dc2 > R * R:  # outside the circle, hence outside the obstacle
-                if k == 0:
-                    continue
-                lb = math.sqrt(dc2) - R  # a lower bound of its distance [m]
-                if lb * lb > dist[order[k - 1]]:
-                    continue
-        inside, dist[m], qx[m], qy[m] = closest_point_convex(px, py, verts, j, nverts[j])
-        inside_any = inside_any or inside
-        kept = nearest_insert(dist, m, k, order, kept)
-    return inside_any, kept
-
-
-@nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ, poly_idx, p, layout,
+def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, edges, circ, poly_idx, p, layout,
                 obs, out, flags, trig, cull):
     """The batched step (see the comment above); fills ``obs`` (B, N, D), ``out`` (len(OUT_COLUMNS), B, N)
     and ``flags`` (len(FLAG_COLUMNS), B, N) of the envs whose mode is not 0.  ``layout``:
     :func:`formation_env.observation.layout_array` (start, count, size of each observation block).
-    ``cull``: skip the obstacles that cannot be observed (:func:`_nearest_obstacles`); False computes
+    ``cull``: skip the obstacles that cannot be observed (see the obstacle loop); False computes
     every closest point (the same results: the tests compare the two)."""
     n_env, N = states.shape[0], states.shape[1]
     K = feats.shape[1]
     if layout[5] != _Z_S or layout[8] != _Z_O or layout[11] != _Z_W:
         raise ValueError("the observation blocks' sizes differ from the ones this step was compiled with "
                          "(a stale numba cache after a change to observation.py: touch formation_env/simulator.py)")
-    o_own, o_s, o_nb, n_nb, o_ob, n_ob = layout[0], layout[3], layout[6], layout[7], layout[9], layout[10]
+    # Indices clamped at 0 (they are never negative): numba then drops the negative-index wraparound from
+    # every array access they reach (a compare and a select per observation entry written).
+    o_own, o_s, o_nb, o_ob = max(layout[0], 0), max(layout[3], 0), max(layout[6], 0), max(layout[9], 0)
+    n_nb, n_ob = layout[7], layout[10]
     z_s, z_nb, z_ob = _Z_S, _Z_O, _Z_W
     ua = np.zeros((N, 2))
     cs = np.empty((N, 2))
     vel = np.empty((N, 2))
-    dist = np.empty(max(N, 1))
+    n_pad = (N + 2) // 4 * 4  # N - 1 neighbour distances, padded with +inf to whole vectors (rank_first_padded)
+    dist = np.full(max(n_pad, 1), np.inf)
     pd2, pf = np.empty((N, N)), np.empty((N, N))
     order = np.empty(max(n_nb, n_ob, 1), np.int64)
     npoly = max(verts.shape[0], 1)
@@ -279,28 +260,26 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ,
     for b in range(n_env):
         if mode[b] == 0:
             continue
-        x = states[b]
         stepping = mode[b] == 1
         if stepping:
-            _advance(x, actions[b], p, ua, trig[b])
-        r = rows[b]
+            _advance(states, actions, b, p, ua, trig)
+        r = max(rows[b], 0)
         sx, sy, salpha, sa, sb = struct[r, 0], struct[r, 1], struct[r, 3], struct[r, 5], struct[r, 6]
         ct, st = feats[r, 0, 2], feats[r, 0, 3]
         for i in range(N):
-            alpha = x[i, 3]
+            alpha = states[b, i, 3]
             cs[i, 0], cs[i, 1] = np.cos(alpha), np.sin(alpha)
             trig[b, i, 0], trig[b, i, 1], trig[b, i, 2] = alpha, cs[i, 0], cs[i, 1]
-            vel[i, 0], vel[i, 1] = x[i, 2] * cs[i, 0], x[i, 2] * cs[i, 1]
+            vel[i, 0], vel[i, 1] = states[b, i, 2] * cs[i, 0], states[b, i, 2] * cs[i, 1]
         # Each pair once: squared distance (exactly symmetric) and its blend f(d, d1, d2).
         for i in range(N):
             for j in range(i + 1, N):
-                d2j = (x[j, 0] - x[i, 0]) ** 2 + (x[j, 1] - x[i, 1]) ** 2
+                d2j = (states[b, j, 0] - states[b, i, 0]) ** 2 + (states[b, j, 1] - states[b, i, 1]) ** 2
                 pd2[i, j] = pd2[j, i] = d2j
                 pf[i, j] = pf[j, i] = 0.0 if d2j >= far2 else blend(np.sqrt(d2j), d1, d2)
         for i in range(N):
-            px, py, v = x[i, 0], x[i, 1], x[i, 2]
+            px, py, v = states[b, i, 0], states[b, i, 1], states[b, i, 2]
             c, s = cs[i, 0], cs[i, 1]
-            ob = obs[b, i]
             # Facts: Mahalanobis distance (eq. 16), the others (squared distances for the order).
             d_M = mahalanobis(px, py, sx, sy, ct, st, sa, sb)
             m = 0
@@ -313,56 +292,77 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, circ,
                     col += pf[i, j]
             nearest = np.sqrt(near2)
             # Observation: own speed, structure blocks, neighbours, obstacles.
-            ob[o_own] = clip(v * inv_v, 0.0, 1.0)
+            obs[b, i, o_own] = clip(v * inv_v, 0.0, 1.0)
             for k in range(K):
                 ddx, ddy = feats[r, k, 0] - px, feats[r, k, 1] - py
                 q = o_s + z_s * k
-                ob[q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
-                ob[q + 1] = clip((c * ddy - s * ddx) * inv_L, -lim, lim)
-                ob[q + 2] = feats[r, k, 2] * c + feats[r, k, 3] * s
-                ob[q + 3] = feats[r, k, 3] * c - feats[r, k, 2] * s
-                ob[q + 4] = feats[r, k, 4]
-                ob[q + 5] = feats[r, k, 5]
-                ob[q + 6] = feats[r, k, 6] * c + feats[r, k, 7] * s
-                ob[q + 7] = feats[r, k, 7] * c - feats[r, k, 6] * s
-            kept = rank_first(dist, N - 1, n_nb, order)
+                obs[b, i, q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
+                obs[b, i, q + 1] = clip((c * ddy - s * ddx) * inv_L, -lim, lim)
+                obs[b, i, q + 2] = feats[r, k, 2] * c + feats[r, k, 3] * s
+                obs[b, i, q + 3] = feats[r, k, 3] * c - feats[r, k, 2] * s
+                obs[b, i, q + 4] = feats[r, k, 4]
+                obs[b, i, q + 5] = feats[r, k, 5]
+                obs[b, i, q + 6] = feats[r, k, 6] * c + feats[r, k, 7] * s
+                obs[b, i, q + 7] = feats[r, k, 7] * c - feats[r, k, 6] * s
+            kept = rank_first_padded(dist, N - 1, n_pad, n_nb, order)
             for j in range(n_nb):
                 q = o_nb + z_nb * j
                 if j < kept:
-                    oj = order[j] if order[j] < i else order[j] + 1  # slot index -> agent index
-                    ddx, ddy = x[oj, 0] - px, x[oj, 1] - py
+                    oj = max(order[j], 0)
+                    oj = oj if oj < i else oj + 1  # slot index -> agent index
+                    ddx, ddy = states[b, oj, 0] - px, states[b, oj, 1] - py
                     dvx, dvy = vel[oj, 0] - vel[i, 0], vel[oj, 1] - vel[i, 1]
-                    ob[q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
-                    ob[q + 1] = clip((c * ddy - s * ddx) * inv_L, -lim, lim)
-                    ob[q + 2] = clip((c * dvx + s * dvy) * inv_v, -vlim, vlim)
-                    ob[q + 3] = clip((c * dvy - s * dvx) * inv_v, -vlim, vlim)
-                    ob[q + 4] = 1.0
+                    obs[b, i, q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
+                    obs[b, i, q + 1] = clip((c * ddy - s * ddx) * inv_L, -lim, lim)
+                    obs[b, i, q + 2] = clip((c * dvx + s * dvy) * inv_v, -vlim, vlim)
+                    obs[b, i, q + 3] = clip((c * dvy - s * dvx) * inv_v, -vlim, vlim)
+                    obs[b, i, q + 4] = 1.0
                 else:
                     for z in range(z_nb):
-                        ob[q + z] = 0.0
-            n_poly = poly_idx[b, 1]
+                        obs[b, i, q + z] = 0.0
+            n_poly, first_poly = poly_idx[b, 1], max(poly_idx[b, 0], 0)
             if cull:
-                in_obs, kept = _nearest_obstacles(px, py, verts, nverts, circ, poly_idx[b, 0], n_poly, n_ob,
-                                                  odist, oqx, oqy, order)
+                # What _closest_points then nearest_first give (the same kept obstacles in the same order, the
+                # same closest points, whether the point is inside any), with the exact closest point only for
+                # the obstacles that can matter: once the slots are full, an obstacle whose bounding circle is
+                # farther than the last kept distance can neither be kept (its distance is at least the
+                # circle's, and a tie keeps the lower index, already kept) nor contain the point.  Written out
+                # here: as an inlined function it counted references to two arrays per UAV.
+                in_obs, kept = False, 0
+                for m in range(n_poly):
+                    j = first_poly + m
+                    if kept == n_ob:
+                        dx, dy = px - circ[j, 0], py - circ[j, 1]
+                        dc2, R = dx * dx + dy * dy, circ[j, 2]
+                        if dc2 > R * R:  # outside the circle, hence outside the obstacle
+                            if n_ob == 0:
+                                continue
+                            lb = math.sqrt(dc2) - R  # a lower bound of its distance [m]
+                            if lb * lb > odist[order[n_ob - 1]]:
+                                continue
+                    inside, odist[m], oqx[m], oqy[m] = closest_point_edges(px, py, edges, j, nverts[j])
+                    in_obs = in_obs or inside
+                    kept = nearest_insert(odist, m, n_ob, order, kept)
             else:
-                in_obs = _closest_points(px, py, verts, nverts, poly_idx[b, 0], n_poly, odist, oqx, oqy)
+                in_obs = _closest_points(px, py, verts, nverts, first_poly, n_poly, odist, oqx, oqy)
                 kept = nearest_first(odist, n_poly, n_ob, order)
             for j in range(n_ob):
                 q = o_ob + z_ob * j
                 if j < kept:
-                    ddx, ddy = oqx[order[j]] - px, oqy[order[j]] - py
-                    ob[q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
-                    ob[q + 1] = clip((c * ddy - s * ddx) * inv_L, -lim, lim)
-                    ob[q + 2] = 1.0
+                    oj = max(order[j], 0)
+                    ddx, ddy = oqx[oj] - px, oqy[oj] - py
+                    obs[b, i, q] = clip((c * ddx + s * ddy) * inv_L, -lim, lim)
+                    obs[b, i, q + 1] = clip((c * ddy - s * ddx) * inv_L, -lim, lim)
+                    obs[b, i, q + 2] = 1.0
                 else:
                     for z in range(z_ob):
-                        ob[q + z] = 0.0
+                        obs[b, i, q + z] = 0.0
             # J_d terms (eq. 17 to 24 with H = 1 and unit time weights), cost, reward.
             if stepping:
                 j_t = p[_P_WT] * g(d_M)
                 j_col = p[_P_WCOL] * col
                 j_n1 = p[_P_WN1] * j_n1_step(v, p[_P_V0])
-                j_n2 = p[_P_WN2] * j_n2_step(d_M, x[i, 3] - salpha, p[_P_L3], p[_P_L4])
+                j_n2 = p[_P_WN2] * j_n2_step(d_M, states[b, i, 3] - salpha, p[_P_L3], p[_P_L4])
                 j_u = j_u_step(ua[i, 0], ua[i, 1]) / p[_P_HC]
                 out[_O_COST, b, i] = (1.0 if nearest < d1 else 0.0) + (1.0 if in_obs else 0.0)
                 out[_O_REWARD, b, i] = -(p[_P_SCALE] * ((((j_t + j_col) + j_n1) + j_n2) + j_u))
@@ -403,6 +403,17 @@ def bounding_circles(polys: Sequence[FloatArray]) -> FloatArray:
     return out
 
 
+def edge_table(verts: FloatArray, nverts: NDArray[np.int64]) -> FloatArray:
+    """``(P, V, 4)``: per packed polygon (``verts`` ``(P, V, 2)``, ``nverts`` true vertex counts) and edge
+    ``v -> w`` (``w`` the next vertex, the first after the last) the row ``v_x, v_y, e_x, e_y`` with
+    ``e = w - v`` (the step kernel's edges, :func:`formation_env.primitives.closest_point_edges`; rows
+    past a polygon's count are never read)."""
+    V = verts.shape[1]
+    nxt = (np.arange(V)[None] + 1) % np.maximum(nverts, 1)[:, None]
+    w = np.take_along_axis(verts, nxt[..., None], 1)
+    return np.concatenate([verts, w - verts], -1)
+
+
 def block_features(blocks: FloatArray, cfg: FormationConfig) -> FloatArray:
     """``(..., K, 8)`` per block ``x_c, y_c, cos theta, sin theta, a / L, b / L, cos alpha_c, sin alpha_c``
     (the semi-axes already clipped to their observation bounds: they are the same for every agent)."""
@@ -431,6 +442,7 @@ class PlanTable:
         self.verts = np.zeros((0, 3, 2))
         self.nverts = np.zeros(0, np.int64)
         self.circ = np.zeros((0, 3))  # bounding_circles of the polygons
+        self.edges = np.zeros((0, 3, 4))  # edge_table of verts
         self._entries: dict[tuple, _Entry] = {}
 
     def __len__(self) -> int:
@@ -455,6 +467,7 @@ class PlanTable:
             self.verts = np.concatenate([_pad(self.verts, vmax), np.stack([_pad(q[None], vmax)[0] for q in polys])])
             self.nverts = np.concatenate([self.nverts, [len(q) for q in polys]]).astype(np.int64)
             self.circ = np.concatenate([self.circ, bounding_circles(polys)])
+            self.edges = edge_table(self.verts, self.nverts)
         self._entries[key] = e
         return e
 
@@ -467,7 +480,7 @@ class PlanTable:
         r = np.concatenate(rows) if rows else np.zeros(0, np.int64)
         q = np.concatenate(polys) if polys else np.zeros(0, np.int64)
         self.struct, self.feats = self.struct[r], self.feats[r]
-        self.verts, self.nverts, self.circ = self.verts[q], self.nverts[q], self.circ[q]
+        self.verts, self.nverts, self.circ, self.edges = self.verts[q], self.nverts[q], self.circ[q], self.edges[q]
         self._entries, first, first_poly = {}, 0, 0
         for k, e in kept:
             self._entries[k] = _Entry(e.plan, first, first_poly, e.num_polys)
@@ -609,7 +622,8 @@ class Simulator:
             self.obs, self.out, self.flags = (self._fresh(a, idle) for a in (self.obs, self.out, self.flags))
         tab = self.table
         step_kernel(self.states, self._no_actions if actions is None else actions, self.mode, self.rows,
-                    tab.struct, tab.feats, tab.verts, tab.nverts, tab.circ, self.poly_idx, self.params, self.layout,
+                    tab.struct, tab.feats, tab.verts, tab.nverts, tab.edges, tab.circ, self.poly_idx, self.params,
+                    self.layout,
                     self.obs, self.out, self.flags, self._trig, self.cull)
         if self.comm is not None:  # the neighbour slots from the messages heard (docs/model.md §Communication)
             self.comm.run(self.states, self.mode, self.t, self.obs, self._trig)

@@ -40,7 +40,7 @@ from numba.extending import intrinsic
 from numpy.typing import NDArray
 
 from .config import FormationConfig
-from .primitives import clip, nearest_first
+from .primitives import clip, rank_first_padded
 
 FloatArray = NDArray[np.float64]
 
@@ -167,80 +167,11 @@ _P_RANGE, _P_LOSS, _P_DELAY, _P_H, _P_L, _P_V = (_P[k] for k in COMM_PARAMS)
 
 
 @nb.njit(cache=True, inline="always")
-def _in_range(msg, i, j, rng2):
-    """Whether UAVs i and j were within range when they sent the messages ``msg`` (N, 4)."""
-    return rng2 == np.inf or (msg[j, 0] - msg[i, 0]) ** 2 + (msg[j, 1] - msg[i, 1]) ** 2 <= rng2
-
-
-@nb.njit(cache=True, inline="always")
-def _rank_order(dist, m, order):
-    """:func:`formation_env.primitives.nearest_first` keeping all ``m`` candidates: each one's rank is
-    the count of those nearer or as near with a lower index (the same order), without the insertion
-    sort's data-dependent branches (the usual case: no more candidates than slots)."""
-    for a in range(m):
-        r = 0
-        for e in range(m):
-            r += (dist[e] < dist[a]) | ((dist[e] == dist[a]) & (e < a))
-        order[r] = a
-    return m
-
-
-@nb.njit(cache=True, inline="always")
-def _rank_order8(dist, m, order):
-    """:func:`_rank_order` for ``m <= 8`` (``dist`` of length >= 8): each rank counted over all 8 entries,
-    those from m on masked out, a loop of constant length that LLVM unrolls and vectorizes."""
-    for a in range(m):
-        da, r = dist[a], 0
-        for e in range(8):
-            r += (e < m) & ((dist[e] < da) | ((dist[e] == da) & (e < a)))
-        order[r] = a
-    return m
-
-
-@nb.njit(cache=True, inline="always")
-def _swap_nearer(da, db, ka, kb):
-    """A compare-exchange of a sorting network on the keys (distance, index), in arithmetic that cannot
-    become a branch: the nearer (or as near with the lower index) first; equal distances need no swap."""
-    sw = np.int64((db < da) | ((db == da) & (kb < ka)))
-    x = (ka ^ kb) & -sw
-    return min(da, db), max(da, db), ka ^ x, kb ^ x
-
-
-@nb.njit(cache=True, inline="always")
-def _sort_order8(dist, m, order):
-    """:func:`_rank_order` for ``m <= 8`` and distances that are not NaN: the candidates, padded to 8 with
-    +inf after them, through the 19 compare-exchanges of Knuth's optimal 8-input network (in registers).
-    The keys are distinct (the index breaks ties), so its order is the one total order: nearest_first's."""
-    d0 = dist[0] if 0 < m else np.inf
-    d1 = dist[1] if 1 < m else np.inf
-    d2 = dist[2] if 2 < m else np.inf
-    d3 = dist[3] if 3 < m else np.inf
-    d4 = dist[4] if 4 < m else np.inf
-    d5 = dist[5] if 5 < m else np.inf
-    d6 = dist[6] if 6 < m else np.inf
-    d7 = dist[7] if 7 < m else np.inf
-    k0, k1, k2, k3, k4, k5, k6, k7 = 0, 1, 2, 3, 4, 5, 6, 7
-    d0, d2, k0, k2 = _swap_nearer(d0, d2, k0, k2)
-    d1, d3, k1, k3 = _swap_nearer(d1, d3, k1, k3)
-    d4, d6, k4, k6 = _swap_nearer(d4, d6, k4, k6)
-    d5, d7, k5, k7 = _swap_nearer(d5, d7, k5, k7)
-    d0, d4, k0, k4 = _swap_nearer(d0, d4, k0, k4)
-    d1, d5, k1, k5 = _swap_nearer(d1, d5, k1, k5)
-    d2, d6, k2, k6 = _swap_nearer(d2, d6, k2, k6)
-    d3, d7, k3, k7 = _swap_nearer(d3, d7, k3, k7)
-    d0, d1, k0, k1 = _swap_nearer(d0, d1, k0, k1)
-    d2, d3, k2, k3 = _swap_nearer(d2, d3, k2, k3)
-    d4, d5, k4, k5 = _swap_nearer(d4, d5, k4, k5)
-    d6, d7, k6, k7 = _swap_nearer(d6, d7, k6, k7)
-    d2, d4, k2, k4 = _swap_nearer(d2, d4, k2, k4)
-    d3, d5, k3, k5 = _swap_nearer(d3, d5, k3, k5)
-    d1, d4, k1, k4 = _swap_nearer(d1, d4, k1, k4)
-    d3, d6, k3, k6 = _swap_nearer(d3, d6, k3, k6)
-    d1, d2, k1, k2 = _swap_nearer(d1, d2, k1, k2)
-    d3, d4, k3, k4 = _swap_nearer(d3, d4, k3, k4)
-    d5, d6, k5, k6 = _swap_nearer(d5, d6, k5, k6)
-    order[0], order[1], order[2], order[3], order[4], order[5], order[6], order[7] = k0, k1, k2, k3, k4, k5, k6, k7
-    return m
+def _in_range(sent, b, r, i, j, rng2):
+    """Whether UAVs i and j were within range when they sent the messages ``sent[b, r]`` (the full ring
+    indexed: a slice would be a view with reference counting, per env and step)."""
+    dx, dy = sent[b, r, j, 0] - sent[b, r, i, 0], sent[b, r, j, 1] - sent[b, r, i, 1]
+    return rng2 == np.inf or dx ** 2 + dy ** 2 <= rng2
 
 
 @nb.njit(cache=True)
@@ -270,18 +201,22 @@ def _loss_pass(key, row, thr, ok):
 
 
 @intrinsic
-def _prefetch(typingctx, arr, i, j):
-    """A hint: fetch the cache line of ``arr[i, j]`` (a 2-d C array) for writing (no effect on results)."""
+def _prefetch(typingctx, arr, idx):
+    """A hint: fetch the cache line of ``arr[idx]`` (a C array, ``idx`` a tuple of its rank's indices,
+    none negative) for writing (no effect on results)."""
     def codegen(context, builder, sig, args):
         ary = context.make_array(sig.args[0])(context, builder, args[0])
-        ptr = cgutils.get_item_pointer(context, builder, sig.args[0], ary, [args[1], args[2]], wraparound=False)
+        ind = cgutils.unpack_tuple(builder, args[1], sig.args[0].ndim)
+        ptr = cgutils.get_item_pointer(context, builder, sig.args[0], ary, ind, wraparound=False)
         i8p = builder.bitcast(ptr, ir.IntType(8).as_pointer())
         i32 = ir.IntType(32)
         fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p.type, i32, i32, i32]),
                                             "llvm.prefetch.p0i8")
         builder.call(fn, [i8p, ir.Constant(i32, 1), ir.Constant(i32, 3), ir.Constant(i32, 1)])
         return context.get_dummy_value()
-    return types.void(arr, i, j), codegen
+    if not (isinstance(idx, types.UniTuple) and isinstance(idx.dtype, types.Integer) and idx.count == arr.ndim):
+        return None
+    return types.void(arr, idx), codegen
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -291,15 +226,18 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
     ago, and rewrite the neighbour slots and the age block of ``obs`` (B, N, D) from the inboxes.
     ``lim``: the position and the velocity bounds of the observation.  ``trig`` (B, N, 3): headings with
     their cosine and sine (the simulator's step computed them; used where the heading matches, the same
-    values without the trig calls; NaN: none)."""
+    values without the trig calls; NaN: none).  The arrays are indexed whole (a slice per env or message
+    would be a view with reference counting) and indices read from arrays are clamped at 0 once (they
+    are not negative; numba would otherwise select a wrapped index on every access)."""
     R1, N = sent.shape[1] - 1, states.shape[1]  # the ring length is a power of 2
     rng2 = p[_P_RANGE] * p[_P_RANGE]
     loss, delay, H = p[_P_LOSS], int(p[_P_DELAY]), int(p[_P_H])
     inv_L, inv_v, inv_H, plim, vlim = 1.0 / p[_P_L], 1.0 / p[_P_V], 1.0 / H, lim[0], lim[1]
-    o_nb, n_nb, z_nb, o_a, n_a = lay[0], lay[1], lay[2], lay[3], lay[4]
+    o_nb, n_nb, z_nb, o_a, n_a = max(lay[0], 0), max(lay[1], 0), max(lay[2], 0), max(lay[3], 0), max(lay[4], 0)
     n1 = max(N, 1)
-    cand, order = np.empty(n1, np.int64), np.empty(max(N, 8), np.int64)  # _sort_order8 writes 8
-    dist = np.zeros(max(N, 8))  # _rank_order8 reads 8 entries
+    w = (N + 3) // 4 * 4  # the candidates' distances padded with +inf to whole vectors (rank_first_padded)
+    order = np.empty(max(n_nb, 1), np.int64)
+    dist = np.full(max(w, 1), np.inf)
     ddx, ddy, dvx, dvy, age = np.empty(n1), np.empty(n1), np.empty(n1), np.empty(n1), np.empty(n1)
     cs, sns = np.empty(n1), np.empty(n1)
     # The loss: the draws' threshold (u >= loss iff its 53-bit integer >= ceil(loss 2^53), exactly) and
@@ -318,93 +256,87 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
             continue
         bp = b + _AHEAD  # the lines a later env will touch: its ring's slots now and one and two steps ago
         if bp < states.shape[0]:  # (4 kB apart per env: no hardware prefetcher follows) and its obs slots
+            tp = t[bp]
             for q in range(3):
-                rq = sent[bp, (t[bp] - q) & R1]
+                rq = (tp - q) & R1
                 for j in range(0, N, 2):
-                    _prefetch(rq, j, 0)
+                    _prefetch(sent, (bp, rq, j, 0))
             for i in range(N):
                 for o in range(o_nb, o_a + n_a, 16):
-                    _prefetch(obs[bp], i, o)
-                _prefetch(obs[bp], i, o_a + n_a - 1)
+                    _prefetch(obs, (bp, i, o))
+                _prefetch(obs, (bp, i, o_a + n_a - 1))
             if rng2 < np.inf:  # out of range, a message keeps up to max_age steps: the line of each one in use
-                tp, hp, rp = t[bp], heard_t[bp], sent[bp]
                 for i in range(N):
                     for j in range(N):
-                        hs = hp[i, j]
-                        _prefetch(rp[(hs if (hs >= 0) & (tp - hs <= H) else tp) & R1], j, 0)
-        tb, x, ring, ht = t[b], states[b], sent[b], heard_t[b]
-        now = ring[tb & R1]
+                        hs = heard_t[bp, i, j]
+                        _prefetch(sent, (bp, (hs if (hs >= 0) & (tp - hs <= H) else tp) & R1, j, 0))
+        tb = t[b]
+        rn = tb & R1
         for j in range(N):
-            alpha = x[j, 3]
+            alpha = states[b, j, 3]
             if trig[b, j, 0] == alpha:
                 c, sn = trig[b, j, 1], trig[b, j, 2]
             else:
                 c, sn = np.cos(alpha), np.sin(alpha)
             cs[j], sns[j] = c, sn
-            now[j, 0], now[j, 1], now[j, 2], now[j, 3] = x[j, 0], x[j, 1], x[j, 2] * c, x[j, 2] * sn
+            v = states[b, j, 2]
+            sent[b, rn, j, 0], sent[b, rn, j, 1] = states[b, j, 0], states[b, j, 1]
+            sent[b, rn, j, 2], sent[b, rn, j, 3] = v * c, v * sn
         if mode[b] == 2:  # the pre-flight exchange: the starting states, known to all in range, lossless
             for i in range(N):
                 for j in range(N):
-                    ht[i, j] = tb if i != j and _in_range(now, i, j, rng2) else -1
+                    heard_t[b, i, j] = tb if i != j and _in_range(sent, b, rn, i, j, rng2) else -1
         s = tb - delay
         if s >= 0:  # deliver the messages sent at s, due now; each pair's range once (it is symmetric)
-            due = ring[s & R1]
+            rs = s & R1
             if loss > 0.0:
-                w = s & (_MIX_ROWS - 1)
-                if mixed_s[w] != s:
-                    _counter_mix(s, pair_c, mixed[w])
-                    mixed_s[w] = s
-                _loss_pass(key[b], mixed[w], thr, ok)
+                ws = s & (_MIX_ROWS - 1)
+                if mixed_s[ws] != s:
+                    _counter_mix(s, pair_c, mixed[ws])
+                    mixed_s[ws] = s
+                _loss_pass(key[b], mixed[ws], thr, ok)
                 for i in range(N):
                     for j in range(i + 1, N):
-                        if _in_range(due, i, j, rng2):  # selects: a lost message is random
-                            ht[i, j] = s if ok[j * N + i] else ht[i, j]
-                            ht[j, i] = s if ok[i * N + j] else ht[j, i]
+                        if _in_range(sent, b, rs, i, j, rng2):  # selects: a lost message is random
+                            heard_t[b, i, j] = s if ok[j * N + i] else heard_t[b, i, j]
+                            heard_t[b, j, i] = s if ok[i * N + j] else heard_t[b, j, i]
             else:  # lossless: every message in range arrives
                 for i in range(N):
                     for j in range(i + 1, N):
-                        if _in_range(due, i, j, rng2):
-                            ht[i, j] = ht[j, i] = s
+                        if _in_range(sent, b, rs, i, j, rng2):
+                            heard_t[b, i, j] = heard_t[b, j, i] = s
         for i in range(N):
-            px, py, vx, vy = x[i, 0], x[i, 1], now[i, 2], now[i, 3]
-            m, nan = 0, False
+            px, py, vx, vy = states[b, i, 0], states[b, i, 1], sent[b, rn, i, 2], sent[b, rn, i, 3]
+            m = 0
             for j in range(N):  # the candidates: each last message not yet forgotten, relative to i now
-                hs = ht[i, j]
+                hs = heard_t[b, i, j]
                 if hs >= 0 and tb - hs <= H:
-                    msg = ring[hs & R1, j]
-                    dx, dy = msg[0] - px, msg[1] - py  # locals: the stores below may alias for LLVM
-                    cand[m] = j
+                    r = hs & R1
+                    dx, dy = sent[b, r, j, 0] - px, sent[b, r, j, 1] - py  # locals: the stores below may alias
                     ddx[m], ddy[m] = dx, dy
-                    dvx[m], dvy[m] = msg[2] - vx, msg[3] - vy
+                    dvx[m], dvy[m] = sent[b, r, j, 2] - vx, sent[b, r, j, 3] - vy
                     age[m] = (tb - hs) * inv_H
                     dist[m] = dx ** 2 + dy ** 2
-                    nan |= dist[m] != dist[m]
                     m += 1
-            ob = obs[b, i]
+            for e in range(m, w):  # the padding rank_first_padded counts over (+inf: adds to no rank)
+                dist[e] = np.inf
             c, sn = cs[i], sns[i]
-            if m > n_nb:
-                kept = nearest_first(dist, m, n_nb, order)
-            elif m <= 8 and not nan:  # the sorting network (no branch to mispredict); NaN: the rank count
-                kept = _sort_order8(dist, m, order)
-            elif m <= 8:
-                kept = _rank_order8(dist, m, order)
-            else:
-                kept = _rank_order(dist, m, order)
+            kept = rank_first_padded(dist, m, w, n_nb, order)
             for k in range(kept):
-                a = order[k]
-                dx, dy, wx, wy = ddx[a], ddy[a], dvx[a], dvy[a]  # loaded once: ob's stores may alias for LLVM
+                a = max(order[k], 0)
+                dx, dy, wx, wy = ddx[a], ddy[a], dvx[a], dvy[a]  # loaded once: obs's stores may alias for LLVM
                 o = o_nb + z_nb * k
-                ob[o] = clip((c * dx + sn * dy) * inv_L, -plim, plim)
-                ob[o + 1] = clip((c * dy - sn * dx) * inv_L, -plim, plim)
-                ob[o + 2] = clip((c * wx + sn * wy) * inv_v, -vlim, vlim)
-                ob[o + 3] = clip((c * wy - sn * wx) * inv_v, -vlim, vlim)
-                ob[o + 4] = 1.0
+                obs[b, i, o] = clip((c * dx + sn * dy) * inv_L, -plim, plim)
+                obs[b, i, o + 1] = clip((c * dy - sn * dx) * inv_L, -plim, plim)
+                obs[b, i, o + 2] = clip((c * wx + sn * wy) * inv_v, -vlim, vlim)
+                obs[b, i, o + 3] = clip((c * wy - sn * wx) * inv_v, -vlim, vlim)
+                obs[b, i, o + 4] = 1.0
                 if k < n_a:
-                    ob[o_a + k] = age[a]
-            for o in range(o_nb + z_nb * kept, o_nb + z_nb * n_nb):  # the empty slots (loops: no slice views)
-                ob[o] = 0.0
+                    obs[b, i, o_a + k] = age[a]
+            for o in range(o_nb + z_nb * kept, o_nb + z_nb * n_nb):  # the empty slots
+                obs[b, i, o] = 0.0
             for o in range(o_a + min(kept, n_a), o_a + n_a):
-                ob[o] = 0.0
+                obs[b, i, o] = 0.0
 
 
 def layout_indices(cfg: FormationConfig) -> NDArray[np.int64]:

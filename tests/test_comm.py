@@ -345,30 +345,33 @@ def test_the_one_learner_view_flies_the_others_on_the_slots() -> None:
     assert env.others_policy.messages is not None and not env.others_policy._reads_messages(3)
 
 
-def test_rank_order_equals_nearest_first_with_ties() -> None:
-    from formation_env.comm import _rank_order
-    from formation_env.primitives import nearest_first
-
-    rng = np.random.default_rng(3)
-    for m in range(0, 9):
-        for _ in range(20):
-            dist = rng.integers(0, 4, m).astype(float)  # many ties
-            want, got = np.zeros(max(m, 1), np.int64), np.zeros(max(m, 1), np.int64)
-            assert nearest_first(dist, m, m, want) == _rank_order(dist, m, got) == m
-            assert np.array_equal(got[:m], want[:m]) and np.array_equal(got[:m], np.argsort(dist, kind="stable"))
-            padded = np.concatenate([dist, rng.uniform(-1, 5, 8 - m)])  # what lies past m is ignored
-            got8 = np.zeros(8, np.int64)
-            assert comm._rank_order8(padded, m, got8) == m and np.array_equal(got8[:m], want[:m])
-            got8[:] = -1
-            assert comm._sort_order8(padded, m, got8) == m and np.array_equal(got8[:m], want[:m])
-    # The sorting network on every order of distinct keys' ties and infinities (the kernel's candidates).
-    for _ in range(300):
-        m = int(rng.integers(0, 9))
-        dist = rng.choice([0.0, 1.0, 2.5, np.inf], m) if rng.random() < 0.5 else rng.uniform(0, 1e4, m)
-        want, got = np.zeros(8, np.int64), np.full(8, -1, np.int64)
-        nearest_first(dist, m, m, want)
-        assert comm._sort_order8(np.concatenate([dist, np.full(8 - m, np.nan)]), m, got) == m
-        assert np.array_equal(got[:m], want[:m]), (dist, got, want)
+@pytest.mark.parametrize("N, J", [(6, 7), (12, 7), (12, 3), (9, 8)])
+def test_kernel_slot_order_breaks_distance_ties_by_index(N: int, J: int) -> None:
+    """UAVs on a 10 m lattice (many exactly equal distances, some UAVs on one point), with fewer, as many
+    or more candidates than slots (range, loss and delay vary the count): each receiver's slots are the stable
+    argsort of the distances (nearest first, ties by the lower sender index), the numpy reference."""
+    cfg = FormationConfig(comm_delay=1, comm_loss=0.3, comm_range=25.0, neighbours=J)
+    rng = np.random.default_rng(N * 10 + J)
+    T, B = 8, 3
+    traj = np.zeros((T, B, N, 4))
+    traj[..., :2] = 10.0 * rng.integers(-2, 3, (T, B, N, 2))
+    traj[..., 2] = rng.uniform(2, 6, (T, B, N))
+    traj[..., 3] = rng.uniform(-3, 3, (T, B, N))
+    keys = [21, 22, 23]
+    inboxes, observations = _run(cfg, traj, keys)
+    o_nb, o_a = observation_offsets(cfg)["o"][0], observation_offsets(cfg)["a"][0]
+    counts = set()
+    for t in range(T):
+        for b in range(B):
+            heard_t, heard = comm_reference(traj[t, b], t, keys[b], cfg, [traj[s, b] for s in range(t + 1)])
+            assert np.array_equal(inboxes[t][0][b], heard_t), (t, b)
+            for i in range(N):
+                counts.add(int(np.sum((heard_t[i] >= 0) & (t - heard_t[i] <= max_age(cfg)))))
+                want = _expected_slots(traj[t, b, i], heard_t[i], heard[i], t, cfg)
+                ob = observations[t][b, i]
+                got = np.concatenate([ob[o_nb:o_nb + 5 * J].reshape(J, 5), ob[o_a:o_a + J, None]], 1)
+                np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6, err_msg=f"{t} {b} {i}")
+    assert min(counts) < J and (max(counts) > J or N - 1 <= J)  # the slots were both short and (if N allows) full
 
 
 def test_age_margin_is_a_softer_tier_than_the_separation() -> None:

@@ -177,6 +177,9 @@ class FormationConfig:
     u_v_max: float = _f(0.2, "m/s^2", "bound on u_v (our choice)")
     u_alpha_max: float = _f(0.02, "rad/s", "bound on u_alpha (our choice)")
     u_theta_max: float = _f(0.0, "rad/s", "bound on u_theta; 0 = deformation only, as in the paper")
+    u_theta_fallback: float = _f(0.03, "rad/s", "guidance='path': bound on u_theta of the rotation fallback, "
+                                 "the second plan of a layout the first (u_theta_max) does not fly "
+                                 "(our choice, docs/model.md §Guidance); 0 = no fallback")
     u_a_max: float = _f(3.0, "m/s", "bound on u_a (our choice)")
     u_b_max: float = _f(3.0, "m/s", "bound on u_b (our choice)")
     guidance: str = _f("path", "-", "J_target towards: 'path' (look-ahead point on a free-space reference path, "
@@ -301,6 +304,7 @@ FIELD_RULES: dict[str, tuple] = {
     "u_v_max": ("real", 0.0, SPEED_LIMIT, False),
     "u_alpha_max": ("real", 0.0, 10.0, False),
     "u_theta_max": ("real", 0.0, 10.0, False),
+    "u_theta_fallback": ("real", 0.0, 10.0, False),
     "u_a_max": ("real", 0.0, SPEED_LIMIT, False),
     "u_b_max": ("real", 0.0, SPEED_LIMIT, False),
     "guidance": ("choice", ("path", "literal")),

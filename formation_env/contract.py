@@ -6,6 +6,11 @@ The closed loop depends only on the layout and the config, and the env plans it 
 so acceptance is exact: :func:`check_flown` refuses, naming what failed with the numbers and the
 limits, every layout whose plan breaks the contract.  ``guidance="literal"`` (the paper's eq. 7)
 is not checked.
+
+A layout the configured bounds do not fly (the paper's ``u_theta_max = 0``) is planned once more
+with rotation (``u_theta_fallback``, :func:`formation_env.structure_mpc.plan_structure`), and that
+plan is the layout's when it flies it (docs/model.md §Guidance, "The rotation fallback"): the
+contract is checked on the plan the env serves.
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ import numpy as np
 
 from .config import FormationConfig
 from .costs import structure_obstacle_areas
-from .dynamics import SA, SB, XC, YC
+from .dynamics import SA, SB, THETA, XC, YC
 from .plans import StructurePlan
 from .scenario import Scenario
 
@@ -101,9 +106,28 @@ def check_flown(plan: StructurePlan, scenario: Scenario, cfg: FormationConfig, *
         from .guidance import route_note
 
         note = route_note(scenario, cfg) if cfg.guidance == "path" else ""
+        if fallback_tried(plan, cfg):
+            note = "; ".join(filter(None, [note, f"nor does its rotation fallback, u_theta_fallback = "
+                                                 f"{cfg.u_theta_fallback:g} rad/s"]))
         raise ValueError(f"scenario {scenario.name!r}: the structure MPC does not fly this layout: "
                          + "; ".join(failed) + (f" ({note})" if note else ""))
     return report
+
+
+def rotates(plan: StructurePlan) -> bool:
+    """Whether the plan's ellipse turns (theta changes): with ``u_theta_max = 0``, a plan of the rotation
+    fallback (:func:`formation_env.structure_mpc.fallback_config`)."""
+    theta = plan.states[:, THETA]
+    return bool(np.any(theta != theta[0]))
+
+
+def fallback_tried(plan: StructurePlan, cfg: FormationConfig) -> bool:
+    """Whether :func:`formation_env.structure_mpc.plan_structure` planned the rotation fallback of a
+    layout whose served plan is ``plan`` and is not flown: it does wherever ``cfg`` has a fallback
+    and the first plan is not flown, and serves the first plan when the fallback does not fly either."""
+    from .structure_mpc import fallback_config
+
+    return fallback_config(cfg) is not None and not (cfg.u_theta_max == 0 and rotates(plan))
 
 
 # --------------------------------------------------------------------------

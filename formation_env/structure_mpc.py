@@ -26,6 +26,7 @@ and caches the result.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -301,7 +302,10 @@ def plan_structure(
     use_cache: bool = True,
     backend: str = "auto",
 ) -> StructurePlan:
-    """Run the structure MPC in closed loop for a scenario.
+    """Run the structure MPC in closed loop for a scenario: with ``cfg``'s input bounds, and where that
+    plan does not fly the layout (:func:`formation_env.contract.flight_report`, with the scenario's
+    ``max_cycles``) and ``cfg.u_theta_fallback`` > ``cfg.u_theta_max``, once more with rotation
+    (:func:`fallback_config`); the second plan is returned when it flies the layout, else the first.
 
     Cached in memory and on disk, shared by every process (:mod:`formation_env.plans`: the
     key, the default directory, ``FORMATION_ENV_PLAN_CACHE`` to move it or turn it off).  With
@@ -316,10 +320,29 @@ def plan_structure(
             _CACHE.put(key, plan)
     if plan is None:
         plan = _closed_loop(scenario, cfg, settings, backend)
+        rotating = fallback_config(cfg)
+        if rotating is not None:
+            from .contract import flight_report  # contract imports this module's plan type
+
+            if not flight_report(plan, scenario, cfg).flown:
+                # The rotation fallback (docs/model.md §Guidance): served only where it flies the layout,
+                # so every plan the paper's setting flies stays that plan, bit for bit.
+                second = _closed_loop(scenario, rotating, settings, backend)
+                if flight_report(second, scenario, cfg).flown:
+                    plan = second
         if use_cache:
             _CACHE.put(key, plan)
             _disk_store(key, plan)
     return plan
+
+
+def fallback_config(cfg: FormationConfig) -> FormationConfig | None:
+    """The config of the rotation fallback: ``cfg`` with ``u_theta_max = u_theta_fallback`` (and no
+    further fallback); None where there is none (``u_theta_fallback <= u_theta_max``, or
+    ``guidance="literal"``, which the flight contract does not check)."""
+    if cfg.guidance != "path" or cfg.u_theta_fallback <= cfg.u_theta_max:
+        return None
+    return dataclasses.replace(cfg, u_theta_max=cfg.u_theta_fallback, u_theta_fallback=0.0)
 
 
 def _closed_loop(scenario: Scenario, cfg: FormationConfig, settings: SamplingSettings, backend: str) -> StructurePlan:

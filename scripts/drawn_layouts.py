@@ -1,10 +1,16 @@
 #!/usr/bin/env python
 """The structure's contract on user-drawn layouts (formation_env/drawn.py), per family: how many
 the env accepts, and of those how many the structure flies (reaches the target with overlap
-<= 1 % and the area within 25 %), with the README's 100-layout table's columns.
+<= 1 % and the area within 25 %), with the README's 100-layout table's columns.  The plan is the
+one the env serves: the rotation fallback's where the first plan is not flown and the fallback's is
+(formation_env.structure_mpc.plan_structure); the column "by the fallback" counts those.
 
     python scripts/drawn_layouts.py [--layouts 500] [--seed0 0] [--workers 2] [--families a,b]
-                                    [--acceptance] [--json out.json]
+                                    [--acceptance] [--json out.json] [--u-theta-fallback 0.03]
+                                    [--retry earlier.json]
+
+``--u-theta-fallback 0`` plans without the fallback (the table before it); ``--retry`` runs only the
+layouts an earlier ``--json`` output records as accepted and not flown.
 
 Layout ``i`` of a family is ``draw_layout(family, np.random.default_rng([seed0 + i, k]))`` with
 ``k`` the family's index in DRAWN_FAMILIES.  ``--acceptance`` also runs the issue's eight layouts.
@@ -24,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from formation_env.config import FormationConfig
-from formation_env.contract import AREA_OK, OVERLAP_OK
+from formation_env.contract import AREA_OK, OVERLAP_OK, rotates
 from formation_env.costs import structure_obstacle_areas
 from formation_env.drawn import (
     DRAWN_FAMILIES,
@@ -44,7 +50,8 @@ from formation_env.structure_mpc import plan_structure
 
 def fly(scenario: Scenario, cfg: FormationConfig | None = None) -> dict[str, Any]:
     """Check, then plan one layout: accepted or the refusal, and the closed-loop facts."""
-    cfg = cfg or FormationConfig()
+    if cfg is None:
+        cfg = FormationConfig(u_theta_fallback=_FALLBACK[0]) if _FALLBACK else FormationConfig()
     out: dict[str, Any] = {"name": scenario.name}
     try:
         check_passable(scenario, cfg)
@@ -67,7 +74,16 @@ def fly(scenario: Scenario, cfg: FormationConfig | None = None) -> dict[str, Any
          "plan_cpu_s": time.process_time() - t0, "steps": plan.T}
     r["flown"] = bool(r["reached_step"] is not None and r["overlap_max"] <= OVERLAP_OK
                       and r["area_deviation_max"] <= AREA_OK)
+    r["fallback"] = bool(cfg.u_theta_max == 0 and rotates(plan))  # served the rotation fallback's plan
     return r
+
+
+#: ``--u-theta-fallback`` (empty: the config's default); set in every worker by :func:`_init`.
+_FALLBACK: list[float] = []
+
+
+def _init(fallback: float | None) -> None:
+    _FALLBACK[:] = [] if fallback is None else [fallback]
 
 
 def _one(job: tuple[str, int]) -> dict[str, Any]:
@@ -100,9 +116,9 @@ def acceptance_layouts() -> dict[str, Scenario]:
 
 def table(rows: list[dict[str, Any]]) -> str:
     """Per family: accepted, refused, crashes, flown of accepted, and the 100-layout table's columns."""
-    head = ["| family | layouts | accepted | refused | crashed | flown (of accepted) | largest overlap "
-            "| largest area deviation | plan CPU s (median, total) | accepted, not flown (seeds) |",
-            "|---" * 10 + "|"]
+    head = ["| family | layouts | accepted | refused | crashed | flown (of accepted) | by the fallback "
+            "| largest overlap | largest area deviation | plan CPU s (median, total) | accepted, not flown (seeds) |",
+            "|---" * 11 + "|"]
     for fam in dict.fromkeys(r["family"] for r in rows):
         R = [r for r in rows if r["family"] == fam]
         acc = [r for r in R if r["accepted"]]
@@ -112,6 +128,7 @@ def table(rows: list[dict[str, Any]]) -> str:
         head.append(
             f"| {fam} | {len(R)} | {len(acc)} | {sum(r['accepted'] is False for r in R)} "
             f"| {sum(r['accepted'] is None for r in R)} | {flown} "
+            f"| {sum(bool(r.get('fallback')) for r in acc if r['flown'])} "
             f"| {100 * max((r['overlap_max'] for r in acc), default=0):.2f} % "
             f"| {100 * max((r['area_deviation_max'] for r in acc), default=0):.1f} % "
             f"| {np.median(cpu) if cpu else 0:.2f}, {sum(cpu):.0f} | {bad[:12]}{' ...' if len(bad) > 12 else ''} |")
@@ -126,8 +143,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--families", default=",".join(DRAWN_FAMILIES))
     ap.add_argument("--acceptance", action="store_true")
     ap.add_argument("--json")
+    ap.add_argument("--u-theta-fallback", type=float, default=None,
+                    help="the config's u_theta_fallback [rad/s] (default: its default; 0: no fallback)")
+    ap.add_argument("--retry", help="only the accepted, not flown layouts of this earlier --json output")
     args = ap.parse_args(argv)
     fams = [f for f in args.families.split(",") if f]
+    _init(args.u_theta_fallback)
     out: dict[str, Any] = {}
     if args.acceptance:
         acc = {k: fly(s) for k, s in acceptance_layouts().items()}
@@ -139,8 +160,12 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 print(f"{k}: {'refused' if r['accepted'] is False else 'CRASHED'}: {r['message']}")
     jobs = [(f, args.seed0 + i) for f in fams for i in range(args.layouts)]
+    if args.retry:
+        with open(args.retry) as f:
+            jobs = [(r["family"], r["seed"]) for r in json.load(f)["rows"]
+                    if r["family"] in fams and r["accepted"] and not r["flown"]]
     if jobs:
-        with Pool(max(1, args.workers)) as pool:
+        with Pool(max(1, args.workers), initializer=_init, initargs=(args.u_theta_fallback,)) as pool:
             rows = pool.map(_one, jobs, chunksize=4)
         out["rows"] = rows
         print(table(rows))

@@ -91,7 +91,9 @@ def source_version(*modules: str) -> str:
 
 def flies(scen: Scenario, cfg: FormationConfig) -> bool:
     """Whether the structure flies ``scen`` (:func:`formation_env.contract.flown_plan`, with the layout's
-    own ``max_cycles``; the accepted plan stays in memory, where the pool finds it)."""
+    own ``max_cycles``; the accepted plan stays in memory, where the pool finds it).  The plan is the
+    rotation fallback's where only that one flies (docs/model.md §Guidance), so a seed whose earlier
+    draws only the fallback flies now serves that draw instead of a later one."""
     if cfg.guidance != "path":
         return True
     try:

@@ -4,7 +4,6 @@ where it flies the layout; every plan the first setting flies stays that plan, b
 
 from __future__ import annotations
 
-import dataclasses
 import warnings
 
 import numpy as np
@@ -27,7 +26,7 @@ def _drawn(family: str, seed: int) -> Scenario:
     return draw_layout(family, np.random.default_rng([seed, DRAWN_FAMILIES.index(family)]))
 
 
-#: An S-bend (gates 296 m apart, gaps offset +127 / -53 m) the flight check refused before the fallback
+#: An S-bend (gates 310 m apart, gaps offset -30 / +86 m) the flight check refused before the fallback
 #: (README "500 seeds": s_bend 1003) and the fallback flies.
 FALLBACK_SBEND = ("s_bend", 1003)
 
@@ -96,27 +95,45 @@ def test_uav_layer_reads_the_rotated_ellipse() -> None:
         env = parallel_env(scenario=scen, plan_cache=False)
     obs, _ = env.reset(seed=0)
     theta = env.plan.states[:, THETA]
-    t_turn = int(np.argmax(np.abs(theta - theta[0])))
-    assert abs(theta[t_turn] - theta[0]) > 0.3
-    zero = {a: np.zeros(env.action_space(a).shape, np.float32) for a in env.agents}
+    t_turn = int(np.argmax(np.abs(theta - theta[0]) > 0.3))  # the first step turned by more than 0.3 rad
+    assert t_turn > 0
+    zero = {a: np.zeros(env.action_space(a).shape, np.float32) for a in env.possible_agents}
     for _ in range(t_turn):
+        assert env.agents
         obs, _, _, _, infos = env.step(zero)
     s, x = env.world_state()
     assert s[THETA] == theta[t_turn]
     d = mahalanobis(x[:, :2], s[[XC, YC]], s[SA], s[SB], s[THETA])
     d_unrotated = mahalanobis(x[:, :2], s[[XC, YC]], s[SA], s[SB], theta[0])
-    got = np.array([infos[a]["d_M"] for a in env.agents])
+    got = np.array([infos[a]["d_M"] for a in env.possible_agents])
     np.testing.assert_allclose(got, d, rtol=1e-5)
     assert np.max(np.abs(d - d_unrotated)) > 0.05  # the check can tell the frames apart
     dec = decode_observation(np.asarray(obs[env.agents[0]]), env.cfg)  # angles relative to the UAV's heading
     np.testing.assert_allclose(np.cos(dec["structure"][0, THETA] - (s[THETA] - x[0, ALPHA])), 1.0, atol=1e-5)
 
 
+@pytest.mark.filterwarnings("ignore::UserWarning")
 def test_fallback_is_the_same_on_both_backends() -> None:
     scen = _drawn(*FALLBACK_SBEND).with_(max_cycles=40)
-    cfg = dataclasses.replace(CFG)
-    fb = fallback_config(cfg)
+    fb = fallback_config(CFG)
     a = plan_structure(scen, fb, use_cache=False, backend="numba")
     b = plan_structure(scen, fb, use_cache=False, backend="numpy")
     np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-9)
     assert rotates(a)
+
+
+def test_a_level_flown_by_the_fallback_is_served_cut_from_its_own_plan() -> None:
+    """drawn_s_bend level 1's first draw is flown by the fallback only (with the family's max_cycles).
+    An env with a shorter max_cycles serves that plan's first steps, also where the plan is in no
+    cache (planned with the episode's 300 steps, the first plan would be served: neither reaches)."""
+    from formation_env import parallel_env
+    from formation_env import plans as pc
+
+    env = parallel_env("drawn_s_bend", random_pool=[1], max_cycles=300, num_uavs=2, plan_cache=False)
+    env.reset(seed=0)
+    served = env.plan
+    assert rotates(served) and served.T == 300 and served.reached_step is None
+    pc.clear_plan_cache()
+    again = env.episodes._pool.plan(env.episodes._entry(0), 1)
+    for field in ("states", "inputs", "costs"):
+        assert np.array_equal(getattr(again, field), getattr(served, field)), field

@@ -328,7 +328,9 @@ def config_overrides(draw):
         kw["a0"], kw["b0"] = kw["a0"] * grow, kw["b0"] * grow
         spacing *= grow
         if d1 + d2 > spacing:
-            kw["d1"], kw["d2"] = d1 * spacing / (d1 + d2), d2 * spacing / (d1 + d2)
+            # d2 kept within its range (scaled below its floor, the config refuses it); d1 takes the rest
+            kw["d2"] = max(d2 * spacing / (d1 + d2), FIELD_RULES["d2"][1])
+            kw["d1"] = max(spacing - kw["d2"], 0.0)
     if "w_t" not in kw and draw(st.booleans()):
         kw["w_t"] = draw(st.floats(0.0, 1e9))
     if not any(kw.get(k, getattr(cfg, k)) > 0 for k in ("u_v_max", "u_alpha_max", "u_theta_max", "u_a_max",

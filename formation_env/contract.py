@@ -107,8 +107,8 @@ def check_flown(plan: StructurePlan, scenario: Scenario, cfg: FormationConfig, *
 
         note = route_note(scenario, cfg) if cfg.guidance == "path" else ""
         if fallback_tried(plan, cfg):
-            note = "; ".join(filter(None, [note, f"nor does its rotation fallback, u_theta_fallback = "
-                                                 f"{cfg.u_theta_fallback:g} rad/s"]))
+            failed.append(f"its rotation fallback (u_theta_fallback = {cfg.u_theta_fallback:g} rad/s) "
+                          "does not fly it either")
         raise ValueError(f"scenario {scenario.name!r}: the structure MPC does not fly this layout: "
                          + "; ".join(failed) + (f" ({note})" if note else ""))
     return report

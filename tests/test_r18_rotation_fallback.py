@@ -77,7 +77,7 @@ def test_refusal_names_the_fallback_when_neither_plan_flies() -> None:
     scen = _drawn("s_bend", 1015)  # flown neither with u_theta_max = 0 nor with the fallback
     plan = plan_structure(scen, CFG, use_cache=False)
     assert not rotates(plan) and not flight_report(plan, scen, CFG).flown
-    with pytest.raises(ValueError, match=r"nor does its rotation fallback, u_theta_fallback = 0.03 rad/s"):
+    with pytest.raises(ValueError, match=r"; its rotation fallback \(u_theta_fallback = 0.03 rad/s\) does not fly"):
         check_flown(plan, scen, CFG)
     with pytest.raises(ValueError) as e:
         check_flown(plan, scen, OFF)

@@ -9,8 +9,10 @@ is not checked.
 
 A layout the configured bounds do not fly (the paper's ``u_theta_max = 0``) is planned once more
 with rotation (``u_theta_fallback``, :func:`formation_env.structure_mpc.plan_structure`), and that
-plan is the layout's when it flies it (docs/model.md §Guidance, "The rotation fallback"): the
-contract is checked on the plan the env serves.
+plan is the layout's when it flies it (docs/model.md §Guidance, "The rotation fallback"); where
+neither flies and the path passes an opening narrower than ``pass_width``, then in the
+narrow-passage mode, without and with rotation ("The narrow-passage mode"): the contract is
+checked on the plan the env serves.
 """
 
 from __future__ import annotations
@@ -106,9 +108,14 @@ def check_flown(plan: StructurePlan, scenario: Scenario, cfg: FormationConfig, *
         from .guidance import route_note
 
         note = route_note(scenario, cfg) if cfg.guidance == "path" else ""
+        from .structure_mpc import narrow_mode
+
+        narrow = narrow_mode(scenario, cfg)
         if fallback_tried(plan, cfg):
             failed.append(f"its rotation fallback (u_theta_fallback = {cfg.u_theta_fallback:g} rad/s) "
-                          "does not fly it either")
+                          "does not fly it either" + (", nor its narrow-passage mode" if narrow else ""))
+        elif narrow and not rotates(plan):
+            failed.append("its narrow-passage mode does not fly it either")
         raise ValueError(f"scenario {scenario.name!r}: the structure MPC does not fly this layout: "
                          + "; ".join(failed) + (f" ({note})" if note else ""))
     return report

@@ -121,10 +121,10 @@ class _Pool:
         own = plans._CACHE.get(lv.own_key)
         if own is None:
             own = plans._disk_load(lv.own_key, self.root)
-        from .structure_mpc import fallback_config, plan_structure
+        from .structure_mpc import plan_structure
 
-        if own is None and fallback_config(self.cfg) is not None:
-            # Which plan is served (the first or the rotation fallback's) is decided on the layout's own
+        if own is None and self.cfg.guidance == "path":
+            # Which plan is served (the first or a fallback's: rotation, narrow passage) is decided on the layout's own
             # max_cycles, where the contract checked it: plan that horizon and cut it, not the episode's.
             own = plan_structure(lv.scenario.with_(max_cycles=lv.own_max_cycles), self.cfg, self.settings,
                                  use_cache=False)

@@ -578,6 +578,36 @@ def shape_reference(path: ReferencePath, obstacles: tuple[FloatArray, ...], cfg:
     return _window_min(need, int(SHAPE_BEHIND / SPEED_STEP), int(SHAPE_AHEAD / SPEED_STEP))
 
 
+NARROW_MARGIN = 15.0  #: narrow-passage mode: reference first semi-axis = the path's clearance less this [m]
+NARROW_AHEAD, NARROW_BEHIND = 400.0, 150.0  #: its window around the centre's progress [m]
+NARROW_W_AB = 3.0  #: J_ab's weight times this where the mode applies
+
+
+def narrow_passage(path: ReferencePath, obstacles: tuple[FloatArray, ...],
+                   cfg: FormationConfig) -> tuple[FloatArray, NDArray[np.bool_]] | None:
+    """The narrow-passage mode (docs/model.md §Guidance, "The narrow-passage mode"): the reference
+    first semi-axis ``(n,)`` [m] at arc lengths ``0, SPEED_STEP, ...`` and where the mode applies
+    ``(n,)``, or None where the path's clearance never falls below ``pass_width / 2``.
+
+    Where the path passes an opening narrower than :func:`pass_width`, the reference is the clearance
+    less ``NARROW_MARGIN`` (floored at ``axis_min``, not at ``l1`` as :func:`shape_reference`), its
+    smallest value from ``NARROW_BEHIND`` m behind to ``NARROW_AHEAD`` m ahead, so the ellipse is
+    thin before J_c sees the walls; J_ab's weight is ``NARROW_W_AB`` times the configured one over
+    that window, so J_abmin's pull towards ``a >= l1 + l2`` no longer balances J_ab there."""
+    if not obstacles:
+        return None
+    s = _samples(path)
+    c = _clearance_at(path.points_at(s), obstacles)
+    narrow = c < pass_width(cfg) / 2
+    if not narrow.any():
+        return None
+    back, ahead = int(NARROW_BEHIND / SPEED_STEP), int(NARROW_AHEAD / SPEED_STEP)
+    where = _window_min(np.where(narrow, 0.0, 1.0), back, ahead) == 0.0
+    need = _window_min(np.clip(c - NARROW_MARGIN, cfg.axis_min, cfg.a0), back, ahead)
+    shape = shape_reference(path, obstacles, cfg)
+    return np.where(where, np.minimum(shape, need), shape), where
+
+
 def _bottlenecks(clear: FloatArray, a0: float, window: int) -> list[tuple[int, int]]:
     """Runs ``(first, last)`` of grid-path indices at a local clearance minimum below ``a0``
     (within 2 m of it): the places where the structure must deform to pass."""

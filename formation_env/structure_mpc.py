@@ -39,9 +39,11 @@ from .costs import STRUCTURE_TERMS, structure_cost_terms, total
 from .dynamics import ALPHA_C, THETA, VC, XC, YC, structure_rollout_blocked, structure_step
 from .guidance import (
     END_WINDOW,
+    NARROW_W_AB,
     SPEED_STEP,
     ReferencePath,
     end_shape,
+    narrow_passage,
     reference_path,
     shape_reference,
     speed_ceiling,
@@ -119,6 +121,7 @@ class StructureMPC:
         speed: FloatArray | None = None,
         shape: FloatArray | None = None,
         end: tuple[float, float, float] | None = None,
+        narrow: NDArray[np.bool_] | None = None,
     ) -> None:
         self.cfg, self.obstacles, self.settings = cfg, np.asarray(obstacles, float), settings
         self.target = np.asarray(target, float)
@@ -130,6 +133,8 @@ class StructureMPC:
         self.shape = None if shape is None else np.asarray(shape, float)
         #: (arc length from which, a, b): the reference shape near a target close to obstacles (guidance.end_shape).
         self.end = end
+        #: Where along the path (every SPEED_STEP m) J_ab weighs NARROW_W_AB times more (guidance.narrow_passage).
+        self.narrow = None if narrow is None else np.asarray(narrow, bool)
         self.backend = _backend(backend)
         self._params = kernel_params(cfg)
         self.u_max = np.asarray(cfg.structure_u_max, float)
@@ -171,11 +176,11 @@ class StructureMPC:
         self.progress = 0.0  # arc length of the centre's projection on the path [m]
         self.goal = np.tile(self.target, (self.cfg.HP_ell, 1))
         self.step_cfg = self.cfg  # cfg with this step's speed ceiling
-        self._set_step_params(self.cfg.v_c_max, self.cfg.a0, self.cfg.b0)
+        self._set_step_params(self.cfg.v_c_max, self.cfg.a0, self.cfg.b0, self.cfg.structure_weights.w_ab)
 
-    def _set_step_params(self, v_c_max: float, a0: float, b0: float) -> None:
-        """This step's speed ceiling [m/s] and reference semi-axes [m] in the kernel's parameters."""
-        for name, value in (("v_c_max", v_c_max), ("a0", a0), ("b0", b0)):
+    def _set_step_params(self, v_c_max: float, a0: float, b0: float, w_ab: float) -> None:
+        """This step's speed ceiling [m/s], reference semi-axes [m] and J_ab weight in the kernel's parameters."""
+        for name, value in (("v_c_max", v_c_max), ("a0", a0), ("b0", b0), ("w_ab", w_ab)):
             self._params[KERNEL_PARAM_INDEX[name]] = value
 
     def aim(self, s0: FloatArray) -> FloatArray:
@@ -255,9 +260,16 @@ class StructureMPC:
         b_ref = self.cfg.b0 if a_ref == self.cfg.a0 else self.cfg.a0 * self.cfg.b0 / a_ref  # same area
         if self.end is not None and self.progress >= self.end[0]:
             a_ref, b_ref = self.end[1], self.end[2]
-        if (v_cap, a_ref, b_ref) != (self.step_cfg.v_c_max, self.step_cfg.a0, self.step_cfg.b0):
-            self.step_cfg = _step_view(self.cfg, v_c_max=v_cap, a0=a_ref, b0=b_ref)
-            self._set_step_params(v_cap, a_ref, b_ref)
+        w_ab = self.cfg.structure_weights.w_ab
+        if self.narrow is not None and self.narrow[min(int(self.progress / SPEED_STEP), len(self.narrow) - 1)]:
+            w_ab *= NARROW_W_AB
+        step = self.step_cfg
+        if (v_cap, a_ref, b_ref, w_ab) != (step.v_c_max, step.a0, step.b0, step.structure_weights.w_ab):
+            weights = self.cfg.structure_weights
+            if w_ab != weights.w_ab:
+                weights = dataclasses.replace(weights, w_ab=w_ab)
+            self.step_cfg = _step_view(self.cfg, v_c_max=v_cap, a0=a_ref, b0=b_ref, structure_weights=weights)
+            self._set_step_params(v_cap, a_ref, b_ref, w_ab)
 
     def solve(self, s0: ArrayLike) -> StructureSolution:
         s0 = np.asarray(s0, float)
@@ -282,9 +294,9 @@ def _compiled_noise(rng: np.random.Generator) -> bool:
     return isinstance(rng.bit_generator, np.random.PCG64)
 
 
-def _step_view(cfg: FormationConfig, **values: float) -> FormationConfig:
-    """``cfg`` with this step's speed ceiling and reference shape, not validated again: the
-    values derive from validated ones, but a reference ``b`` may exceed ``b0``'s input range."""
+def _step_view(cfg: FormationConfig, **values: object) -> FormationConfig:
+    """``cfg`` with this step's speed ceiling, reference shape and J_ab weight, not validated again:
+    the values derive from validated ones, but a reference ``b`` may exceed ``b0``'s input range."""
     out = copy.copy(cfg)
     for k, v in values.items():
         object.__setattr__(out, k, v)
@@ -304,8 +316,10 @@ def plan_structure(
 ) -> StructurePlan:
     """Run the structure MPC in closed loop for a scenario: with ``cfg``'s input bounds, and where that
     plan does not fly the layout (:func:`formation_env.contract.flight_report`, with the scenario's
-    ``max_cycles``) and ``cfg.u_theta_fallback`` > ``cfg.u_theta_max``, once more with rotation
-    (:func:`fallback_config`); the second plan is returned when it flies the layout, else the first.
+    ``max_cycles``), the fallbacks in turn (:func:`_fallbacks`): with rotation where
+    ``cfg.u_theta_fallback`` > ``cfg.u_theta_max`` (:func:`fallback_config`), then, where the path
+    passes an opening narrower than ``pass_width`` (:func:`narrow_mode`), in the narrow-passage mode
+    without and with rotation; the first that flies the layout is returned, else the first plan.
 
     Cached in memory and on disk, shared by every process (:mod:`formation_env.plans`: the
     key, the default directory, ``FORMATION_ENV_PLAN_CACHE`` to move it or turn it off).  With
@@ -319,21 +333,44 @@ def plan_structure(
         if plan is not None:
             _CACHE.put(key, plan)
     if plan is None:
-        plan = _closed_loop(scenario, cfg, settings, backend)
-        rotating = fallback_config(cfg)
-        if rotating is not None:
-            from .contract import flight_report  # contract imports this module's plan type
-
-            if not flight_report(plan, scenario, cfg).flown:
-                # The rotation fallback (docs/model.md §Guidance): served only where it flies the layout,
-                # so every plan the paper's setting flies stays that plan, bit for bit.
-                second = _closed_loop(scenario, rotating, settings, backend)
-                if flight_report(second, scenario, cfg).flown:
-                    plan = second
+        plan = _fallbacks(scenario, cfg, settings, backend)
         if use_cache:
             _CACHE.put(key, plan)
             _disk_store(key, plan)
     return plan
+
+
+def _fallbacks(scenario: Scenario, cfg: FormationConfig, settings: SamplingSettings, backend: str) -> StructurePlan:
+    """The first plan, else the first of the fallbacks that flies the layout (docs/model.md §Guidance):
+    the rotation fallback, then the narrow-passage mode, then both; the first plan where none does.
+    Each is planned only where the plans before it are not flown, so every plan the paper's setting
+    flies stays that plan, bit for bit, and every plan the rotation fallback flies stays its plan."""
+    from .contract import flight_report  # contract imports this module's plan type
+
+    first = _closed_loop(scenario, cfg, settings, backend)
+    if flight_report(first, scenario, cfg).flown:
+        return first
+    rotating = fallback_config(cfg)
+    tries = [] if rotating is None else [(rotating, False)]
+    if narrow_mode(scenario, cfg):
+        tries += [(cfg, True)] + ([] if rotating is None else [(rotating, True)])
+    for c, narrow in tries:
+        plan = _closed_loop(scenario, c, settings, backend, narrow)
+        if flight_report(plan, scenario, cfg).flown:
+            return plan
+    return first
+
+
+def narrow_mode(scenario: Scenario, cfg: FormationConfig) -> bool:
+    """Whether the narrow-passage fallback applies: ``guidance="path"``, the first axis across the
+    route at the start (as the reference shape) and a path through an opening narrower than
+    :func:`formation_env.guidance.pass_width` (:func:`formation_env.guidance.narrow_passage`)."""
+    if cfg.guidance != "path" or not scenario.obstacles:
+        return False
+    s0 = scenario.structure_state0(cfg)
+    if abs(math.sin(s0[THETA] - s0[ALPHA_C])) <= 0.7:
+        return False
+    return narrow_passage(ReferencePath(reference_path(scenario, cfg)), scenario.obstacles, cfg) is not None
 
 
 def fallback_config(cfg: FormationConfig) -> FormationConfig | None:
@@ -345,9 +382,11 @@ def fallback_config(cfg: FormationConfig) -> FormationConfig | None:
     return dataclasses.replace(cfg, u_theta_max=cfg.u_theta_fallback, u_theta_fallback=0.0)
 
 
-def _closed_loop(scenario: Scenario, cfg: FormationConfig, settings: SamplingSettings, backend: str) -> StructurePlan:
+def _closed_loop(scenario: Scenario, cfg: FormationConfig, settings: SamplingSettings, backend: str,
+                 narrow: bool = False) -> StructurePlan:
+    """The closed loop; ``narrow``: in the narrow-passage mode (:func:`narrow_mode`)."""
     path = reference_path(scenario, cfg) if cfg.guidance == "path" else None
-    speed = shape = end = None
+    speed = shape = end = where = None
     if path is not None:
         ref = ReferencePath(path)
         fit = end_shape(scenario, cfg)
@@ -357,7 +396,11 @@ def _closed_loop(scenario: Scenario, cfg: FormationConfig, settings: SamplingSet
         speed = speed_ceiling(ref, scenario.obstacles, cfg, heading=float(s0[ALPHA_C]))
         if abs(math.sin(s0[THETA] - s0[ALPHA_C])) > 0.7:  # the first axis is across the route
             shape = shape_reference(ref, scenario.obstacles, cfg)
-    mpc = StructureMPC(cfg, scenario.packed_obstacles, scenario.target, settings, path, backend, speed, shape, end)
+            found = narrow_passage(ref, scenario.obstacles, cfg) if narrow else None
+            if found is not None:
+                shape, where = found
+    mpc = StructureMPC(cfg, scenario.packed_obstacles, scenario.target, settings, path, backend, speed, shape, end,
+                       where)
     s = scenario.structure_state0(cfg)
     states, inputs, preds, costs, ms = [s], [], [], [], []
     reached = None  # checked after each step: a start inside goal_radius still flies one step

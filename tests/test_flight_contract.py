@@ -30,7 +30,8 @@ def _unflown() -> tuple[Scenario, StructurePlan]:
     """A drawn S-bend that the rules accept and the structure does not fly (scripts/drawn_layouts.py
     --seed0 100 --families s_bend lists 102 and 107 as "accepted, not flown"), with its plan."""
     k = DRAWN_FAMILIES.index("s_bend")
-    for seed in (107, 102, 112, 125):  # 102, 107, 112: flown by the rotation fallback since r18
+    # 102, 107, 112: flown by the rotation fallback since r18; 125 by the narrow-passage mode since f18c
+    for seed in (107, 102, 112, 125, 1015, 1021):
         scen = draw_layout("s_bend", np.random.default_rng([seed, k])).with_(max_cycles=600)
         try:
             check_passable(scen, CFG)
@@ -127,32 +128,36 @@ def test_a_user_family_whose_level_is_not_flown_is_refused_naming_the_family_and
         parallel_env("test_unflown", num_levels=1)
 
 
+LEVEL = 37  #: a drawn_s_bend level whose first draw is redrawn (11 until the narrow-passage mode flew it)
+
+
 def test_redrawn_levels_are_the_same_with_and_without_workers_cold_or_warm(tmp_path: Path,
                                                                           monkeypatch: pytest.MonkeyPatch) -> None:
-    """drawn_s_bend level 11: its first draw passes the rules but is not flown (nor by the rotation
-    fallback, which flies level 1's since r18), so it is redrawn.  The pool's levels 11 and 3 are drawn,
-    checked and planned in two workers; the same in this process."""
+    """drawn_s_bend level 37: its first draw passes the rules but is not flown (nor by the rotation
+    fallback, which flies level 1's since r18, nor by the narrow-passage mode, which flies level 11's
+    since f18c), so it is redrawn.  The pool's levels 37 and 3 are drawn, checked and planned in two
+    workers; the same in this process."""
     import formation_env.families as fams
 
     fam = get_family("drawn_s_bend")
-    rng = np.random.default_rng(11)
+    rng = np.random.default_rng(LEVEL)
     rng.integers(1)
     first = draw_layout("s_bend", rng).with_(max_cycles=fam.max_cycles)
     check_passable(first, CFG)
     if flight_report(plan_structure(first, CFG), first, CFG).flown:
-        pytest.skip("the structure now flies level 11's first draw: pick a level that is redrawn")
+        pytest.skip(f"the structure now flies level {LEVEL}'s first draw: pick a level that is redrawn")
     calls: list[int] = []
     real = fams.flown_plan
     monkeypatch.setattr(fams, "flown_plan", lambda *a, **kw: calls.append(os.getpid()) or real(*a, **kw))
-    pool = [2, 11, 3]
+    pool = [2, LEVEL, 3]
     pc.clear_plan_cache()
     _DRAWN.clear()
     e = parallel_env("drawn_s_bend", random_pool=pool, num_uavs=2, plan_cache=tmp_path / "w", plan_workers=2)
     before = len(calls)  # level 2, drawn at construction
     assert e.episodes.prepare() == 2
-    assert len(calls) == before  # levels 11 and 3 were checked in the workers
+    assert len(calls) == before  # levels LEVEL and 3 were checked in the workers
     workers = {s: e.episodes._entry(i).scenario for i, s in enumerate(pool)}
-    assert workers[11].name != first.name
+    assert workers[LEVEL].name != first.name
     for s, scen in workers.items():  # every level served is flown
         check_flown(pc._CACHE.get(e.episodes._entry(pool.index(s)).key), scen, CFG)
     _DRAWN.clear()

@@ -132,3 +132,19 @@ def test_the_narrow_mode_is_the_same_on_both_backends() -> None:
         out[backend] = np.array(states)
     np.testing.assert_allclose(out["numba"], out["numpy"], rtol=0, atol=1e-9)
     assert out["numba"][-1, 5] < CFG.a0  # the thin reference is at work
+
+
+def test_refusal_names_the_mode_when_no_plan_flies() -> None:
+    """Gates 300 m apart with offsets +-120 m (the gaps do not overlap sideways): the narrow route,
+    flown by none of the four plans; the refusal says which were tried."""
+    scen = s_bend(300.0, (120.0, -120.0))
+    assert narrow_mode(scen, CFG)
+    plan = _quiet(plan_structure, scen, CFG, use_cache=False)
+    assert not rotates(plan) and not flight_report(plan, scen, CFG).flown  # the first plan is served
+    with pytest.raises(ValueError, match=r"its rotation fallback \(u_theta_fallback = 0.03 rad/s\) does not fly it "
+                                         r"either, nor its narrow-passage mode"):
+        check_flown(plan, scen, CFG)
+    off = FormationConfig(u_theta_fallback=0.0)
+    with pytest.raises(ValueError, match=r"; its narrow-passage mode does not fly it either"):
+        check_flown(_quiet(plan_structure, scen, off, use_cache=False), scen, off)
+    assert not narrow_mode(make_scenario("paper_passage"), CFG)

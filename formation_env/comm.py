@@ -29,7 +29,9 @@ env's sub-env k equals the ParallelEnv seeded alike, and a step draws nothing fr
 from __future__ import annotations
 
 import math
+import zlib
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numba as nb
@@ -56,6 +58,11 @@ COMM_PRESETS: dict[str, dict[str, Any]] = {
 _MIX_ROWS = 64  # comm_kernel's cache of the loss hash's counter mixes by send step (a power of 2)
 _AHEAD = 4  # comm_kernel prefetches the lines of the env this many ahead
 _NEVER = -1  # inbox send step of a UAV never heard from
+#: This file's checksum, a constant compiled into :func:`comm_kernel`: a kernel that calls it from another
+#: file (:func:`formation_env.simulator.step_comm_kernel`) keeps its cached copy until that file changes, and
+#: passes the checksum of the source now, so that a stale copy stops before it writes (numba's cache does not
+#: follow calls across files).
+SOURCE_STAMP = zlib.crc32(Path(__file__).read_bytes())
 #: The config keys of this module.
 COMM_KEYS = frozenset({"comm_range", "comm_delay", "comm_loss"})
 
@@ -133,10 +140,12 @@ def loss_uniform_reference(key: np.uint64, t: int, sender: NDArray, receiver: ND
 # The compiled step: buffers, deliveries, the neighbour slots and their ages
 # --------------------------------------------------------------------------
 #
-# ``sent`` (B, R, N, 4) is a ring of the messages ``(x, y, v cos alpha, v sin alpha)`` sent at the
+# ``sent`` (R, B, N, 4) is a ring of the messages ``(x, y, v cos alpha, v sin alpha)`` sent at the
 # last R >= max_age + 1 steps (R a power of 2: a slot is ``step & (R - 1)``, no division; the
-# velocity vector, so that no receiver slot needs a trig call), each env's ring contiguous (a few kB:
-# the random reads of the receivers stay in cache).  ``heard_t`` (B, N, N) is the inbox: the send
+# velocity vector, so that no receiver slot needs a trig call), slot-major: the envs' messages of one
+# step are contiguous, so that a step's writes and the deliveries' reads (envs mostly at the same step)
+# run through memory in order, a stream the hardware prefetcher follows (env-major, each env's ring
+# 4 kB apart, every env's access was a new page).  ``heard_t`` (B, N, N) is the inbox: the send
 # step of the last message i received from j (-1: never); the message itself is read from the ring.
 # Whether a message arrives is decided when it is due (``comm_delay`` steps after it was sent), from
 # the ring: the range from both positions at send time, the loss from its counter-based draw, so
@@ -168,9 +177,9 @@ _P_RANGE, _P_LOSS, _P_DELAY, _P_H, _P_L, _P_V = (_P[k] for k in COMM_PARAMS)
 
 @nb.njit(cache=True, inline="always")
 def _in_range(sent, b, r, i, j, rng2):
-    """Whether UAVs i and j were within range when they sent the messages ``sent[b, r]`` (the full ring
+    """Whether UAVs i and j were within range when they sent the messages ``sent[r, b]`` (the full ring
     indexed: a slice would be a view with reference counting, per env and step)."""
-    dx, dy = sent[b, r, j, 0] - sent[b, r, i, 0], sent[b, r, j, 1] - sent[b, r, i, 1]
+    dx, dy = sent[r, b, j, 0] - sent[r, b, i, 0], sent[r, b, j, 1] - sent[r, b, i, 1]
     return rng2 == np.inf or dx ** 2 + dy ** 2 <= rng2
 
 
@@ -220,16 +229,20 @@ def _prefetch(typingctx, arr, idx):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
-    """One communication step of the envs whose mode is not 0 (2: a new episode, inboxes emptied,
+def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig, lo, hi, stamp):
+    """One communication step of the envs ``lo <= b < hi`` whose mode is not 0 (2: a new episode, inboxes emptied,
     then the pre-flight exchange): send at step ``t[b]``, deliver what was sent ``comm_delay`` steps
     ago, and rewrite the neighbour slots and the age block of ``obs`` (B, N, D) from the inboxes.
     ``lim``: the position and the velocity bounds of the observation.  ``trig`` (B, N, 3): headings with
     their cosine and sine (the simulator's step computed them; used where the heading matches, the same
     values without the trig calls; NaN: none).  The arrays are indexed whole (a slice per env or message
     would be a view with reference counting) and indices read from arrays are clamped at 0 once (they
-    are not negative; numba would otherwise select a wrapped index on every access)."""
-    R1, N = sent.shape[1] - 1, states.shape[1]  # the ring length is a power of 2
+    are not negative; numba would otherwise select a wrapped index on every access).  ``stamp``:
+    :data:`SOURCE_STAMP` now (else a ValueError: this compiled copy is stale)."""
+    if stamp != SOURCE_STAMP:
+        raise ValueError("the compiled communication step is older than formation_env/comm.py (a stale numba "
+                         "cache of a kernel that calls it: touch formation_env/simulator.py)")
+    R1, N = sent.shape[0] - 1, states.shape[1]  # the ring length is a power of 2
     rng2 = p[_P_RANGE] * p[_P_RANGE]
     loss, delay, H = p[_P_LOSS], int(p[_P_DELAY]), int(p[_P_H])
     inv_L, inv_v, inv_H, plim, vlim = 1.0 / p[_P_L], 1.0 / p[_P_V], 1.0 / H, lim[0], lim[1]
@@ -251,16 +264,16 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
     # The counters' mixes by send step, computed once per step met in this call (most envs share a few).
     mixed = np.empty((_MIX_ROWS if loss > 0.0 else 1, N * N), np.uint64)
     mixed_s = np.full(mixed.shape[0], -1, np.int64)
-    for b in range(states.shape[0]):
+    for b in range(max(lo, 0), min(hi, states.shape[0])):
         if mode[b] == 0:
             continue
         bp = b + _AHEAD  # the lines a later env will touch: its ring's slots now and one and two steps ago
-        if bp < states.shape[0]:  # (4 kB apart per env: no hardware prefetcher follows) and its obs slots
+        if bp < states.shape[0]:  # and its obs slots
             tp = t[bp]
             for q in range(3):
                 rq = (tp - q) & R1
                 for j in range(0, N, 2):
-                    _prefetch(sent, (bp, rq, j, 0))
+                    _prefetch(sent, (rq, bp, j, 0))
             for i in range(N):
                 for o in range(o_nb, o_a + n_a, 16):
                     _prefetch(obs, (bp, i, o))
@@ -269,7 +282,13 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
                 for i in range(N):
                     for j in range(N):
                         hs = heard_t[bp, i, j]
-                        _prefetch(sent, (bp, (hs if (hs >= 0) & (tp - hs <= H) else tp) & R1, j, 0))
+                        _prefetch(sent, ((hs if (hs >= 0) & (tp - hs <= H) else tp) & R1, bp, j, 0))
+        b2 = b + 3 * _AHEAD  # the inbox lines that block reads, further ahead (else each read there waits)
+        if rng2 < np.inf and b2 < states.shape[0]:
+            for i in range(N):
+                for j in range(0, N, 8):
+                    _prefetch(heard_t, (b2, i, j))
+                _prefetch(heard_t, (b2, i, N - 1))
         tb = t[b]
         rn = tb & R1
         for j in range(N):
@@ -280,8 +299,8 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
                 c, sn = np.cos(alpha), np.sin(alpha)
             cs[j], sns[j] = c, sn
             v = states[b, j, 2]
-            sent[b, rn, j, 0], sent[b, rn, j, 1] = states[b, j, 0], states[b, j, 1]
-            sent[b, rn, j, 2], sent[b, rn, j, 3] = v * c, v * sn
+            sent[rn, b, j, 0], sent[rn, b, j, 1] = states[b, j, 0], states[b, j, 1]
+            sent[rn, b, j, 2], sent[rn, b, j, 3] = v * c, v * sn
         if mode[b] == 2:  # the pre-flight exchange: the starting states, known to all in range, lossless
             for i in range(N):
                 for j in range(N):
@@ -306,15 +325,15 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig):
                         if _in_range(sent, b, rs, i, j, rng2):
                             heard_t[b, i, j] = heard_t[b, j, i] = s
         for i in range(N):
-            px, py, vx, vy = states[b, i, 0], states[b, i, 1], sent[b, rn, i, 2], sent[b, rn, i, 3]
+            px, py, vx, vy = states[b, i, 0], states[b, i, 1], sent[rn, b, i, 2], sent[rn, b, i, 3]
             m = 0
             for j in range(N):  # the candidates: each last message not yet forgotten, relative to i now
                 hs = heard_t[b, i, j]
                 if hs >= 0 and tb - hs <= H:
                     r = hs & R1
-                    dx, dy = sent[b, r, j, 0] - px, sent[b, r, j, 1] - py  # locals: the stores below may alias
+                    dx, dy = sent[r, b, j, 0] - px, sent[r, b, j, 1] - py  # locals: the stores below may alias
                     ddx[m], ddy[m] = dx, dy
-                    dvx[m], dvy[m] = sent[b, r, j, 2] - vx, sent[b, r, j, 3] - vy
+                    dvx[m], dvy[m] = sent[r, b, j, 2] - vx, sent[r, b, j, 3] - vy
                     age[m] = (tb - hs) * inv_H
                     dist[m] = dx ** 2 + dy ** 2
                     m += 1
@@ -356,7 +375,7 @@ class CommState:
         B, N = num_envs, num_uavs
         self.cfg = cfg
         self.key = np.zeros(B, np.uint64)
-        self.sent = np.zeros((B, _ring_length(max_age(cfg) + 1), N, 4))
+        self.sent = np.zeros((_ring_length(max_age(cfg) + 1), B, N, 4))  #: the ring, slot-major (see above)
         self.heard_t = np.full((B, N, N), _NEVER, np.int64)  #: inbox send steps (receiver, sender); -1 never
         self.params = np.array([f(cfg) for f in COMM_PARAMS.values()], np.float64)
         self.layout = layout_indices(cfg)
@@ -368,9 +387,10 @@ class CommState:
         self.key[b] = 0 if rng is None else rng.spawn(1)[0].integers(2**63, dtype=np.uint64)
 
     def run(self, states: NDArray, mode: NDArray, t: NDArray, obs: NDArray, trig: NDArray | None = None) -> None:
-        """:func:`comm_kernel` on the simulator's arrays (after its step; ``trig``: its heading cache)."""
+        """:func:`comm_kernel` over all envs, after their step (``trig``: the step's heading cache; the
+        simulator runs the two kernels together, :func:`formation_env.simulator.step_comm_kernel`)."""
         comm_kernel(states, mode, t, self.key, self.sent, self.heard_t, self.params, self.layout, self.limits, obs,
-                    self._no_trig if trig is None else trig)
+                    self._no_trig if trig is None else trig, 0, states.shape[0], SOURCE_STAMP)
 
     def step_layout(self, layout: NDArray[np.int64]) -> NDArray[np.int64]:
         """The simulator kernel's layout with no neighbour slots: :func:`comm_kernel` writes them."""
@@ -385,7 +405,7 @@ class CommState:
         ht = self.heard_t[b]
         use = (ht >= 0) & (t - ht <= max_age(self.cfg))
         N = ht.shape[0]
-        msg = self.sent[b, ht & (self.sent.shape[1] - 1), np.arange(N)[None, :]]
+        msg = self.sent[ht & (self.sent.shape[0] - 1), b, np.arange(N)[None, :]]
         return np.where(use[..., None], msg, np.nan)
 
     def ages(self, b: int, t: int) -> NDArray[np.int64]:

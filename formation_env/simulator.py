@@ -24,7 +24,8 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
-from .comm import comm_enabled
+from .comm import SOURCE_STAMP as _COMM_STAMP
+from .comm import comm_enabled, comm_kernel
 from .config import FormationConfig
 from .costs import UAV_TERMS, uav_cost_terms, uav_geometry
 from .dynamics import ALPHA_C, SA, SB, THETA, XC, YC
@@ -228,9 +229,9 @@ def _closest_points(px, py, verts, nverts, first, count, dist, qx, qy):
 
 @nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
 def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, edges, circ, poly_idx, p, layout,
-                obs, out, flags, trig, cull):
-    """The batched step (see the comment above); fills ``obs`` (B, N, D), ``out`` (len(OUT_COLUMNS), B, N)
-    and ``flags`` (len(FLAG_COLUMNS), B, N) of the envs whose mode is not 0.  ``layout``:
+                obs, out, flags, trig, cull, lo, hi):
+    """The batched step (see the comment above) of the envs ``lo <= b < hi``; fills ``obs`` (B, N, D), ``out``
+    (len(OUT_COLUMNS), B, N) and ``flags`` (len(FLAG_COLUMNS), B, N) of those whose mode is not 0.  ``layout``:
     :func:`formation_env.observation.layout_array` (start, count, size of each observation block).
     ``cull``: skip the obstacles that cannot be observed (see the obstacle loop); False computes
     every closest point (the same results: the tests compare the two)."""
@@ -257,7 +258,7 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, edges
     inv_L, inv_v = 1.0 / p[_P_L], 1.0 / p[_P_VMAX]
     d1, d2 = p[_P_D1], p[_P_D2]
     far2 = (d1 + d2) * (d1 + d2) * (1.0 + 1e-12)  # beyond: f(d, d1, d2) = 0 (the margin covers rounding)
-    for b in range(n_env):
+    for b in range(max(lo, 0), min(hi, n_env)):
         if mode[b] == 0:
             continue
         stepping = mode[b] == 1
@@ -373,6 +374,26 @@ def step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, edges
             out[_O_JN2, b, i], out[_O_JU, b, i] = j_n2, j_u
             out[_O_DM, b, i], out[_O_NEAR, b, i] = d_M, nearest
             flags[_F_INSIDE, b, i], flags[_F_IN_OBSTACLE, b, i] = d_M <= 1.0, in_obs
+
+
+#: [envs] :func:`step_comm_kernel` alternates the two kernels over this many envs at a time.
+COMM_CHUNK = 128
+
+
+@nb.njit(cache=True)
+def step_comm_kernel(states, actions, mode, rows, struct, feats, verts, nverts, edges, circ, poly_idx, p, layout,
+                     obs, out, flags, trig, cull, t, key, sent, heard_t, cp, clay, clim, chunk, stamp):
+    """:func:`step_kernel`, then :func:`formation_env.comm.comm_kernel` (``t`` the envs' steps, then the
+    :class:`~formation_env.comm.CommState` arrays), ``chunk`` envs at a time: the communication step
+    rewrites the observation rows and reads the states the step just wrote, still in cache (each env's
+    results are those of the two kernels over all envs in turn: neither reads another env).  ``stamp``:
+    :data:`formation_env.comm.SOURCE_STAMP` (the communication step checks its compiled copy by it)."""
+    B = states.shape[0]
+    for lo in range(0, B, max(chunk, 1)):
+        hi = min(lo + max(chunk, 1), B)
+        step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, edges, circ, poly_idx, p, layout,
+                    obs, out, flags, trig, cull, lo, hi)
+        comm_kernel(states, mode, t, key, sent, heard_t, cp, clay, clim, obs, trig, lo, hi, stamp)
 
 
 # --------------------------------------------------------------------------
@@ -621,9 +642,12 @@ class Simulator:
             idle = not self.mode.all()
             self.obs, self.out, self.flags = (self._fresh(a, idle) for a in (self.obs, self.out, self.flags))
         tab = self.table
-        step_kernel(self.states, self._no_actions if actions is None else actions, self.mode, self.rows,
-                    tab.struct, tab.feats, tab.verts, tab.nverts, tab.edges, tab.circ, self.poly_idx, self.params,
-                    self.layout,
-                    self.obs, self.out, self.flags, self._trig, self.cull)
-        if self.comm is not None:  # the neighbour slots from the messages heard (docs/model.md §Communication)
-            self.comm.run(self.states, self.mode, self.t, self.obs, self._trig)
+        args = (self.states, self._no_actions if actions is None else actions, self.mode, self.rows,
+                tab.struct, tab.feats, tab.verts, tab.nverts, tab.edges, tab.circ, self.poly_idx, self.params,
+                self.layout, self.obs, self.out, self.flags, self._trig, self.cull)
+        if self.comm is None:
+            step_kernel(*args, 0, self.num_envs)
+        else:  # the neighbour slots from the messages heard (docs/model.md §Communication)
+            c = self.comm
+            step_comm_kernel(*args, self.t, c.key, c.sent, c.heard_t, c.params, c.layout, c.limits, COMM_CHUNK,
+                             _COMM_STAMP)

@@ -58,10 +58,10 @@ COMM_PRESETS: dict[str, dict[str, Any]] = {
 _MIX_ROWS = 64  # comm_kernel's cache of the loss hash's counter mixes by send step (a power of 2)
 _AHEAD = 4  # comm_kernel prefetches the lines of the env this many ahead
 _NEVER = -1  # inbox send step of a UAV never heard from
-#: This file's checksum, a constant compiled into :func:`comm_kernel`: a kernel that calls it from another
-#: file (:func:`formation_env.simulator.step_comm_kernel`) keeps its cached copy until that file changes, and
-#: passes the checksum of the source now, so that a stale copy stops before it writes (numba's cache does not
-#: follow calls across files).
+#: This file's checksum, a constant compiled into :func:`comm_kernel`.  A kernel that calls it from another
+#: file (:func:`formation_env.simulator.step_comm_kernel`) keeps its cached copy of it while that file is
+#: unchanged (numba's cache keys on a function's own file only), so it passes the checksum of the source
+#: now: a stale copy writes nothing and says so (the caller then compiles afresh).
 SOURCE_STAMP = zlib.crc32(Path(__file__).read_bytes())
 #: The config keys of this module.
 COMM_KEYS = frozenset({"comm_range", "comm_delay", "comm_loss"})
@@ -238,10 +238,9 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig, lo,
     values without the trig calls; NaN: none).  The arrays are indexed whole (a slice per env or message
     would be a view with reference counting) and indices read from arrays are clamped at 0 once (they
     are not negative; numba would otherwise select a wrapped index on every access).  ``stamp``:
-    :data:`SOURCE_STAMP` now (else a ValueError: this compiled copy is stale)."""
+    :data:`SOURCE_STAMP` now; returns the one compiled in (another: this copy is stale and wrote nothing)."""
     if stamp != SOURCE_STAMP:
-        raise ValueError("the compiled communication step is older than formation_env/comm.py (a stale numba "
-                         "cache of a kernel that calls it: touch formation_env/simulator.py)")
+        return SOURCE_STAMP
     R1, N = sent.shape[0] - 1, states.shape[1]  # the ring length is a power of 2
     rng2 = p[_P_RANGE] * p[_P_RANGE]
     loss, delay, H = p[_P_LOSS], int(p[_P_DELAY]), int(p[_P_H])
@@ -254,13 +253,15 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig, lo,
     ddx, ddy, dvx, dvy, age = np.empty(n1), np.empty(n1), np.empty(n1), np.empty(n1), np.empty(n1)
     cs, sns = np.empty(n1), np.empty(n1)
     # The loss: the draws' threshold (u >= loss iff its 53-bit integer >= ceil(loss 2^53), exactly) and
-    # the counter's constant part per (sender j, receiver i), at j * N + i.
+    # the counter's constant part per (receiver i, sender j), at i * N + j (the inbox's order); ``ok`` stays
+    # all True without loss.
     thr = _loss_threshold(loss)
     pair_c = np.empty(N * N, np.uint64)
-    for j in range(N):
-        for i in range(N):
-            pair_c[j * N + i] = np.uint64(j) * _C_S + np.uint64(i) * _C_R
+    for i in range(N):
+        for j in range(N):
+            pair_c[i * N + j] = np.uint64(j) * _C_S + np.uint64(i) * _C_R
     ok = np.ones(N * N, np.bool_)
+    qx, qy = np.empty(n1), np.empty(n1)  # the positions sent at the step due
     # The counters' mixes by send step, computed once per step met in this call (most envs share a few).
     mixed = np.empty((_MIX_ROWS if loss > 0.0 else 1, N * N), np.uint64)
     mixed_s = np.full(mixed.shape[0], -1, np.int64)
@@ -306,7 +307,7 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig, lo,
                 for j in range(N):
                     heard_t[b, i, j] = tb if i != j and _in_range(sent, b, rn, i, j, rng2) else -1
         s = tb - delay
-        if s >= 0:  # deliver the messages sent at s, due now; each pair's range once (it is symmetric)
+        if s >= 0:  # deliver the messages sent at s, due now: in range then and not lost
             rs = s & R1
             if loss > 0.0:
                 ws = s & (_MIX_ROWS - 1)
@@ -314,29 +315,27 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig, lo,
                     _counter_mix(s, pair_c, mixed[ws])
                     mixed_s[ws] = s
                 _loss_pass(key[b], mixed[ws], thr, ok)
-                for i in range(N):
-                    for j in range(i + 1, N):
-                        if _in_range(sent, b, rs, i, j, rng2):  # selects: a lost message is random
-                            heard_t[b, i, j] = s if ok[j * N + i] else heard_t[b, i, j]
-                            heard_t[b, j, i] = s if ok[i * N + j] else heard_t[b, j, i]
-            else:  # lossless: every message in range arrives
-                for i in range(N):
-                    for j in range(i + 1, N):
-                        if _in_range(sent, b, rs, i, j, rng2):
-                            heard_t[b, i, j] = heard_t[b, j, i] = s
+            for j in range(N):
+                qx[j], qy[j] = sent[rs, b, j, 0], sent[rs, b, j, 1]
+            for i in range(N):  # selects over a row of the inbox, no branch (in range and lost are random)
+                xi, yi = qx[i], qy[i]
+                for j in range(N):
+                    d2 = (qx[j] - xi) ** 2 + (qy[j] - yi) ** 2  # as _in_range: symmetric, exactly
+                    arrive = (i != j) & ((rng2 == np.inf) | (d2 <= rng2)) & ok[i * N + j]
+                    heard_t[b, i, j] = s if arrive else heard_t[b, i, j]
         for i in range(N):
             px, py, vx, vy = states[b, i, 0], states[b, i, 1], sent[rn, b, i, 2], sent[rn, b, i, 3]
             m = 0
             for j in range(N):  # the candidates: each last message not yet forgotten, relative to i now
                 hs = heard_t[b, i, j]
-                if hs >= 0 and tb - hs <= H:
-                    r = hs & R1
-                    dx, dy = sent[r, b, j, 0] - px, sent[r, b, j, 1] - py  # locals: the stores below may alias
-                    ddx[m], ddy[m] = dx, dy
-                    dvx[m], dvy[m] = sent[r, b, j, 2] - vx, sent[r, b, j, 3] - vy
-                    age[m] = (tb - hs) * inv_H
-                    dist[m] = dx ** 2 + dy ** 2
-                    m += 1
+                use = (hs >= 0) & (tb - hs <= H)
+                r = (hs if use else tb) & R1  # unused: written at m all the same, then overwritten (no branch)
+                dx, dy = sent[r, b, j, 0] - px, sent[r, b, j, 1] - py  # locals: the stores below may alias
+                ddx[m], ddy[m] = dx, dy
+                dvx[m], dvy[m] = sent[r, b, j, 2] - vx, sent[r, b, j, 3] - vy
+                age[m] = (tb - hs) * inv_H
+                dist[m] = dx ** 2 + dy ** 2
+                m += use
             for e in range(m, w):  # the padding rank_first_padded counts over (+inf: adds to no rank)
                 dist[e] = np.inf
             c, sn = cs[i], sns[i]
@@ -357,6 +356,7 @@ def comm_kernel(states, mode, t, key, sent, heard_t, p, lay, lim, obs, trig, lo,
             for o in range(o_a + min(kept, n_a), o_a + n_a):
                 obs[b, i, o] = 0.0
 
+    return SOURCE_STAMP
 
 def layout_indices(cfg: FormationConfig) -> NDArray[np.int64]:
     """``(start, count, size)`` of the neighbour block, then ``(start, count)`` of the age block."""

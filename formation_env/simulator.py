@@ -387,13 +387,30 @@ def step_comm_kernel(states, actions, mode, rows, struct, feats, verts, nverts, 
     :class:`~formation_env.comm.CommState` arrays), ``chunk`` envs at a time: the communication step
     rewrites the observation rows and reads the states the step just wrote, still in cache (each env's
     results are those of the two kernels over all envs in turn: neither reads another env).  ``stamp``:
-    :data:`formation_env.comm.SOURCE_STAMP` (the communication step checks its compiled copy by it)."""
+    :data:`formation_env.comm.SOURCE_STAMP`; returns False, having run nothing, where the compiled copy of
+    the communication step is stale (:func:`_step_with_comm` then compiles this function afresh)."""
     B = states.shape[0]
+    if comm_kernel(states, mode, t, key, sent, heard_t, cp, clay, clim, obs, trig, 0, 0, stamp) != stamp:
+        return False
     for lo in range(0, B, max(chunk, 1)):
         hi = min(lo + max(chunk, 1), B)
         step_kernel(states, actions, mode, rows, struct, feats, verts, nverts, edges, circ, poly_idx, p, layout,
                     obs, out, flags, trig, cull, lo, hi)
         comm_kernel(states, mode, t, key, sent, heard_t, cp, clay, clim, obs, trig, lo, hi, stamp)
+    return True
+
+
+_fresh_step_comm: list = []  # step_comm_kernel compiled in this process, where its cached copy is stale
+
+
+def _step_with_comm(*args: Any) -> None:
+    """:func:`step_comm_kernel` on ``args``; where its cached copy holds a stale communication step (formation_env/
+    comm.py changed, simulator.py did not), a fresh compile of it (uncached: the next run checks again)."""
+    if _fresh_step_comm:
+        _fresh_step_comm[0](*args)
+    elif not step_comm_kernel(*args):
+        _fresh_step_comm.append(nb.njit(step_comm_kernel.py_func))
+        _fresh_step_comm[0](*args)
 
 
 # --------------------------------------------------------------------------
@@ -649,5 +666,5 @@ class Simulator:
             step_kernel(*args, 0, self.num_envs)
         else:  # the neighbour slots from the messages heard (docs/model.md §Communication)
             c = self.comm
-            step_comm_kernel(*args, self.t, c.key, c.sent, c.heard_t, c.params, c.layout, c.limits, COMM_CHUNK,
-                             _COMM_STAMP)
+            _step_with_comm(*args, self.t, c.key, c.sent, c.heard_t, c.params, c.layout, c.limits, COMM_CHUNK,
+                            _COMM_STAMP)

@@ -376,7 +376,9 @@ class CommState:
         self.cfg = cfg
         self.key = np.zeros(B, np.uint64)
         self.sent = np.zeros((_ring_length(max_age(cfg) + 1), B, N, 4))  #: the ring, slot-major (see above)
-        self.heard_t = np.full((B, N, N), _NEVER, np.int64)  #: inbox send steps (receiver, sender); -1 never
+        #: inbox send steps (receiver, sender); -1 never.  int32: half the lines per env of int64 (steps stay
+        #: far below 2^31: each is a row of the plan tables held in memory)
+        self.heard_t = np.full((B, N, N), _NEVER, np.int32)
         self.params = np.array([f(cfg) for f in COMM_PARAMS.values()], np.float64)
         self.layout = layout_indices(cfg)
         self.limits = np.array([POSITION_LIMIT, VELOCITY_LIMIT])
@@ -402,7 +404,7 @@ class CommState:
 
     def heard(self, b: int, t: int) -> FloatArray:
         """Env ``b``'s last messages heard ``(N, N, 4)`` (x, y, vx, vy) at step ``t`` (NaN: none in use)."""
-        ht = self.heard_t[b]
+        ht = self.heard_t[b].astype(np.int64)
         use = (ht >= 0) & (t - ht <= max_age(self.cfg))
         N = ht.shape[0]
         msg = self.sent[ht & (self.sent.shape[0] - 1), b, np.arange(N)[None, :]]
@@ -410,8 +412,9 @@ class CommState:
 
     def ages(self, b: int, t: int) -> NDArray[np.int64]:
         """Env ``b``'s inbox ages ``(N, N)`` [steps] at step ``t`` (-1: never heard or forgotten)."""
-        age = t - self.heard_t[b]
-        return np.where((self.heard_t[b] >= 0) & (age <= max_age(self.cfg)), age, _NEVER)
+        ht = self.heard_t[b].astype(np.int64)
+        age = t - ht
+        return np.where((ht >= 0) & (age <= max_age(self.cfg)), age, _NEVER)
 
 
 def comm_reference(states: FloatArray, t: int, key: int, cfg: FormationConfig,

@@ -66,7 +66,7 @@ def test_a_stale_communication_step_writes_nothing_and_is_compiled_afresh(monkey
     assert all(np.array_equal(a, b) for a, b in zip(before, _state(env), strict=True))
 
     class Stale:  # the cached step_comm_kernel as it is after comm.py changed: it runs nothing
-        py_func = smod.step_comm_kernel.py_func
+        py_func = staticmethod(smod.step_comm_kernel.py_func)
 
         def __call__(self, *a: Any) -> bool:
             return False

@@ -43,7 +43,7 @@ sys.path.insert(0, str(ROOT))
 from baselines.policies import policy_factory  # noqa: E402
 from formation_env.evaluation import evaluate  # noqa: E402
 from formation_env.families import TEST_LEVELS_START, family_names  # noqa: E402
-from formation_env.stats import DEFAULT_REPS, Estimate, iqm_ci, stratified_bootstrap_ci  # noqa: E402
+from formation_env.stats import DEFAULT_REPS, Estimate, iqm, iqm_ci, stratified_bootstrap_ci  # noqa: E402
 
 #: Learned rows in table order (others found under runs/ref follow, sorted).
 LEARNED = ("ppo_scratch", "ppo_finetune", "imitation", "mappo", "ippo")
@@ -282,17 +282,30 @@ def compact_table(table: dict[str, dict[str, dict[str, Estimate]]], runs: dict[s
     return "\n".join(lines)
 
 
-def set_table(table: dict[str, dict[str, dict[str, Estimate]]], s: str) -> str:
-    head = "| row | " + " | ".join(label for _, label, _, _ in METRICS) + " |"
-    lines = [head, "|" + "---|" * (1 + len(METRICS))]
+def set_table(table: dict[str, dict[str, dict[str, Estimate]]], s: str,
+              by_seed: dict[str, dict[str, list[float]]] | None = None) -> str:
+    """One set's metrics; with ``by_seed`` a last column of each seed's own return IQM (:func:`seed_iqms`):
+    the aggregate's interval says how the IQM over seeds varies, not where one seed's run falls."""
+    seeds = by_seed is not None
+    head = "| row | " + " | ".join(label for _, label, _, _ in METRICS) + (" | return per seed [% of MPC]" * seeds)
+    lines = [head + " |", "|" + "---|" * (1 + len(METRICS) + seeds)]
     for row, by_set in table.items():
         if s in by_set:
-            lines.append(f"| {row} | " + " | ".join(by_set[s][k].fmt(scale) for k, _, scale, _ in METRICS) + " |")
+            cells = [by_set[s][k].fmt(scale) for k, _, scale, _ in METRICS]
+            if seeds:
+                cells.append(" / ".join(f"{100 * v:.3g}" for v in by_seed.get(row, {}).get(s, [])) or "-")
+            lines.append(f"| {row} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
+def seed_iqms(per_seed: list[dict[str, np.ndarray]]) -> list[float]:
+    """Each seed's IQM of its episodes' return fractions, in seed order."""
+    return [float(iqm(x["return_fraction"])) for x in per_seed]
+
+
 def write_doc(path: Path, table: dict, runs: dict[str, list[Run]], args: argparse.Namespace, argv: Sequence[str],
-              eval_wall: dict[str, float], sets: Sequence[str]) -> None:
+              eval_wall: dict[str, float], sets: Sequence[str],
+              by_seed: dict[str, dict[str, list[float]]] | None = None) -> None:
     cmd = "OMP_NUM_THREADS=1 python scripts/reference_results.py " + " ".join(argv)
     ex = Cell("SPEC", "random", 0, args.episodes, args.max_cycles)
     lines = [
@@ -322,7 +335,8 @@ def write_doc(path: Path, table: dict, runs: dict[str, list[Run]], args: argpars
         "the safe share a plain mean; the interval is the 95 % percentile interval of "
         f"{args.reps} stratified-bootstrap replicates (the seeds resampled with replacement within each "
         "episode's layout, seeded generator; `formation_env/stats.py`). It shows seed-to-seed variation on "
-        "these layouts. Written as `IQM [low, high]`.",
+        "these layouts. Written as `IQM [low, high]`. The interval is the aggregate's: one seed's own IQM "
+        "(the per-set tables' last column, seed by seed) can fall outside it where seeds differ widely.",
         f"- **One cell** (row, seed j, set) is the same evaluation as `{ex.command(args.workers)}` "
         f"with `--seed {SEED_STRIDE} j` (and without `--level-per-episode` on the fixed scenarios); cells are "
         f"cached under `{args.cache}` while the model files are unchanged.",
@@ -333,7 +347,7 @@ def write_doc(path: Path, table: dict, runs: dict[str, list[Run]], args: argpars
         "",
     ]
     for s in sets:
-        lines += [f"## {s}", "", set_table(table, s), ""]
+        lines += [f"## {s}", "", set_table(table, s, by_seed), ""]
     lines += curves_section(path.parent / "figures" / "learning_curves.json")
     lines += ["## Rows: training commands, wall time, agent-steps", ""]
     for row, rs in runs.items():
@@ -421,6 +435,8 @@ class Results:
     episodes: dict[str, dict[str, list[list[dict[str, Any]]]]]
     eval_wall: dict[str, float]
     table: dict[str, dict[str, dict[str, Estimate]]]
+    #: row -> set -> each seed's own return IQM (:func:`seed_iqms`)
+    by_seed: dict[str, dict[str, list[float]]] = field(default_factory=dict)
 
 
 def build(args: argparse.Namespace, argv: Sequence[str] = ()) -> Results:
@@ -452,6 +468,7 @@ def build(args: argparse.Namespace, argv: Sequence[str] = ()) -> Results:
             ref = res.episodes[REFERENCE][s]
             per_seed = [episode_scores(eps, ref[j]) for j, eps in enumerate(res.episodes[row][s][: len(runs[row])])]
             res.table.setdefault(row, {})[s] = aggregate(per_seed, args.reps)
+            res.by_seed.setdefault(row, {})[s] = seed_iqms(per_seed)
     return res
 
 
@@ -461,7 +478,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     res = build(args, argv)
     if args.eval_only:
         return 0
-    write_doc(args.doc, res.table, res.runs, args, argv, res.eval_wall, res.sets)
+    write_doc(args.doc, res.table, res.runs, args, argv, res.eval_wall, res.sets, res.by_seed)
     print(compact_table(res.table, res.runs, res.sets))
     print(f"wrote {args.doc}")
     return 0

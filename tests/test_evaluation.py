@@ -259,10 +259,13 @@ def test_reference_table_pairs_each_episode_with_the_mpc_and_caches_cells(tmp_pa
             est = res.table[row][s]["return_fraction"]
             assert est.value == pytest.approx(scipy_stats.trim_mean(ratio.ravel(), 0.25))
             assert est.low <= est.value <= est.high
+            assert res.by_seed[row][s] == pytest.approx([scipy_stats.trim_mean(r, 0.25) for r in ratio])
     assert [e["level"] for e in res.episodes["pursuit"]["gap_test"][1]] == [TEST_LEVELS_START, TEST_LEVELS_START + 1]
     doc = (root / "results.md").read_text()
     assert "| imitation | 2 | 1.5 (1.0-2.0) | 2.00M |" in doc and "`train --seed 11`" in doc
     assert "Agarwal" in doc and "--level-per-episode" in doc
+    seeds = " / ".join(f"{100 * v:.3g}" for v in res.by_seed["pursuit"]["gap_test"])
+    assert "| return per seed [% of MPC] |" in doc and f" | {seeds} |" in doc
     cached = json.loads(rr.cell_path(root / "cache", "imitation", 1, "gap_test").read_text())
     assert cached["command"].startswith("python scripts/evaluate.py --policy sb3:")
     assert "--seed 1000 " in cached["command"]

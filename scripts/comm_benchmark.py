@@ -22,17 +22,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
-import subprocess
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
-from sidebyside import compare, rate, vector_stepper  # scripts/ is on sys.path: the script's own folder
+from sidebyside import CheckoutWorker, compare, rate, vector_stepper  # scripts/ is on sys.path: the script's own folder
 
 ROOT = Path(__file__).resolve().parents[1]
+#: ``--clock``: wall time, or this thread's CPU time (the env is single-threaded with OMP_NUM_THREADS=1).
+CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.thread_time}
 
 
 def settings() -> dict[str, dict]:
@@ -49,51 +49,16 @@ def build(B: int, uavs: int) -> dict[str, Callable[[], int]]:
     return runs
 
 
-def cpu_rate(run: Callable[[], float], min_s: float) -> float:
-    """:func:`sidebyside.rate` on this thread's CPU time."""
-    n, t0 = 0.0, time.thread_time()
-    while True:
-        n += run()
-        dt = time.thread_time() - t0
-        if dt >= min_s:
-            return n / dt
-
-
 def worker(B: int, uavs: int, clock: str) -> None:
     """Build every setting, then answer ``name seconds`` lines on stdin with one JSON rate each."""
     import formation_env
 
     runs = build(B, uavs)
-    timed = cpu_rate if clock == "cpu" else rate
+    timer = CLOCKS[clock]
     print(json.dumps({"ready": formation_env.__file__}), flush=True)
     for line in sys.stdin:
         name, seconds = line.rsplit(" ", 1)
-        print(json.dumps({"rate": timed(runs[name], float(seconds))}), flush=True)
-
-
-class Worker:
-    """A worker process on one checkout."""
-
-    def __init__(self, checkout: Path, B: int, uavs: int, clock: str) -> None:
-        env = {**os.environ, "PYTHONPATH": str(checkout), "OMP_NUM_THREADS": "1"}
-        cmd = [sys.executable, __file__, "--worker", "--B", str(B), "--uavs", str(uavs), "--clock", clock]
-        self.proc = subprocess.Popen(cmd, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        self.info = self._read()
-
-    def _read(self) -> dict:
-        line = self.proc.stdout.readline()
-        if not line:
-            raise RuntimeError(f"worker exited with {self.proc.wait()}")
-        return json.loads(line)
-
-    def rate(self, name: str, seconds: float) -> float:
-        self.proc.stdin.write(f"{name} {seconds}\n")
-        self.proc.stdin.flush()
-        return self._read()["rate"]
-
-    def close(self) -> None:
-        self.proc.stdin.close()
-        self.proc.wait()
+        print(json.dumps({"rate": rate(runs[name], float(seconds), timer)}), flush=True)
 
 
 def main() -> None:
@@ -102,7 +67,7 @@ def main() -> None:
     p.add_argument("--uavs", type=int, default=8)
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--seconds", type=float, default=1.5)
-    p.add_argument("--clock", choices=("wall", "cpu"), default="wall", help="time rates by (default: wall)")
+    p.add_argument("--clock", choices=sorted(CLOCKS), default="wall", help="time rates by (default: wall)")
     p.add_argument("--old", type=Path, help="a checkout to compare against, in worker processes")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args()
@@ -113,10 +78,10 @@ def main() -> None:
     print(f"## FormationVectorEnv env-steps/s ({a.clock} time), paper_passage, B={a.B}, N={a.uavs}, {a.rounds} rounds")
     if a.old is None:
         runs = build(a.B, a.uavs)
-        timed = cpu_rate if a.clock == "cpu" else rate
-        measure: dict[str, Callable[[str], float]] = {"": lambda name: timed(runs[name], a.seconds)}
+        measure: dict[str, Callable[[str], float]] = {"": lambda name: rate(runs[name], a.seconds, CLOCKS[a.clock])}
     else:
-        workers = {"new": Worker(ROOT, a.B, a.uavs, a.clock), "old": Worker(a.old, a.B, a.uavs, a.clock)}
+        args = ["--B", str(a.B), "--uavs", str(a.uavs), "--clock", a.clock]
+        workers = {"new": CheckoutWorker(__file__, ROOT, args), "old": CheckoutWorker(__file__, a.old, args)}
         for who, w in workers.items():
             print(f"  {who}: {w.info['ready']}")
         measure = {who: (lambda name, w=w: w.rate(name, a.seconds)) for who, w in workers.items()}

@@ -23,23 +23,56 @@ A script in scripts/ imports it by name (the script's folder is on ``sys.path``)
 
 from __future__ import annotations
 
+import json
+import os
 import statistics
+import subprocess
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 
-def rate(run: Callable[[], float], min_s: float) -> float:
-    """Units per second of ``run()`` (it returns the units it did) repeated for at least ``min_s`` seconds."""
-    n, t0 = 0.0, time.perf_counter()
+def rate(run: Callable[[], float], min_s: float, clock: Callable[[], float] = time.perf_counter) -> float:
+    """Units per second of ``run()`` (it returns the units it did) repeated for at least ``min_s`` seconds
+    of ``clock`` (wall time by default; ``time.process_time`` or ``time.thread_time`` for CPU time)."""
+    n, t0 = 0.0, clock()
     while True:
         n += run()
-        dt = time.perf_counter() - t0
+        dt = clock() - t0
         if dt >= min_s:
             return n / dt
+
+
+class CheckoutWorker:
+    """A worker process running ``script --worker ARGS`` with ``PYTHONPATH`` set to a checkout: its first
+    JSON line (kept as ``info``) says it is ready; then it answers each ``name seconds`` line with one JSON
+    line holding ``rate`` (the ``worker`` functions of scripts/step_speed.py and scripts/comm_benchmark.py)."""
+
+    def __init__(self, script: str | Path, checkout: Path, args: Sequence[str]) -> None:
+        env = {**os.environ, "PYTHONPATH": str(checkout), "OMP_NUM_THREADS": "1"}
+        self.proc = subprocess.Popen([sys.executable, str(script), "--worker", *args], env=env,
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        self.info = self._read()
+
+    def _read(self) -> dict:
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"worker exited with {self.proc.wait()}")
+        return json.loads(line)
+
+    def rate(self, name: str, seconds: float) -> float:
+        self.proc.stdin.write(f"{name} {seconds}\n")
+        self.proc.stdin.flush()
+        return self._read()["rate"]
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait()
 
 
 @dataclass(frozen=True)

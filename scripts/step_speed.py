@@ -23,30 +23,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from sidebyside import RandomVector, compare  # scripts/ is on sys.path: the script's own folder
+from sidebyside import CheckoutWorker, RandomVector, compare, rate  # scripts/ is on sys.path: the script's own folder
 
 N_UAVS = 8
 ROOT = Path(__file__).resolve().parents[1]
 CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.process_time}
-
-
-def rate(run: Callable[[], float], min_s: float, clock: Callable[[], float] = time.perf_counter) -> float:
-    """Units per second of ``run()`` (it returns the units it did) repeated for at least ``min_s`` seconds of
-    ``clock`` (sidebyside.rate's loop, on a choice of clock)."""
-    n, t0 = 0.0, clock()
-    while True:
-        n += run()
-        dt = clock() - t0
-        if dt >= min_s:
-            return n / dt
 
 
 def worker(B: int, clock: Callable[[], float]) -> None:
@@ -67,31 +54,6 @@ def worker(B: int, clock: Callable[[], float]) -> None:
         name, seconds = line.split()
         rnd.ends = 0
         print(json.dumps({"rate": rate(runs[name], float(seconds), clock), "ends": rnd.ends}), flush=True)
-
-
-class Worker:
-    """A worker process on one checkout."""
-
-    def __init__(self, checkout: Path, B: int, clock: str = "wall") -> None:
-        env = {**os.environ, "PYTHONPATH": str(checkout), "OMP_NUM_THREADS": "1"}
-        self.proc = subprocess.Popen([sys.executable, __file__, "--worker", "--B", str(B), "--clock", clock], env=env,
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        self.info = self._read()
-
-    def _read(self) -> dict:
-        line = self.proc.stdout.readline()
-        if not line:
-            raise RuntimeError(f"worker exited with {self.proc.wait()}")
-        return json.loads(line)
-
-    def rate(self, name: str, seconds: float) -> float:
-        self.proc.stdin.write(f"{name} {seconds}\n")
-        self.proc.stdin.flush()
-        return self._read()["rate"]
-
-    def close(self) -> None:
-        self.proc.stdin.close()
-        self.proc.wait()
 
 
 def vmas_stepper(B: int, seed: int = 0) -> Callable[[], int] | None:
@@ -130,9 +92,9 @@ def main() -> None:
         return
     if a.B < 1 or a.rounds < 1 or a.seconds <= 0:
         raise ValueError(f"--B and --rounds must be >= 1 and --seconds > 0, got {a.B}, {a.rounds}, {a.seconds}")
-    workers = {"new": Worker(ROOT, a.B, a.clock)}
+    workers = {"new": CheckoutWorker(__file__, ROOT, ["--B", str(a.B), "--clock", a.clock])}
     if a.old is not None:
-        workers["old"] = Worker(a.old, a.B, a.clock)
+        workers["old"] = CheckoutWorker(__file__, a.old, ["--B", str(a.B), "--clock", a.clock])
     for name, w in workers.items():
         print(f"# {name}: {w.info['ready']} (steady state after {w.info['settle_s']:.0f} s)")
     ref = vmas_stepper(a.B)

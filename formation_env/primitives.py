@@ -304,20 +304,9 @@ def rank_first(dist, n: int, k: int, order) -> int:
     """What :func:`nearest_first` gives (the same indices in the same order, the same count), by ranks: each
     index's rank is the count of those nearer or as near with a lower index, and the ranks below ``k`` are
     kept.  No data-dependent branch (the insertion sort mispredicts on every swap; n^2 compares are cheaper
-    for the few neighbour slots); a NaN distance (no total order) falls back on :func:`nearest_first`."""
-    if k <= 0:
-        return 0
-    for j in range(n):
-        if not dist[j] == dist[j]:
-            return nearest_first(dist, n, k, order)
-    for j in range(n):
-        d = dist[j]
-        r = 0
-        for m in range(n):
-            r += (dist[m] < d) | ((dist[m] == d) & (m < j))
-        if r < k:
-            order[r] = j
-    return min(n, k)
+    for the few neighbour slots); a NaN distance (no total order) falls back on :func:`nearest_first`.
+    :func:`rank_first_padded` without padding."""
+    return rank_first_padded(dist, n, n, k, order)
 
 
 @_inline

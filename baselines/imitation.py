@@ -45,6 +45,13 @@ class ImitationSettings:
     """What :func:`imitate` does (samples count agent-steps)."""
 
     teacher: str = "mpc"  #: a baselines.policies spec (the CLI's --imitate)
+    #: [m] an ``mpc`` teacher's hard separation margin above d1 (None: the MPC's own, 3 m).  A wider one
+    #: leaves the learner's action error room before d1 (docs/model.md §Learned policy).
+    teacher_separation_margin: float | None = setting(None, "[m] an mpc teacher's separation margin above d1 "
+                                                      "(default: the MPC's, 3)")
+    #: [m] an ``mpc`` teacher's hard clearance to the obstacles (None: the MPC's own, 2 m).
+    teacher_obstacle_margin: float | None = setting(None, "[m] an mpc teacher's obstacle clearance "
+                                                    "(default: the MPC's, 2)")
     scenario: Any = "random"  #: the CLI takes the training's --scenario
     team_sizes: tuple[int, ...] = setting((6, 8, 12, 14, 20), "team sizes drawn for the teacher's episodes (10 and "
                                           "16, the evaluation sizes, are left out by default)")
@@ -69,6 +76,10 @@ class ImitationSettings:
         if self.layouts is not None and self.layouts < 1:
             bad.append("layouts")
         bad += [k for k in ("noise", "learning_rate") if not (np.isfinite(getattr(self, k)) and getattr(self, k) >= 0)]
+        margins = [k for k in ("teacher_separation_margin", "teacher_obstacle_margin") if getattr(self, k) is not None]
+        bad += [k for k in margins if not (np.isfinite(getattr(self, k)) and getattr(self, k) >= 0)]
+        if margins and self.teacher != "mpc":
+            raise ValueError(f"{', '.join(margins)} apply to the mpc teacher only, not {self.teacher!r}")
         if not 0.0 <= self.learner_share <= 1.0:
             bad.append("learner_share")
         if not self.team_sizes or min(self.team_sizes) < 2:
@@ -88,6 +99,21 @@ def make_env(s: ImitationSettings, num_uavs: int, env_kwargs: Mapping[str, Any] 
     return FormationEnv(s.scenario, num_uavs=num_uavs, **kw)
 
 
+def make_teacher(s: ImitationSettings, env: FormationEnv) -> Any:
+    """The teacher policy of ``s`` for ``env``: its spec, an ``mpc`` one with the margins of ``s``."""
+    from .policies import make_policy
+
+    margins = {k: v for k, v in (("separation_margin", s.teacher_separation_margin),
+                                 ("obstacle_margin", s.teacher_obstacle_margin)) if v is not None}
+    if not margins:
+        return make_policy(s.teacher, env)
+    from formation_env.comm import inbox_reader
+
+    from .uav_mpc import MPCPolicy, UAVMPCSettings
+
+    return MPCPolicy(env.cfg, env.num_uavs, settings=UAVMPCSettings(**margins), inbox=inbox_reader(env))
+
+
 def collect(s: ImitationSettings, samples: int, seed: int, learner: Learner | None = None,
             envs: dict[int, FormationEnv] | None = None,
             env_kwargs: Mapping[str, Any] | None = None) -> tuple[F32, F32, dict[str, float]]:
@@ -98,8 +124,6 @@ def collect(s: ImitationSettings, samples: int, seed: int, learner: Learner | No
     executes the learner's action, the others the teacher's (with DART noise).
     ``envs`` caches one env per team size between calls.
     """
-    from .policies import make_policy
-
     rng = np.random.default_rng(seed)
     envs = {} if envs is None else envs
     obs, act = [], []
@@ -113,7 +137,7 @@ def collect(s: ImitationSettings, samples: int, seed: int, learner: Learner | No
         scale, obs_dim = ActionScaling(box.low, box.high), env.observation_space(env.possible_agents[0]).shape[0]
         ep_seed = int(rng.integers(2**31))
         o, _ = env.reset(seed=ep_seed)
-        teacher = make_policy(s.teacher, env)
+        teacher = make_teacher(s, env)
         teacher.reset(ep_seed)
         while env.agents:
             agents, x = stack_observations(o, obs_dim)

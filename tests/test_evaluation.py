@@ -325,3 +325,35 @@ def test_learning_curves_plot_each_checkpoint_against_the_paired_mpc(tmp_path: P
     assert pts[0]["return_fraction"][0] == pytest.approx(np.mean(ratio))
     assert pts[0]["return_fraction"][1] <= pts[0]["return_fraction"][0] <= pts[0]["return_fraction"][2]
     assert set(data["pursuit"]) == {"return_fraction", "cost"}
+
+
+import out_of_family as oof  # noqa: E402
+
+
+def test_out_of_family_check_pairs_with_the_mpc_and_names_each_missed_target() -> None:
+    ep = {"return_mean": 90.0, "separation_violations": 0, "uav_obstacle_hits": 0, "inside_fraction": 0.99,
+          "min_separation": 20.0}
+    ref = [{"return_mean": 100.0}] * 20
+    assert oof.verdict([ep] * 20, ref, False)["met"] == {"safe": True, "return": True, "inside": True}
+    hit = {**ep, "uav_obstacle_hits": 1}
+    v = oof.verdict([ep] * 18 + [hit] * 2, ref, False)  # 90 % safe
+    assert v["safe"] == pytest.approx(0.9) and v["met"]["safe"] is False and v["hits"] == 2
+    low = {**ep, "return_mean": 80.0, "inside_fraction": 0.9}
+    assert oof.verdict([low] * 20, ref, True)["met"] == {"return": False}  # gathering: the return only
+    assert oof.verdict([low] * 20, ref, False)["met"] == {"safe": True, "return": False, "inside": False}
+
+
+def test_out_of_family_cli_reuses_the_mpc_episodes_and_exits_on_a_miss(tmp_path: Path) -> None:
+    argv = ["--policy", "random", "--family", "gap_test", "--num-uavs", "3", "--episodes", "1",
+            "--gathering-episodes", "0", "--workers", "1", "--out", str(tmp_path), "--name", "r"]
+    assert oof.main(argv) == 1  # random actions miss the targets
+    cached = json.loads((tmp_path / "mpc_gap_test_n3.json").read_text())
+    assert cached["key"]["num_uavs"] == 3 and len(cached["episodes"]) == 1
+    res = json.loads((tmp_path / "r.json").read_text())
+    assert res["all_met"] is False and res["sets"]["gap_test_n3"]["met"]["return"] is False
+    doctored = {**cached["episodes"][0], "return_mean": 1e-9}
+    (tmp_path / "mpc_gap_test_n3.json").write_text(json.dumps({**cached, "episodes": [doctored]}))
+    oof.main(argv)  # the cache (same key) is read, not recomputed: the doctored return stays
+    assert json.loads((tmp_path / "mpc_gap_test_n3.json").read_text())["episodes"] == [doctored]
+    assert oof.main([*argv[:-4], "--episodes", "2", *argv[-4:]]) == 1  # another key: recomputed
+    assert len(json.loads((tmp_path / "mpc_gap_test_n3.json").read_text())["episodes"]) == 2

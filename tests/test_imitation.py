@@ -11,7 +11,7 @@ import gymnasium
 import torch
 
 from baselines.encoders import SlotEncoder
-from baselines.imitation import ImitationSettings, collect, fit, learner_of, make_env, mean_action
+from baselines.imitation import ImitationSettings, collect, fit, learner_of, make_env, make_teacher, mean_action
 from formation_env import FormationEnv
 from formation_env.observation import NEIGHBOUR_BLOCK, block_offsets, observation_bounds
 
@@ -75,6 +75,19 @@ def test_settings_name_the_bad_field():
         ImitationSettings(team_sizes=())
     with pytest.raises(ValueError, match="noise"):
         ImitationSettings(noise=float("nan"))
+
+
+def test_teacher_margins_reach_the_mpc_teacher_and_nothing_else():
+    env = FormationEnv("paper_gathering", num_uavs=3)
+    wide = make_teacher(ImitationSettings(teacher_separation_margin=7.0, teacher_obstacle_margin=6.0), env)
+    assert (wide.settings.separation_margin, wide.settings.obstacle_margin) == (7.0, 6.0)
+    plain = make_teacher(ImitationSettings(), env).settings
+    assert (plain.separation_margin, plain.obstacle_margin) == (3.0, 2.0)
+    assert make_teacher(ImitationSettings(teacher_obstacle_margin=4.0), env).settings.separation_margin == 3.0
+    with pytest.raises(ValueError, match="mpc teacher only"):
+        ImitationSettings(teacher="pursuit", teacher_separation_margin=7.0)
+    with pytest.raises(ValueError, match="teacher_obstacle_margin"):
+        ImitationSettings(teacher_obstacle_margin=-1.0)
 
 
 def test_every_family_scenario_draws_from_the_imitation_layouts_a_fixed_one_has_none():

@@ -5,7 +5,8 @@
 
 Sets: the held-out test split of ``--family`` (default ``drawn``, the hand-drawn families the
 structure was not tuned on), one test level per episode (episode e flies level 1,000,000 + e from
-reset seed e), at each of ``--num-uavs`` (default 8, 10, 16); and ``paper_gathering``.  Each
+reset seed e; ``--first-level F``: 1,000,000 + F + e), at each of ``--num-uavs`` (default 8, 10,
+16); and ``paper_gathering``.  Each
 episode of the policy pairs with the MPC's on the same layout and reset seed.  Per set, against
 the issue's targets:
 
@@ -38,9 +39,11 @@ SAFE, RETURN, INSIDE = 0.95, 0.90, 0.97  #: the issue's targets
 KEYS = ("return_mean", "separation_violations", "uav_obstacle_hits", "inside_fraction", "min_separation")
 
 
-def episodes(spec: str, scenario: str, n: int, num_uavs: int | None, workers: int) -> list[dict[str, Any]]:
-    """Per-episode metrics (``KEYS``) of ``spec``; a family flies test level 1,000,000 + e in episode e."""
-    levels = [TEST_LEVELS_START + e for e in range(n)] if scenario != "paper_gathering" else None
+def episodes(spec: str, scenario: str, n: int, num_uavs: int | None, workers: int,
+             first: int = 0) -> list[dict[str, Any]]:
+    """Per-episode metrics (``KEYS``) of ``spec``; a family flies test level 1,000,000 + first + e in
+    episode e (from reset seed e)."""
+    levels = [TEST_LEVELS_START + first + e for e in range(n)] if scenario != "paper_gathering" else None
     kw = {} if num_uavs is None else {"num_uavs": num_uavs}
     r = evaluate(policy_factory(spec), scenario, episodes=n, seed=0, plots=False, workers=workers, levels=levels,
                  **kw)
@@ -53,7 +56,7 @@ def cached_mpc(out: Path, key: dict[str, Any], workers: int) -> list[dict[str, A
         saved = json.loads(path.read_text())
         if saved["key"] == key:
             return saved["episodes"]
-    eps = episodes("mpc", key["scenario"], key["episodes"], key["num_uavs"], workers)
+    eps = episodes("mpc", key["scenario"], key["episodes"], key["num_uavs"], workers, key.get("first_level", 0))
     path.write_text(json.dumps({"key": key, "episodes": eps}, indent=1))
     return eps
 
@@ -78,6 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--family", default="drawn", help="family whose test split is flown (default drawn)")
     p.add_argument("--num-uavs", default="8,10,16", help="comma-separated team sizes")
     p.add_argument("--episodes", type=int, default=20, help="episodes (test levels) per team size")
+    p.add_argument("--first-level", type=int, default=0,
+                   help="episode e flies test level 1,000,000 + FIRST + e (another held-out sample of layouts)")
     p.add_argument("--gathering-episodes", type=int, default=3, help="paper_gathering episodes (0: skip)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", default="runs/out_of_family")
@@ -85,8 +90,9 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    sets = [{"set": f"{args.family}_n{n}", "scenario": args.family, "num_uavs": int(n), "episodes": args.episodes}
-            for n in args.num_uavs.split(",") if n]
+    tag = f"_from{args.first_level}" if args.first_level else ""
+    sets = [{"set": f"{args.family}_n{n}{tag}", "scenario": args.family, "num_uavs": int(n),
+             "episodes": args.episodes, "first_level": args.first_level} for n in args.num_uavs.split(",") if n]
     if args.gathering_episodes:
         sets.append({"set": "paper_gathering", "scenario": "paper_gathering", "num_uavs": None,
                      "episodes": args.gathering_episodes})
@@ -96,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     for key in sets:
         t0 = time.perf_counter()
         ref = cached_mpc(out, key, args.workers)
-        eps = episodes(args.policy, key["scenario"], key["episodes"], key["num_uavs"], args.workers)
+        eps = episodes(args.policy, key["scenario"], key["episodes"], key["num_uavs"], args.workers,
+                       key.get("first_level", 0))
         v = verdict(eps, ref, key["set"] == "paper_gathering")
         v["wall_s"] = time.perf_counter() - t0
         results[key["set"]] = {**v, "episodes": eps}

@@ -77,15 +77,14 @@ def _batches(frames: int) -> int:
     return -(-frames // BATCH_FRAMES) * BATCH_FRAMES
 
 
-PPO_SCRATCH_STEPS = _rollouts(1_500_000)
-FINETUNE_STEPS = 7 * ROLLOUT
-FINETUNE_WARMUP = 2 * ROLLOUT
+PPO_SCRATCH_STEPS = _rollouts(10_000_000)
+FINETUNE_STEPS = _rollouts(3_000_000)
+FINETUNE_WARMUP = 4 * ROLLOUT
 #: Imitation: behaviour cloning on IMITATION_SAMPLES teacher-flown agent-steps, then DAGGER_ROUNDS rounds
-#: of DAGGER_SAMPLES, IMITATION_EPOCHS fit epochs each (the shipped recipe: 1.2 M + 2 x 0.8 M, 8 epochs, 27.6
-#: min; this one flies 105 k agent-steps to fit the 2-core budget: the MPC teacher ran at about 500
-#: agent-steps/s on the loaded machine).
-IMITATION_SAMPLES, DAGGER_ROUNDS, DAGGER_SAMPLES, IMITATION_EPOCHS = 60_000, 3, 15_000, 8
-MARL_FRAMES = 16 * BATCH_FRAMES
+#: of DAGGER_SAMPLES, IMITATION_EPOCHS fit epochs each (the shipped recipe flies 1.2 M + 2 x 0.8 M; this
+#: one 600 k, a fifth of it, to leave the 3 h budget room for three seeds of every row).
+IMITATION_SAMPLES, DAGGER_ROUNDS, DAGGER_SAMPLES, IMITATION_EPOCHS = 300_000, 3, 100_000, 8
+MARL_FRAMES = _batches(500_000)
 
 ROWS = {r.name: r for r in (
     Row("ppo_scratch", "sb3", PPO_SCRATCH_STEPS,

@@ -267,13 +267,14 @@ def test_cli_imitation_flags(tmp_path, capsys):
     assert e.value.code == 2 and "argument --team-sizes: must be comma-separated integers" in capsys.readouterr().err
 
 
-def test_shipped_model_flies_an_unseen_team_size_without_cost():
-    """The shipped model (an imitation of mpc trained without 10-UAV teams) on the passage's first 150 steps."""
+@pytest.mark.parametrize("model", ["ppo_formation", "imitation_broad"])
+def test_shipped_model_flies_an_unseen_team_size_without_cost(model):
+    """A shipped model (an imitation of mpc trained without 10-UAV teams) on the passage's first 150 steps."""
     from pathlib import Path
 
     from baselines.sb3_policy import SB3Policy
 
-    path = Path(__file__).resolve().parents[1] / "baselines" / "models" / "ppo_formation" / "model.zip"
+    path = Path(__file__).resolve().parents[1] / "baselines" / "models" / model / "model.zip"
     policy = SB3Policy(path)
     env = FormationEnv("paper_passage", num_uavs=10, max_cycles=150)
     obs, _ = env.reset(seed=0)

@@ -17,13 +17,13 @@ same seed's ``imitation`` run, so that one must exist.  ``--smoke`` runs a tiny 
 each row (seconds of training, into ``runs/ref_smoke/``) to catch errors.  The BenchMARL
 rows run under ``--clients-python`` (the virtualenv with torchrl and benchmarl).
 
-Budgets (fixed, per run) and the wall time they took on the shared 2-core machine at load
-average 8 to 10 (one core, one run at a time, 2026-12-17): ``ppo_scratch`` 1,507,328
-agent-steps (46 rollouts), 231-254 s; ``imitation`` 60 k teacher-flown agent-steps + 3 DAgger
-rounds of 15 k (whole episodes: 123-129 k flown), 524-612 s; ``ppo_finetune`` 229,376
-agent-steps (7 rollouts, the first 2 train the critic only), 213-236 s; ``mappo`` / ``ippo``
-98,304 frames (786,432 agent-steps), 122-301 s.  Planning the 200 levels once took 884 s
-(``--workers 1``).
+Budgets (fixed, per run) and the wall time they took on the 2-core machine (two runs at a time, the
+second core busy with another training or evaluation; 2026-12-18): ``ppo_scratch`` 10,027,008
+agent-steps (306 rollouts), 186-201 s; ``imitation`` 300 k teacher-flown agent-steps + 3 DAgger
+rounds of 100 k (whole episodes: 610-613 k flown), 395-515 s; ``ppo_finetune`` 3,014,656
+agent-steps (92 rollouts, the first 4 train the critic only), 321-422 s; ``mappo`` / ``ippo``
+503,808 frames (4,030,464 agent-steps), 102-222 s.  All 15 runs: about 68 min of the 3 h budget.
+Planning the 200 levels once took 81 s (``--workers 1``).
 """
 
 from __future__ import annotations

@@ -14,6 +14,7 @@ import torch
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.callbacks import BaseCallback
 
+from baselines.imitation import ImitationSettings
 from baselines.learned import check_observation_layout
 from baselines.policies import policy_factory
 from baselines.sb3_policy import SETTINGS_FILE, ActionScaling, SB3Policy
@@ -455,4 +456,7 @@ def test_cli_keeps_every_flag_of_the_readme_command():
         d.pop("log_formats")
     defaults = TrainSettings().to_dict()  # a setting added after the model was trained: its default
     shipped = {**{k: defaults[k] for k in got.keys() - shipped.keys()}, **shipped}
+    imitation = TrainSettings(imitation=ImitationSettings()).to_dict()["imitation"]  # ... and inside the imitation
+    shipped["imitation"] = {**{k: imitation[k] for k in got["imitation"].keys() - shipped["imitation"].keys()},
+                            **shipped["imitation"]}
     assert got == shipped

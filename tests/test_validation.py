@@ -325,7 +325,7 @@ def config_overrides(draw):
     if d1 + d2 > spacing:  # grow the ellipse (within its limit), else shrink the spacing
         axis_hi = min(FIELD_RULES["a0"][2], FIELD_RULES["b0"][2])
         grow = min((d1 + d2) / spacing, axis_hi / max(kw["a0"], kw["b0"]))
-        kw["a0"], kw["b0"] = kw["a0"] * grow, kw["b0"] * grow
+        kw["a0"], kw["b0"] = min(kw["a0"] * grow, axis_hi), min(kw["b0"] * grow, axis_hi)  # no rounding above
         spacing *= grow
         if d1 + d2 > spacing:
             # d2 kept within its range (scaled below its floor, the config refuses it); d1 takes the rest

@@ -101,17 +101,15 @@ def make_env(s: ImitationSettings, num_uavs: int, env_kwargs: Mapping[str, Any] 
 
 def make_teacher(s: ImitationSettings, env: FormationEnv) -> Any:
     """The teacher policy of ``s`` for ``env``: its spec, an ``mpc`` one with the margins of ``s``."""
-    from .policies import make_policy
+    from .policies import make_policy, mpc_policy
 
     margins = {k: v for k, v in (("separation_margin", s.teacher_separation_margin),
                                  ("obstacle_margin", s.teacher_obstacle_margin)) if v is not None}
     if not margins:
         return make_policy(s.teacher, env)
-    from formation_env.comm import inbox_reader
+    from .uav_mpc import UAVMPCSettings
 
-    from .uav_mpc import MPCPolicy, UAVMPCSettings
-
-    return MPCPolicy(env.cfg, env.num_uavs, settings=UAVMPCSettings(**margins), inbox=inbox_reader(env))
+    return mpc_policy(env, settings=UAVMPCSettings(**margins))
 
 
 def collect(s: ImitationSettings, samples: int, seed: int, learner: Learner | None = None,

@@ -45,6 +45,7 @@ __all__ = [
     "as_policy",
     "check_policy_spec",
     "make_policy",
+    "mpc_policy",
     "one_learner_env",
     "policy_factory",
 ]
@@ -75,9 +76,7 @@ def make_policy(spec: str, env: Any) -> Policy:
     """A policy for ``env`` (anything with ``cfg`` and ``num_uavs``) from its name (see the table above)."""
     check_policy_spec(spec)
     if spec in ("mpc", "mpc_eq19"):
-        from .uav_mpc import MPCPolicy
-
-        return MPCPolicy(env.cfg, env.num_uavs, mode="dmpc" if spec == "mpc" else "eq19", inbox=inbox_reader(env))
+        return mpc_policy(env, mode="dmpc" if spec == "mpc" else "eq19")
     if spec == "random":
         return RandomPolicy(env.cfg)
     if spec == "pursuit":
@@ -93,6 +92,14 @@ def make_policy(spec: str, env: Any) -> Policy:
     from .rllib_policy import RLlibPolicy
 
     return RLlibPolicy(Path(spec[6:]), env)
+
+
+def mpc_policy(env: Any, mode: str = "dmpc", settings: Any = None) -> Policy:
+    """The UAV MPC for ``env``, reading its inboxes (communication limits); ``settings`` a
+    :class:`baselines.uav_mpc.UAVMPCSettings` (None: the mode's defaults)."""
+    from .uav_mpc import MPCPolicy
+
+    return MPCPolicy(env.cfg, env.num_uavs, settings=settings, mode=mode, inbox=inbox_reader(env))
 
 
 def policy_factory(spec: str) -> PolicyFactory:

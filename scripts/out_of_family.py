@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 
 from baselines.policies import policy_factory  # noqa: E402
 from formation_env.evaluation import evaluate  # noqa: E402
-from formation_env.families import TEST_LEVELS_START  # noqa: E402
+from formation_env.families import TEST_LEVELS_START, family_names  # noqa: E402
 
 SAFE, RETURN, INSIDE = 0.95, 0.90, 0.97  #: the issue's targets
 KEYS = ("return_mean", "separation_violations", "uav_obstacle_hits", "inside_fraction", "min_separation")
@@ -43,7 +43,7 @@ def episodes(spec: str, scenario: str, n: int, num_uavs: int | None, workers: in
              first: int = 0) -> list[dict[str, Any]]:
     """Per-episode metrics (``KEYS``) of ``spec``; a family flies test level 1,000,000 + first + e in
     episode e (from reset seed e)."""
-    levels = [TEST_LEVELS_START + first + e for e in range(n)] if scenario != "paper_gathering" else None
+    levels = [TEST_LEVELS_START + first + e for e in range(n)] if scenario in family_names() else None
     kw = {} if num_uavs is None else {"num_uavs": num_uavs}
     r = evaluate(policy_factory(spec), scenario, episodes=n, seed=0, plots=False, workers=workers, levels=levels,
                  **kw)

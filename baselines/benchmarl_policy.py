@@ -27,10 +27,13 @@ GROUP = "uav"
 
 
 class FormationTask(TaskClass):
-    """BenchMARL task: ``config`` holds the env keywords (``scenario``, ``max_cycles``, ``reward_scale``, ...)."""
+    """BenchMARL task: ``config`` holds the env keywords (``scenario``, ``max_cycles``, ``reward_scale``, ...)
+    and, optionally, ``cost_penalty``: the training shaping ``reward -= cost_penalty * cost`` (in the env's
+    unscaled reward units, as SB3's ``--cost-penalty``), applied by a :func:`cost_penalty_transform`."""
 
     def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None, device: Any) -> Any:
         config = dict(self.config)
+        penalty = float(config.pop("cost_penalty", 0.0))
 
         def make() -> Any:
             from formation_env.torchrl_env import FormationTorchRLEnv
@@ -38,6 +41,10 @@ class FormationTask(TaskClass):
             env = FormationTorchRLEnv(num_envs, device=device, **config)
             if seed is not None:
                 env.set_seed(seed)
+            if penalty:
+                from torchrl.envs import TransformedEnv
+
+                env = TransformedEnv(env, cost_penalty_transform(penalty * env.reward_scale))
             return env
 
         return make
@@ -86,13 +93,31 @@ class FormationTask(TaskClass):
         return "formation"
 
 
+def cost_penalty_transform(weight: float) -> Any:
+    """A TorchRL transform: each UAV's ``reward -= weight * cost`` (``weight`` in the env's scaled units)."""
+    from torchrl.envs import Transform
+
+    class CostPenalty(Transform):
+        def __init__(self) -> None:
+            super().__init__(in_keys=[(GROUP, "reward"), (GROUP, "cost")], out_keys=[(GROUP, "reward")])
+
+        def _step(self, tensordict: Any, next_tensordict: Any) -> Any:
+            reward = next_tensordict.get((GROUP, "reward")) - weight * next_tensordict.get((GROUP, "cost"))
+            return next_tensordict.set((GROUP, "reward"), reward)
+
+    if not (weight >= 0 and np.isfinite(weight)):
+        raise ValueError(f"cost penalty must be a finite number >= 0, got {weight}")
+    return CostPenalty()
+
+
 class TrainingTimer(Callback):
     """Splits an experiment's wall time into collection, training and evaluation, and records the
-    evaluation curve: frames, return and cost per UAV (the return divided by ``reward_scale``)."""
+    evaluation curve: frames, return and cost per UAV (the return divided by ``reward_scale``, with the
+    training's ``cost_penalty`` shaping added back, so that it is the env's own return)."""
 
-    def __init__(self, reward_scale: float) -> None:
+    def __init__(self, reward_scale: float, cost_penalty: float = 0.0) -> None:
         super().__init__()
-        self.reward_scale = reward_scale
+        self.reward_scale, self.cost_penalty = reward_scale, cost_penalty
         self.seconds = {"collection": 0.0, "training": 0.0, "evaluation": 0.0}
         self.first_batch_s: float | None = None
         self.curve: list[dict[str, float]] = []
@@ -118,8 +143,8 @@ class TrainingTimer(Callback):
     def on_evaluation_end(self, rollouts: list[Any]) -> None:
         self._lap("evaluation")
         ret, cost = episode_means(rollouts)
-        self.curve.append({"frames": int(self.experiment.total_frames), "return": ret / self.reward_scale,
-                           "cost": cost})
+        self.curve.append({"frames": int(self.experiment.total_frames),
+                           "return": ret / self.reward_scale + self.cost_penalty * cost, "cost": cost})
 
 
 class PolicySnapshots(Callback):

@@ -10,7 +10,10 @@ et al. 2017), then DAgger rounds (Ross et al. 2011):
    that the data covers the states just off the teacher's path;
 2. the actor (features extractor, policy MLP and action head of the SB3
    policy; the critic and ``log_std`` are left alone) is fitted to the mean
-   action by mean squared error;
+   action by mean squared error; with ``close_weight > 1`` the samples whose
+   nearest other UAV is closer than ``close_distance`` weigh that much more
+   (the near misses, where an action error becomes a separation violation,
+   are a small share of the data);
 3. each DAgger round flies the learner for a share ``learner_share`` of the
    agents (the others fly the teacher, so the team stays near the teacher's
    formation), the teacher labels every state, and the actor is refitted on
@@ -66,6 +69,9 @@ class ImitationSettings:
     learning_rate: float = setting(1e-3, "Adam learning rate, cosine-annealed to 0 over each fit",
                                    flag="--imitation-lr")
     holdout: int = setting(20_000, "agent-steps held out to report the validation loss", flag="--imitation-holdout")
+    close_weight: float = setting(1.0, "fit loss weight of the samples whose nearest other UAV is closer than "
+                                  "--close-distance (1: plain MSE)")
+    close_distance: float = setting(15.0, "[m] nearest-UAV distance below which --close-weight applies")
     layouts: int | None = setting(1000, "a family scenario (random, broad, ...): draw the layouts from seeds "
                                   "0..K-1 (the env's default pool has 16)", flag="--imitation-layouts", metavar="K")
 
@@ -75,7 +81,10 @@ class ImitationSettings:
         bad += [k for k in ("dagger_rounds", "dagger_samples", "holdout") if getattr(self, k) < 0]
         if self.layouts is not None and self.layouts < 1:
             bad.append("layouts")
-        bad += [k for k in ("noise", "learning_rate") if not (np.isfinite(getattr(self, k)) and getattr(self, k) >= 0)]
+        bad += [k for k in ("noise", "learning_rate", "close_distance")
+                if not (np.isfinite(getattr(self, k)) and getattr(self, k) >= 0)]
+        if not (np.isfinite(self.close_weight) and self.close_weight > 0):
+            bad.append("close_weight")
         margins = [k for k in ("teacher_separation_margin", "teacher_obstacle_margin") if getattr(self, k) is not None]
         bad += [k for k in margins if not (np.isfinite(getattr(self, k)) and getattr(self, k) >= 0)]
         if margins and self.teacher != "mpc":
@@ -114,8 +123,9 @@ def make_teacher(s: ImitationSettings, env: FormationEnv) -> Any:
 
 def collect(s: ImitationSettings, samples: int, seed: int, learner: Learner | None = None,
             envs: dict[int, FormationEnv] | None = None,
-            env_kwargs: Mapping[str, Any] | None = None) -> tuple[F32, F32, dict[str, float]]:
-    """``(obs, teacher actions in [-1, 1], stats)`` of at least ``samples`` agent-steps.
+            env_kwargs: Mapping[str, Any] | None = None) -> tuple[F32, F32, F32, dict[str, float]]:
+    """``(obs, teacher actions in [-1, 1], nearest-UAV distances [m], stats)`` of at least ``samples``
+    agent-steps (the distance is the env's ``nearest_distance`` info of the observed state).
 
     Episode ``e`` draws its team size and its reset seed from ``seed``; with a
     ``learner``, a share ``s.learner_share`` of the agents (drawn each step)
@@ -124,7 +134,7 @@ def collect(s: ImitationSettings, samples: int, seed: int, learner: Learner | No
     """
     rng = np.random.default_rng(seed)
     envs = {} if envs is None else envs
-    obs, act = [], []
+    obs, act, near = [], [], []
     n = episodes = 0
     while n < samples:
         N = int(rng.choice(s.team_sizes))
@@ -134,7 +144,7 @@ def collect(s: ImitationSettings, samples: int, seed: int, learner: Learner | No
         box = env.action_space(env.possible_agents[0])
         scale, obs_dim = ActionScaling(box.low, box.high), env.observation_space(env.possible_agents[0]).shape[0]
         ep_seed = int(rng.integers(2**31))
-        o, _ = env.reset(seed=ep_seed)
+        o, info = env.reset(seed=ep_seed)
         teacher = make_teacher(s, env)
         teacher.reset(ep_seed)
         while env.agents:
@@ -143,14 +153,23 @@ def collect(s: ImitationSettings, samples: int, seed: int, learner: Learner | No
             u = scale.to_normalized(np.stack([u_env[a] for a in agents]))  # elementwise: as per agent
             obs.append(x)
             act.append(u)
+            near.append(np.array([info[a]["nearest_distance"] for a in agents], np.float32))
             run = np.clip(u + s.noise * rng.standard_normal(u.shape), -1.0, 1.0)
             if learner is not None:
                 mine = rng.random(len(agents)) < s.learner_share
                 run = np.where(mine[:, None], learner(x), run)
-            o, *_ = env.step(dict(zip(agents, scale.to_env(run), strict=True)))
+            o, _, _, _, info = env.step(dict(zip(agents, scale.to_env(run), strict=True)))
             n += len(agents)
         episodes += 1
-    return np.concatenate(obs), np.concatenate(act), {"episodes": episodes, "agent_steps": n}
+    return (np.concatenate(obs), np.concatenate(act), np.concatenate(near),
+            {"episodes": episodes, "agent_steps": n})
+
+
+def sample_weights(s: ImitationSettings, near: F32) -> F32 | None:
+    """The fit's per-sample loss weights (None: all 1): ``close_weight`` below ``close_distance``."""
+    if s.close_weight == 1.0:
+        return None
+    return np.where(near < s.close_distance, s.close_weight, 1.0).astype(np.float32)
 
 
 def actor_parameters(policy: Any) -> list[Any]:
@@ -167,8 +186,11 @@ def mean_action(policy: Any, obs: Any) -> Any:
 
 
 def fit(policy: Any, obs: F32, act: F32, s: ImitationSettings, seed: int,
-        log: Callable[[str], None] = print) -> list[dict[str, float]]:
+        log: Callable[[str], None] = print, weights: F32 | None = None) -> list[dict[str, float]]:
     """Fit the actor's mean to ``act`` by MSE (Adam, cosine schedule); one row per epoch.
+
+    ``weights`` (per sample) make it a weighted MSE, normalized by the batch's weight sum; the
+    reported MSEs stay unweighted.
 
     The holdout (``s.holdout`` single agent-steps, drawn anew at each fit from all the data)
     measures the fit, not generalization: its neighbouring steps and, after round 0,
@@ -180,6 +202,7 @@ def fit(policy: Any, obs: F32, act: F32, s: ImitationSettings, seed: int,
     hold = rng.choice(len(obs), min(s.holdout, len(obs) // 10), replace=False)
     train_idx = np.setdiff1d(np.arange(len(obs)), hold)
     O, A = torch.as_tensor(obs), torch.as_tensor(act)
+    W = None if weights is None else torch.as_tensor(weights)
     params = actor_parameters(policy)
     opt = torch.optim.Adam(params, lr=s.learning_rate)
     per_epoch = max(len(train_idx) // s.batch_size, 1)
@@ -191,12 +214,13 @@ def fit(policy: Any, obs: F32, act: F32, s: ImitationSettings, seed: int,
         total = 0.0
         for i in range(per_epoch):
             b = perm[i * s.batch_size:(i + 1) * s.batch_size]
-            loss = ((mean_action(policy, O[b]) - A[b]) ** 2).mean()
+            err = ((mean_action(policy, O[b]) - A[b]) ** 2).mean(1)
+            loss = err.mean() if W is None else (W[b] * err).sum() / W[b].sum()
             opt.zero_grad()
             loss.backward()
             opt.step()
             sched.step()
-            total += float(loss)
+            total += float(err.mean())
         with torch.no_grad():
             val = float(((mean_action(policy, O[hold]).clamp(-1, 1) - A[hold]) ** 2).mean()) if len(hold) else None
         rows.append({"epoch": epoch, "train_mse": total / per_epoch, "holdout_mse": val})
@@ -225,19 +249,19 @@ def imitate(policy: Any, s: ImitationSettings, seed: int = 0, log: Callable[[str
     ``evaluate`` is given, what it returns after the round's fit.
     """
     envs: dict[int, FormationEnv] = {}
-    data: list[tuple[F32, F32]] = []
+    data: list[tuple[F32, F32, F32]] = []
     rounds: list[dict[str, Any]] = []
     for r in range(s.dagger_rounds + 1):
         t0 = time.perf_counter()
         learner = None if r == 0 else learner_of(policy)
-        o, a, stats = collect(s, s.samples if r == 0 else s.dagger_samples, seed + 1000 * r, learner, envs,
-                              env_kwargs)
-        data.append((o, a))
+        o, a, near, stats = collect(s, s.samples if r == 0 else s.dagger_samples, seed + 1000 * r, learner, envs,
+                                    env_kwargs)
+        data.append((o, a, near))
         t1 = time.perf_counter()
         log(f"imitation round {r}: {stats['agent_steps']} agent-steps in {stats['episodes']} episodes "
             f"({t1 - t0:.0f} s); fitting on {sum(len(d[0]) for d in data)}")
-        hist = fit(policy, np.concatenate([d[0] for d in data]), np.concatenate([d[1] for d in data]),
-                   s, seed + 1000 * r + 1, log)
+        o, a, near = (np.concatenate([d[k] for d in data]) for k in range(3))
+        hist = fit(policy, o, a, s, seed + 1000 * r + 1, log, sample_weights(s, near))
         rounds.append({**stats, "collect_s": t1 - t0, "fit_s": time.perf_counter() - t1, "fit": hist})
         if evaluate is not None:
             rounds[-1]["eval"] = evaluate()

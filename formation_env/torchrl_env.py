@@ -64,6 +64,7 @@ class FormationTorchRLEnv(EnvBase):
         # One plain env for what the vector env does not publish: max_cycles and the state bounds.
         template = FormationEnv(scenario, **{k: v for k, v in kwargs.items() if k != "render_mode"})
         self.num_uavs, self.max_cycles = self.vector.num_uavs, int(template.max_cycles)
+        self.reward_scale = float(template.cfg.reward_scale)  # reward = -reward_scale * J_d
         #: As ``PettingZooWrapper``'s: the group and its agents.
         self.group_map = {GROUP: list(template.possible_agents)}
         state_space = template.state_space

@@ -75,6 +75,12 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                    help="family scenario: train on its levels 0..K-1 (num_levels=K; default: the env's 16)")
     p.add_argument("--net-arch", default=DEFAULTS["net_arch"], help="hidden layer sizes of policy and critic")
     p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--cost-penalty", type=float, default=0.0,
+                   help="training reward -= this * cost (unscaled units, as train_sb3.py's; the logged return "
+                        "is the env's own)")
+    p.add_argument("--init-std", type=float, default=1.0,
+                   help="on-policy: the Gaussian policy's initial std (BenchMARL's biased softplus; 1.0: its default)")
+    p.add_argument("--gae-lambda", type=float, default=0.9, help="on-policy: GAE lambda (0.9: BenchMARL's default)")
     args = p.parse_args(argv)
     if args.frames < 1 or args.num_envs < 1 or args.frames_per_batch < args.num_envs:
         p.error("--frames and --num-envs must be >= 1 and --frames-per-batch >= --num-envs")
@@ -82,6 +88,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         p.error("--frames-per-batch must be a multiple of --num-envs")
     if args.reward_scale <= 0 or args.eval_episodes < 1:
         p.error("--reward-scale must be > 0 and --eval-episodes >= 1")
+    if not (args.cost_penalty >= 0 and args.init_std > 0 and 0 < args.gae_lambda <= 1):
+        p.error("--cost-penalty must be >= 0, --init-std > 0 and --gae-lambda in (0, 1]")
     if args.checkpoint_every < 0 or (args.random_pool is not None and args.random_pool < 1):
         p.error("--checkpoint-every must be >= 0 and --random-pool >= 1")
     return args
@@ -118,7 +126,10 @@ def build(args: argparse.Namespace, out: Path, env_kwargs: dict[str, Any], callb
     model = MlpConfig.get_from_yaml()
     model.num_cells = [int(x) for x in args.net_arch.split(",") if x]
     algorithm = getattr(algorithms, ALGORITHMS[args.algorithm]).get_from_yaml()
-    return Experiment(task=FormationTask("formation", env_kwargs), algorithm_config=algorithm, model_config=model,
+    if args.algorithm in ON_POLICY:
+        algorithm.scale_mapping, algorithm.lmbda = f"biased_softplus_{args.init_std}", args.gae_lambda
+    task_config = {**env_kwargs, "cost_penalty": args.cost_penalty} if args.cost_penalty else env_kwargs
+    return Experiment(task=FormationTask("formation", task_config), algorithm_config=algorithm, model_config=model,
                       critic_model_config=model, seed=args.seed, config=experiment_config(args, out),
                       callbacks=callbacks)
 
@@ -154,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         env_kwargs["num_levels"] = args.random_pool
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    timer = TrainingTimer(args.reward_scale)
+    timer = TrainingTimer(args.reward_scale, args.cost_penalty)
     callbacks: list[Any] = [timer]
     if args.checkpoint_every:
         callbacks.append(PolicySnapshots(out / "checkpoints", args.checkpoint_every, env_kwargs, args.algorithm))
@@ -184,7 +195,8 @@ def main(argv: list[str] | None = None) -> int:
         "settings": {k: getattr(args, k) for k in ("num_envs", "frames_per_batch", "minibatch_size",
                                                    "minibatch_iters", "off_policy_steps", "off_policy_batch",
                                                    "memory_size", "eval_episodes", "net_arch", "lr",
-                                                   "checkpoint_every", "random_pool")},
+                                                   "checkpoint_every", "random_pool", "cost_penalty",
+                                                   "init_std", "gae_lambda")},
         "checkpoints": [c["frames"] for c in callbacks[-1].saved] if args.checkpoint_every else [],
         "torch_threads": torch.get_num_threads(), "benchmarl_folder": str(experiment.folder_name),
     }

@@ -89,6 +89,28 @@ def test_task_specs_split_observation_state_and_infos() -> None:
     assert task.action_spec(env)["uav", "action"].shape == (8, 2)
 
 
+def test_cost_penalty_task_shapes_the_reward_by_the_cost_and_nothing_else() -> None:
+    from tensordict import TensorDict
+
+    # d1 = 50 m: the UAVs start closer than that to their nearest other, so the cost is 1 everywhere
+    kw = {"scenario": SCENARIO, "max_cycles": MAX_CYCLES, "reward_scale": 1e-3, "d1": 50.0}
+    envs = [FormationTask("formation", {**kw, **extra}).get_env_fun(2, True, 0, "cpu")()
+            for extra in ({}, {"cost_penalty": 50.0})]
+    steps = []
+    for env in envs:
+        env.reset()
+        action = TensorDict({"uav": TensorDict({"action": torch.zeros(2, 8, 2)}, batch_size=(2, 8))},
+                            batch_size=(2,))
+        steps.append(env.step(action)["next"])
+    plain, shaped = steps
+    cost = plain["uav", "cost"]
+    assert torch.all(cost == 1.0) and torch.equal(shaped["uav", "cost"], cost)
+    torch.testing.assert_close(shaped["uav", "reward"], plain["uav", "reward"] - 50.0 * 1e-3 * cost)
+    torch.testing.assert_close(shaped["uav", "observation"], plain["uav", "observation"])
+    with pytest.raises(ValueError, match="cost penalty"):
+        FormationTask("formation", {**kw, "cost_penalty": -1.0}).get_env_fun(2, True, 0, "cpu")()
+
+
 def test_an_off_policy_algorithm_trains(tmp_path: Path) -> None:
     run = _train(tmp_path, "masac")
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]

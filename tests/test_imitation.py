@@ -97,14 +97,14 @@ def test_every_family_scenario_draws_from_the_imitation_layouts_a_fixed_one_has_
 
 
 def test_collect_labels_every_agent_step_with_the_teacher_and_is_seeded():
-    o1, a1, st = collect(TINY, 120, seed=5)
-    o2, a2, _ = collect(TINY, 120, seed=5)
+    o1, a1, _, st = collect(TINY, 120, seed=5)
+    o2, a2, _, _ = collect(TINY, 120, seed=5)
     assert len(o1) == len(a1) == st["agent_steps"] >= 120
     assert o1.shape[1] == FormationEnv("paper_gathering", num_uavs=3).observation_space("uav_0").shape[0]
     assert np.all(np.abs(a1) <= 1.0) and a1.std() > 0
     np.testing.assert_array_equal(o1, o2)
     np.testing.assert_array_equal(a1, a2)
-    o3, _, _ = collect(TINY, 120, seed=6)
+    o3, _, _, _ = collect(TINY, 120, seed=6)
     assert not np.array_equal(o1[:50], o3[:50])
 
 
@@ -114,8 +114,8 @@ def test_learner_share_one_flies_the_learner_and_labels_stay_the_teachers():
 
     zero = lambda x: np.zeros((len(x), 2), np.float32)  # noqa: E731
     s = ImitationSettings(**{**TINY.__dict__, "learner_share": 1.0, "noise": 0.0, "team_sizes": (3,)})
-    o_learner, a_learner, _ = collect(s, 60, seed=1, learner=zero)
-    o_teacher, _, _ = collect(s, 60, seed=1)
+    o_learner, a_learner, _, _ = collect(s, 60, seed=1, learner=zero)
+    o_teacher, _, _, _ = collect(s, 60, seed=1)
     # same first observations (same resets), then the flights differ
     np.testing.assert_array_equal(o_learner[:3], o_teacher[:3])
     assert not np.array_equal(o_learner, o_teacher[:len(o_learner)])
@@ -135,7 +135,7 @@ def test_fit_drives_the_actor_mean_to_the_teacher_actions():
     model = PPO("MlpPolicy", vec, device="cpu", seed=0, n_steps=8, batch_size=8,
                 policy_kwargs={"features_extractor_class": SlotEncoder, "share_features_extractor": False,
                                "net_arch": [64, 64]})
-    obs, act, _ = collect(TINY, 400, seed=2)
+    obs, act, _, _ = collect(TINY, 400, seed=2)
     critic_before = [p.detach().clone() for p in model.policy.value_net.parameters()]
     critic_all = [p.detach().clone() for p in critic_parameters(model.policy)]
     before = float(((mean_action(model.policy, torch.as_tensor(obs)) - torch.as_tensor(act)) ** 2).mean())
@@ -148,6 +148,40 @@ def test_fit_drives_the_actor_mean_to_the_teacher_actions():
         torch.testing.assert_close(p, q)  # the critic is not touched
     for p, q in zip(critic_parameters(model.policy), critic_all, strict=True):
         torch.testing.assert_close(p, q)
+
+
+def test_collect_records_the_observed_nearest_distance_and_close_samples_weigh_more():
+    from baselines.imitation import sample_weights
+    from formation_env.observation import decode_observation
+
+    obs, _, near, _ = collect(TINY, 200, seed=3)
+    cfg = FormationEnv("paper_gathering", num_uavs=3).cfg
+    nearest_seen = np.linalg.norm(decode_observation(obs, cfg)["others"][:, 0], axis=-1)
+    np.testing.assert_allclose(near, nearest_seen, rtol=1e-3)  # the distance of the labelled state
+    assert sample_weights(TINY, near) is None  # close_weight 1: plain MSE
+    s = ImitationSettings(**{**TINY.__dict__, "close_weight": 5.0, "close_distance": float(np.median(near))})
+    w = sample_weights(s, near)
+    assert set(np.unique(w)) == {1.0, 5.0} and np.all((w == 5.0) == (near < s.close_distance))
+    with pytest.raises(ValueError, match="close_weight"):
+        ImitationSettings(close_weight=0.0)
+
+
+def test_weighted_fit_fits_the_heavy_samples_better():
+    from stable_baselines3 import PPO
+
+    from baselines.training import make_vector_vec_env
+
+    obs, act, _, _ = collect(TINY, 400, seed=2)
+    heavy = np.arange(len(obs)) % 2 == 0
+    act = np.where(heavy[:, None], act, -act)  # contradictory labels on the light half
+    s = ImitationSettings(**{**TINY.__dict__, "epochs": 20, "batch_size": 64, "holdout": 40})
+    errs = []
+    for w in (None, np.where(heavy, 20.0, 1.0).astype(np.float32)):
+        vec = make_vector_vec_env("paper_gathering", n_envs=1, seed=0, env_kwargs={"num_uavs": 3})
+        model = PPO("MlpPolicy", vec, device="cpu", seed=0, n_steps=8, batch_size=8)
+        fit(model.policy, obs, act, s, seed=0, log=lambda _: None, weights=w)
+        errs.append(float(((learner_of(model.policy)(obs[heavy]) - act[heavy]) ** 2).mean()))
+    assert errs[1] < 0.5 * errs[0]
 
 
 def _short_settings(**changes):
@@ -173,7 +207,7 @@ def test_train_with_imitation_only_saves_a_model_that_loads_with_its_encoder(tmp
     assert len(report["rounds"]) == TINY.dagger_rounds + 1 and r.timesteps == 0
     assert all(np.isfinite(x["eval"]["return_mean"]) and x["eval"]["steps"] == 24 for x in report["rounds"])
     assert (tmp_path / "imitation_curve.png").stat().st_size > 0
-    obs, _, _ = collect(TINY, 30, seed=9)
+    obs, _, _, _ = collect(TINY, 30, seed=9)
     loaded = SB3Policy(tmp_path / "model.zip")
     assert isinstance(loaded.model.policy.pi_features_extractor, SlotEncoder)
     got = loaded.act({f"uav_{i}": o for i, o in enumerate(obs[:3])})

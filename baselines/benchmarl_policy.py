@@ -29,11 +29,14 @@ GROUP = "uav"
 class FormationTask(TaskClass):
     """BenchMARL task: ``config`` holds the env keywords (``scenario``, ``max_cycles``, ``reward_scale``, ...)
     and, optionally, ``cost_penalty``: the training shaping ``reward -= cost_penalty * cost`` (in the env's
-    unscaled reward units, as SB3's ``--cost-penalty``), applied by a :func:`cost_penalty_transform`."""
+    unscaled reward units, as SB3's ``--cost-penalty``), applied by a :func:`cost_penalty_transform`, and
+    ``critic_state`` (default True): False hides the global state, so that a centralized critic (MAPPO's) sees
+    every agent's observation instead (the state is in SI units, unnormalized: docs/model.md §Observation)."""
 
     def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None, device: Any) -> Any:
         config = dict(self.config)
         penalty = float(config.pop("cost_penalty", 0.0))
+        config.pop("critic_state", None)
 
         def make() -> Any:
             from formation_env.torchrl_env import FormationTorchRLEnv
@@ -80,6 +83,8 @@ class FormationTask(TaskClass):
     def state_spec(self, env: Any) -> Any:
         from torchrl.data import Composite
 
+        if not self.config.get("critic_state", True):
+            return None
         return Composite({"state": env.full_observation_spec_unbatched["state"].clone()})
 
     def action_spec(self, env: Any) -> Any:
@@ -212,6 +217,8 @@ class BenchMARLPolicy:
             raise ValueError(f"policy trained for {self.settings['num_uavs']} UAVs with observation size "
                              f"{self.settings['observation_size']}; this env has {env.num_uavs} and {dim}")
         self.agents = list(env.possible_agents)
+        box = env.action_space(self.agents[0])
+        self.low, self.high = box.low, box.high  # a Gaussian policy's action is clipped, as the env does
         self.policy = torch.load(folder / POLICY_FILE, weights_only=False)
         self.policy.eval()
 
@@ -233,5 +240,5 @@ class BenchMARLPolicy:
         td = TensorDict({GROUP: TensorDict({"observation": torch.from_numpy(obs)[None]}, batch_size=(1, len(obs)))},
                         batch_size=(1,))
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-            u = self.policy(td)[GROUP, "action"][0].numpy().astype(np.float32)
+            u = np.clip(self.policy(td)[GROUP, "action"][0].numpy(), self.low, self.high).astype(np.float32)
         return {a: u[index[a]] for a in sorted(observations)}

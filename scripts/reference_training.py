@@ -84,7 +84,14 @@ FINETUNE_WARMUP = 4 * ROLLOUT
 #: of DAGGER_SAMPLES, IMITATION_EPOCHS fit epochs each (the shipped recipe flies 1.2 M + 2 x 0.8 M; this
 #: one 600 k, a fifth of it, to leave the 3 h budget room for three seeds of every row).
 IMITATION_SAMPLES, DAGGER_ROUNDS, DAGGER_SAMPLES, IMITATION_EPOCHS = 300_000, 3, 100_000, 8
-MARL_FRAMES = _batches(500_000)
+#: BenchMARL rows: the ppo_scratch budget in agent-steps (one frame = UAVS agent-steps), and the settings
+#: that make PPO learn here as SB3's does (probes of 2026-12-18, README §Reference results): a Gaussian
+#: policy clipped by the env instead of BenchMARL's TanhNormal (which saturated and collapsed), SB3's
+#: initial std, cost penalty and GAE lambda, and SB3's gradient steps per sample (4096-agent-step
+#: minibatches, 5 passes).
+MARL_FRAMES = _batches(PPO_SCRATCH_STEPS // UAVS)
+MARL_FLAGS = ("--no-tanh-normal", "--init-std", "0.37", "--cost-penalty", "1500", "--gae-lambda", "0.95",
+              "--minibatch-size", "512", "--minibatch-iters", "5")
 
 ROWS = {r.name: r for r in (
     Row("ppo_scratch", "sb3", PPO_SCRATCH_STEPS,
@@ -100,8 +107,8 @@ ROWS = {r.name: r for r in (
     Row("ppo_finetune", "sb3", FINETUNE_STEPS,
         ("--cost-penalty", "1500", *IMITATION_NET, "--actor-warmup", str(FINETUNE_WARMUP)), 2 * ROLLOUT,
         ("--cost-penalty", "1500", *IMITATION_NET, "--actor-warmup", str(ROLLOUT))),
-    Row("mappo", "benchmarl", MARL_FRAMES, ("--algorithm", "mappo"), 2 * BATCH_FRAMES),
-    Row("ippo", "benchmarl", MARL_FRAMES, ("--algorithm", "ippo"), 2 * BATCH_FRAMES),
+    Row("mappo", "benchmarl", MARL_FRAMES, ("--algorithm", "mappo", *MARL_FLAGS), 2 * BATCH_FRAMES),
+    Row("ippo", "benchmarl", MARL_FRAMES, ("--algorithm", "ippo", *MARL_FLAGS), 2 * BATCH_FRAMES),
 )}
 ORDER = ("imitation", "ppo_finetune", "ppo_scratch", "mappo", "ippo")
 

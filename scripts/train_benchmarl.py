@@ -80,6 +80,17 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                         "is the env's own)")
     p.add_argument("--init-std", type=float, default=1.0,
                    help="on-policy: the Gaussian policy's initial std (BenchMARL's biased softplus; 1.0: its default)")
+    p.add_argument("--entropy-coef", type=float, default=0.0,
+                   help="on-policy: entropy bonus (its TanhNormal estimate also penalizes saturated actions)")
+    p.add_argument("--no-tanh-normal", action="store_true",
+                   help="on-policy: a Gaussian policy (the env clips its actions, as SB3's) instead of "
+                        "BenchMARL's TanhNormal")
+    p.add_argument("--critic-observations", action="store_true",
+                   help="mappo: the centralized critic sees every agent's observation, not the global state "
+                        "(SI units, unnormalized)")
+    p.add_argument("--critic-per-agent", action="store_true",
+                   help="mappo: one critic per agent (a value per agent's own reward) instead of one shared "
+                        "network whose single value every agent gets")
     p.add_argument("--gae-lambda", type=float, default=0.9, help="on-policy: GAE lambda (0.9: BenchMARL's default)")
     args = p.parse_args(argv)
     if args.frames < 1 or args.num_envs < 1 or args.frames_per_batch < args.num_envs:
@@ -88,8 +99,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         p.error("--frames-per-batch must be a multiple of --num-envs")
     if args.reward_scale <= 0 or args.eval_episodes < 1:
         p.error("--reward-scale must be > 0 and --eval-episodes >= 1")
-    if not (args.cost_penalty >= 0 and args.init_std > 0 and 0 < args.gae_lambda <= 1):
-        p.error("--cost-penalty must be >= 0, --init-std > 0 and --gae-lambda in (0, 1]")
+    if not (args.cost_penalty >= 0 and args.init_std > 0 and 0 < args.gae_lambda <= 1 and args.entropy_coef >= 0):
+        p.error("--cost-penalty and --entropy-coef must be >= 0, --init-std > 0 and --gae-lambda in (0, 1]")
     if args.checkpoint_every < 0 or (args.random_pool is not None and args.random_pool < 1):
         p.error("--checkpoint-every must be >= 0 and --random-pool >= 1")
     return args
@@ -128,7 +139,14 @@ def build(args: argparse.Namespace, out: Path, env_kwargs: dict[str, Any], callb
     algorithm = getattr(algorithms, ALGORITHMS[args.algorithm]).get_from_yaml()
     if args.algorithm in ON_POLICY:
         algorithm.scale_mapping, algorithm.lmbda = f"biased_softplus_{args.init_std}", args.gae_lambda
-    task_config = {**env_kwargs, "cost_penalty": args.cost_penalty} if args.cost_penalty else env_kwargs
+        algorithm.entropy_coef, algorithm.use_tanh_normal = args.entropy_coef, not args.no_tanh_normal
+    if args.algorithm == "mappo":
+        algorithm.share_param_critic = not args.critic_per_agent
+    task_config = dict(env_kwargs)
+    if args.cost_penalty:
+        task_config["cost_penalty"] = args.cost_penalty
+    if args.critic_observations:
+        task_config["critic_state"] = False
     return Experiment(task=FormationTask("formation", task_config), algorithm_config=algorithm, model_config=model,
                       critic_model_config=model, seed=args.seed, config=experiment_config(args, out),
                       callbacks=callbacks)
@@ -196,7 +214,9 @@ def main(argv: list[str] | None = None) -> int:
                                                    "minibatch_iters", "off_policy_steps", "off_policy_batch",
                                                    "memory_size", "eval_episodes", "net_arch", "lr",
                                                    "checkpoint_every", "random_pool", "cost_penalty",
-                                                   "init_std", "gae_lambda")},
+                                                   "init_std", "gae_lambda", "entropy_coef",
+                                                   "no_tanh_normal", "critic_observations",
+                                                   "critic_per_agent")},
         "checkpoints": [c["frames"] for c in callbacks[-1].saved] if args.checkpoint_every else [],
         "torch_threads": torch.get_num_threads(), "benchmarl_folder": str(experiment.folder_name),
     }

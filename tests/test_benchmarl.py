@@ -24,12 +24,13 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENARIO, MAX_CYCLES = "paper_passage", 20
 
 
-def _train(out: Path, algorithm: str) -> subprocess.CompletedProcess:
+def _train(out: Path, algorithm: str, *extra: str) -> subprocess.CompletedProcess:
     cmd = [sys.executable, str(ROOT / "scripts" / "train_benchmarl.py"), "--algorithm", algorithm,
            "--scenario", SCENARIO, "--max-cycles", str(MAX_CYCLES), "--frames", "320", "--num-envs", "16",
            "--frames-per-batch", "160", "--minibatch-size", "80", "--minibatch-iters", "2",
            "--off-policy-steps", "4", "--off-policy-batch", "64", "--memory-size", "1000",
-           "--eval-episodes", "2", "--eval-every", "160", "--net-arch", "32", "--seed", "1", "--out", str(out)]
+           "--eval-episodes", "2", "--eval-every", "160", "--net-arch", "32", "--seed", "1", "--out", str(out),
+           *extra]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     return subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=ROOT)
 
@@ -109,6 +110,20 @@ def test_cost_penalty_task_shapes_the_reward_by_the_cost_and_nothing_else() -> N
     torch.testing.assert_close(shaped["uav", "observation"], plain["uav", "observation"])
     with pytest.raises(ValueError, match="cost penalty"):
         FormationTask("formation", {**kw, "cost_penalty": -1.0}).get_env_fun(2, True, 0, "cpu")()
+
+
+def test_the_reference_rows_settings_train_a_gaussian_policy_that_flies_inside_the_box(tmp_path: Path) -> None:
+    run = _train(tmp_path, "mappo", "--no-tanh-normal", "--init-std", "2.0", "--cost-penalty", "1500",
+                 "--gae-lambda", "0.95", "--critic-observations", "--critic-per-agent")
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    s = json.loads((tmp_path / "summary.json").read_text())["settings"]
+    assert s["no_tanh_normal"] and s["init_std"] == 2.0 and s["cost_penalty"] == 1500.0 and s["critic_per_agent"]
+    env = formation_env.parallel_env(SCENARIO, max_cycles=MAX_CYCLES)
+    policy = make_policy(f"benchmarl:{tmp_path}", env)
+    obs, _ = env.reset(seed=0)
+    box = env.action_space("uav_0")
+    actions = policy.act(obs)  # a Gaussian's mean is unbounded: clipped to the box, as the env clips
+    assert all(box.contains(a) for a in actions.values())
 
 
 def test_an_off_policy_algorithm_trains(tmp_path: Path) -> None:

@@ -88,7 +88,9 @@ IMITATION_SAMPLES, DAGGER_ROUNDS, DAGGER_SAMPLES, IMITATION_EPOCHS = 300_000, 3,
 #: that make PPO learn here as SB3's does (probes of 2026-12-18, README §Reference results): a Gaussian
 #: policy clipped by the env instead of BenchMARL's TanhNormal (which saturated and collapsed), SB3's
 #: initial std, cost penalty and GAE lambda, and SB3's gradient steps per sample (4096-agent-step
-#: minibatches, 5 passes).
+#: minibatches, 5 passes).  MAPPO's critic: one per agent, on every agent's observation (BenchMARL's default
+#: is one network on the global state, in SI units, whose single value every agent gets; the rewards here
+#: are per agent).
 MARL_FRAMES = _batches(PPO_SCRATCH_STEPS // UAVS)
 MARL_FLAGS = ("--no-tanh-normal", "--init-std", "0.37", "--cost-penalty", "1500", "--gae-lambda", "0.95",
               "--minibatch-size", "512", "--minibatch-iters", "5")
@@ -107,7 +109,8 @@ ROWS = {r.name: r for r in (
     Row("ppo_finetune", "sb3", FINETUNE_STEPS,
         ("--cost-penalty", "1500", *IMITATION_NET, "--actor-warmup", str(FINETUNE_WARMUP)), 2 * ROLLOUT,
         ("--cost-penalty", "1500", *IMITATION_NET, "--actor-warmup", str(ROLLOUT))),
-    Row("mappo", "benchmarl", MARL_FRAMES, ("--algorithm", "mappo", *MARL_FLAGS), 2 * BATCH_FRAMES),
+    Row("mappo", "benchmarl", MARL_FRAMES,
+        ("--algorithm", "mappo", *MARL_FLAGS, "--critic-observations", "--critic-per-agent"), 2 * BATCH_FRAMES),
     Row("ippo", "benchmarl", MARL_FRAMES, ("--algorithm", "ippo", *MARL_FLAGS), 2 * BATCH_FRAMES),
 )}
 ORDER = ("imitation", "ppo_finetune", "ppo_scratch", "mappo", "ippo")

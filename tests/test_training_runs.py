@@ -95,3 +95,28 @@ def test_a_pool_on_a_fixed_scenario_is_refused_by_name():
 
     with pytest.raises(ValueError, match="'paper_passage' is a fixed scenario"):
         FormationEnv("paper_passage", random_pool=[0, 1])
+
+
+def _script(name):
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"_script_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_every_benchmarl_row_parses_at_the_ppo_scratch_agent_step_budget(tmp_path):
+    ref, trainer = _script("reference_training"), _script("train_benchmarl")
+    rows = [r for r in ref.ROWS.values() if r.trainer == "benchmarl"]
+    assert {r.name for r in rows} == {"mappo", "ippo"}
+    for row in rows:
+        argv = ref.command(row, 0, tmp_path / row.name, "python", "python", smoke=False)
+        args = trainer.parse(argv[2:])  # the trainer's own parser accepts every flag of the row
+        assert args.frames * ref.UAVS == ref.PPO_SCRATCH_STEPS  # same agent-steps as PPO from scratch
+        assert args.no_tanh_normal and args.cost_penalty == 1500.0 and args.init_std == 0.37
+        assert args.critic_per_agent == args.critic_observations == (row.name == "mappo")

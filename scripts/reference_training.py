@@ -22,7 +22,8 @@ second core busy with another training or evaluation; 2026-12-18): ``ppo_scratch
 agent-steps (306 rollouts), 186-201 s; ``imitation`` 300 k teacher-flown agent-steps + 3 DAgger
 rounds of 100 k (whole episodes: 610-613 k flown), 395-515 s; ``ppo_finetune`` 3,014,656
 agent-steps (92 rollouts, the first 4 train the critic only), 321-422 s; ``mappo`` / ``ippo``
-503,808 frames (4,030,464 agent-steps), 102-222 s.  All 15 runs: about 68 min of the 3 h budget.
+1,253,376 frames (10,027,008 agent-steps, as ``ppo_scratch``), 899-964 s / 478-558 s.  All 15 runs:
+122 min of run time (about 61 min of wall time two at a time) of the 3 h budget.
 Planning the 200 levels once took 81 s (``--workers 1``).
 """
 

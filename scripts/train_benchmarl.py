@@ -14,7 +14,10 @@ evaluation's return and cost, every setting) and ``learning_curve.png``.
 ``--checkpoint-every F`` also snapshots the policy every F frames (whole batches) into
 ``DIR/checkpoints/frames_<frames>/`` (``policy.pt`` + ``benchmarl_settings.json``: each is a
 ``benchmarl:`` policy of its own).  ``--random-pool K`` trains on the ``random`` family's
-training levels 0..K-1 (``num_levels=K``).
+training levels 0..K-1 (``num_levels=K``).  BenchMARL's defaults do not learn here; the reference
+table's rows add ``--no-tanh-normal --init-std 0.37 --cost-penalty 1500 --gae-lambda 0.95
+--minibatch-size 512 --minibatch-iters 5`` (and for MAPPO ``--critic-observations --critic-per-agent``;
+``scripts/reference_training.py --row mappo --list`` prints the command; README §Reference results).
 
 Evaluation (BenchMARL's, deterministic actions): ``--eval-episodes`` sub-envs fly one
 episode each; the return is the mean over UAVs and episodes of the episode's reward sum,
@@ -127,8 +130,30 @@ def experiment_config(args: argparse.Namespace, out: Path) -> Any:
     return cfg
 
 
-def build(args: argparse.Namespace, out: Path, env_kwargs: dict[str, Any], callbacks: list[Any]) -> Any:
+def algorithm_config(args: argparse.Namespace) -> Any:
+    """BenchMARL's config of ``args.algorithm`` with the on-policy flags applied."""
     import benchmarl.algorithms as algorithms
+
+    algorithm = getattr(algorithms, ALGORITHMS[args.algorithm]).get_from_yaml()
+    if args.algorithm in ON_POLICY:
+        algorithm.scale_mapping, algorithm.lmbda = f"biased_softplus_{args.init_std}", args.gae_lambda
+        algorithm.entropy_coef, algorithm.use_tanh_normal = args.entropy_coef, not args.no_tanh_normal
+    if args.algorithm == "mappo":
+        algorithm.share_param_critic = not args.critic_per_agent
+    return algorithm
+
+
+def task_config(args: argparse.Namespace, env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The env keywords plus the training-only task keys (:class:`FormationTask`)."""
+    config = dict(env_kwargs)
+    if args.cost_penalty:
+        config["cost_penalty"] = args.cost_penalty
+    if args.critic_observations:
+        config["critic_state"] = False
+    return config
+
+
+def build(args: argparse.Namespace, out: Path, env_kwargs: dict[str, Any], callbacks: list[Any]) -> Any:
     from benchmarl.experiment import Experiment
     from benchmarl.models.mlp import MlpConfig
 
@@ -136,20 +161,9 @@ def build(args: argparse.Namespace, out: Path, env_kwargs: dict[str, Any], callb
 
     model = MlpConfig.get_from_yaml()
     model.num_cells = [int(x) for x in args.net_arch.split(",") if x]
-    algorithm = getattr(algorithms, ALGORITHMS[args.algorithm]).get_from_yaml()
-    if args.algorithm in ON_POLICY:
-        algorithm.scale_mapping, algorithm.lmbda = f"biased_softplus_{args.init_std}", args.gae_lambda
-        algorithm.entropy_coef, algorithm.use_tanh_normal = args.entropy_coef, not args.no_tanh_normal
-    if args.algorithm == "mappo":
-        algorithm.share_param_critic = not args.critic_per_agent
-    task_config = dict(env_kwargs)
-    if args.cost_penalty:
-        task_config["cost_penalty"] = args.cost_penalty
-    if args.critic_observations:
-        task_config["critic_state"] = False
-    return Experiment(task=FormationTask("formation", task_config), algorithm_config=algorithm, model_config=model,
-                      critic_model_config=model, seed=args.seed, config=experiment_config(args, out),
-                      callbacks=callbacks)
+    return Experiment(task=FormationTask("formation", task_config(args, env_kwargs)),
+                      algorithm_config=algorithm_config(args), model_config=model, critic_model_config=model,
+                      seed=args.seed, config=experiment_config(args, out), callbacks=callbacks)
 
 
 def plot_curve(curve: list[dict[str, float]], path: Path, title: str) -> None:

@@ -24,6 +24,8 @@ from numpy.typing import NDArray
 POLICY_FILE = "policy.pt"
 SETTINGS_FILE = "benchmarl_settings.json"
 GROUP = "uav"
+#: FormationTask config keys that shape training and are not env keywords.
+TRAINING_KEYS = ("cost_penalty", "critic_state")
 
 
 class FormationTask(TaskClass):
@@ -34,9 +36,8 @@ class FormationTask(TaskClass):
     every agent's observation instead (the state is in SI units, unnormalized: docs/model.md §Observation)."""
 
     def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None, device: Any) -> Any:
-        config = dict(self.config)
-        penalty = float(config.pop("cost_penalty", 0.0))
-        config.pop("critic_state", None)
+        config = {k: v for k, v in self.config.items() if k not in TRAINING_KEYS}
+        penalty = float(self.config.get("cost_penalty", 0.0))
 
         def make() -> Any:
             from formation_env.torchrl_env import FormationTorchRLEnv

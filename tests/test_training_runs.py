@@ -97,21 +97,14 @@ def test_a_pool_on_a_fixed_scenario_is_refused_by_name():
         FormationEnv("paper_passage", random_pool=[0, 1])
 
 
-def _script(name):
-    import importlib.util
+def test_every_benchmarl_row_parses_at_the_ppo_scratch_agent_step_budget(tmp_path):
     import sys
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"_script_{name}", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))  # as tests/test_evaluation.py
+    import reference_training as ref
+    import train_benchmarl as trainer
 
-
-def test_every_benchmarl_row_parses_at_the_ppo_scratch_agent_step_budget(tmp_path):
-    ref, trainer = _script("reference_training"), _script("train_benchmarl")
     rows = [r for r in ref.ROWS.values() if r.trainer == "benchmarl"]
     assert {r.name for r in rows} == {"mappo", "ippo"}
     for row in rows:

@@ -220,7 +220,7 @@ def fit(policy: Any, obs: F32, act: F32, s: ImitationSettings, seed: int,
             loss.backward()
             opt.step()
             sched.step()
-            total += float(err.mean())
+            total += float(err.detach().mean())
         with torch.no_grad():
             val = float(((mean_action(policy, O[hold]).clamp(-1, 1) - A[hold]) ** 2).mean()) if len(hold) else None
         rows.append({"epoch": epoch, "train_mse": total / per_epoch, "holdout_mse": val})

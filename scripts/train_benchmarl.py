@@ -130,6 +130,10 @@ def experiment_config(args: argparse.Namespace, out: Path) -> Any:
     return cfg
 
 
+#: Flags the summary records outside its "settings" (top level or the env keywords) or not at all (out).
+RECORDED_ABOVE = ("algorithm", "scenario", "seed", "frames", "out", "max_cycles", "reward_scale")
+
+
 def algorithm_config(args: argparse.Namespace) -> Any:
     """BenchMARL's config of ``args.algorithm`` with the on-policy flags applied."""
     import benchmarl.algorithms as algorithms
@@ -224,13 +228,8 @@ def main(argv: list[str] | None = None) -> int:
                                                       if steady > 0 else None),
         "final_eval_return": timer.curve[-1]["return"], "final_eval_cost": timer.curve[-1]["cost"],
         "curve": timer.curve,
-        "settings": {k: getattr(args, k) for k in ("num_envs", "frames_per_batch", "minibatch_size",
-                                                   "minibatch_iters", "off_policy_steps", "off_policy_batch",
-                                                   "memory_size", "eval_episodes", "net_arch", "lr",
-                                                   "checkpoint_every", "random_pool", "cost_penalty",
-                                                   "init_std", "gae_lambda", "entropy_coef",
-                                                   "no_tanh_normal", "critic_observations",
-                                                   "critic_per_agent")},
+        # every flag not already recorded above (a new flag lands here without being listed)
+        "settings": {k: v for k, v in vars(args).items() if k not in RECORDED_ABOVE},
         "checkpoints": [c["frames"] for c in callbacks[-1].saved] if args.checkpoint_every else [],
         "torch_threads": torch.get_num_threads(), "benchmarl_folder": str(experiment.folder_name),
     }
